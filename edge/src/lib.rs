@@ -1,0 +1,16 @@
+//! The ceiling unit: everything that runs on the ARM board wired to the Xtion.
+//!
+//! The edge crate owns the path from the sensor to the wire, in this order:
+//!
+//! ```text
+//! depth source (Xtion over USB | OpenNI2 | replay) -> frame -> people finding
+//!     -> pose model (quantised REF, or RTW) -> skeletons -> sealed uplink frames (UDP)
+//! ```
+//!
+//! Hardware access sits behind small traits (`UsbTransport`, `DepthSource`) so the same driver
+//! runs on `rusb` and on the loopback simulator in `tools`. The model code lives here too, so the
+//! unit runs exactly the code that training and evaluation in `tools` exercise. The wire format
+//! itself belongs to the `protocol` crate; this crate never depends on `tools` or `host`.
+//!
+//! Implemented so far: the crate boundary only; the modules arrive with the edge-runtime and
+//! model issues.

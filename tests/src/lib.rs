@@ -1,0 +1,2 @@
+//! Workspace integration tests: simulated ceiling units, the network on loopback and the host,
+//! end to end. The tests themselves are in `tests/tests/`; this library holds what they share.

@@ -1,0 +1,10 @@
+//! The project's workbench: everything that is not shipped on a unit or the host.
+//!
+//! - the synthetic depth world: bodies, poses, rooms, cameras, the PS1080 sensor model
+//!   (`world`), and ITOP-format datasets made from it;
+//! - the loopback simulator of the Xtion at the USB level;
+//! - training, evaluation, quantisation and benchmarks of the pose models in `edge`;
+//! - the demo that runs a simulated site (`tools demo`).
+//!
+//! The `tools` binary (`src/main.rs`) is the command-line front end to all of it.
+pub mod wire_demo;
