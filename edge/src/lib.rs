@@ -12,5 +12,7 @@
 //! unit runs exactly the code that training and evaluation in `tools` exercise. The wire format
 //! itself belongs to the `protocol` crate; this crate never depends on `tools` or `host`.
 //!
-//! Implemented so far: the crate boundary only; the modules arrive with the edge-runtime and
-//! model issues.
+//! Implemented so far: [`model::sampler`], the spatial transformer's differentiable sampler. The
+//! other modules arrive with the edge-runtime and model issues.
+
+pub mod model;

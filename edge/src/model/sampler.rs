@@ -1,0 +1,482 @@
+//! The differentiable 3D spatial-transformer sampler, fused with the projection along depth.
+//!
+//! For each glimpse volume `x'` (D x H x W) and its affine transform `theta` (3 x 4), this computes
+//! the paper's Eq. (1) and (2) in one pass:
+//!
+//! ```text
+//! U[i, j] = sum_k  sum_abc x'[c, a, b] ker(a - y_s) ker(b - x_s) ker(c - z_s),   ker(t) = max(0, 1 - |t|)
+//! (x_s, y_s, z_s) = voxel coordinates of theta . (x_t, y_t, z_t, 1)
+//! ```
+//!
+//! where (x_t, y_t, z_t) runs over the regular output grid in normalised coordinates [-1, 1]
+//! (corner-aligned: -1 and 1 are the centres of the first and last voxels) and samples outside
+//! the volume read zero. With `theta = [I | 0]` every sample lands on a voxel centre and `U` is
+//! the plain sum of the volume over depth.
+//!
+//! candle has no grid-sample op and its autograd cannot see inside a custom op, so both the
+//! forward pass and the gradients (with respect to the volume and to theta) are written here,
+//! parallel over the batch, for f32 and f64. Gradients are checked against finite differences in
+//! the tests.
+
+use candle_core::{
+    backend::BackendStorage, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor,
+};
+use num_traits::Float;
+use rayon::prelude::*;
+
+/// Resamples `volume` (B, D, H, W) under `theta` (B, 3, 4) and sums along depth: (B, H, W).
+///
+/// # Errors
+/// Shape or dtype mismatches (named in the message); only f32 and f64 are supported.
+pub fn project(volume: &Tensor, theta: &Tensor) -> Result<Tensor> {
+    let (b, _, _, _) = volume.dims4()?;
+    let (tb, r, c) = theta.dims3()?;
+    if tb != b || r != 3 || c != 4 {
+        candle_core::bail!(
+            "sampler: theta must be ({b}, 3, 4) for a volume batch of {b}, got {:?}",
+            theta.dims()
+        );
+    }
+    if volume.dtype() != theta.dtype() {
+        candle_core::bail!(
+            "sampler: volume is {:?} but theta is {:?}",
+            volume.dtype(),
+            theta.dtype()
+        );
+    }
+    volume
+        .contiguous()?
+        .apply_op2(&theta.contiguous()?, ProjectedSampler)
+}
+
+struct ProjectedSampler;
+
+/// Sizes and the per-axis scale from normalised to voxel coordinates.
+#[derive(Clone, Copy)]
+struct Geometry {
+    d: usize,
+    h: usize,
+    w: usize,
+}
+
+impl Geometry {
+    fn from_layout(l: &Layout) -> Result<(usize, Geometry)> {
+        let (b, d, h, w) = l.shape().dims4()?;
+        Ok((b, Geometry { d, h, w }))
+    }
+
+    fn voxels(&self) -> usize {
+        self.d * self.h * self.w
+    }
+
+    /// Normalised coordinate of output index `i` along an axis of `n` samples.
+    fn norm<F: Float>(i: usize, n: usize) -> F {
+        if n <= 1 {
+            F::zero()
+        } else {
+            F::from(2 * i).unwrap_or(F::zero()) / F::from(n - 1).unwrap_or(F::one()) - F::one()
+        }
+    }
+
+    /// Scale from normalised to voxel units along an axis of `n` voxels.
+    fn half_extent<F: Float>(n: usize) -> F {
+        F::from(n.saturating_sub(1)).unwrap_or(F::zero()) / (F::one() + F::one())
+    }
+}
+
+/// One trilinear sample's 8 corners: flat voxel indices (or `None` outside) and weights, plus
+/// the weights' derivatives with respect to the voxel coordinates (x, y, z).
+struct Corners<F> {
+    idx: [Option<usize>; 8],
+    w: [F; 8],
+    dw: [[F; 3]; 8],
+}
+
+fn corners<F: Float>(g: &Geometry, x: F, y: F, z: F) -> Corners<F> {
+    let (x0, y0, z0) = (x.floor(), y.floor(), z.floor());
+    let (fx, fy, fz) = (x - x0, y - y0, z - z0);
+    let one = F::one();
+    let mut out = Corners {
+        idx: [None; 8],
+        w: [F::zero(); 8],
+        dw: [[F::zero(); 3]; 8],
+    };
+    let inside = |v: F, n: usize| -> Option<usize> {
+        let i = v.to_i64()?;
+        (i >= 0 && (i as usize) < n).then_some(i as usize)
+    };
+    for c in 0..8 {
+        let (ox, oy, oz) = (c & 1, (c >> 1) & 1, (c >> 2) & 1);
+        let (wx, dwx) = if ox == 1 { (fx, one) } else { (one - fx, -one) };
+        let (wy, dwy) = if oy == 1 { (fy, one) } else { (one - fy, -one) };
+        let (wz, dwz) = if oz == 1 { (fz, one) } else { (one - fz, -one) };
+        let xi = inside(x0 + F::from(ox).unwrap_or(one), g.w);
+        let yi = inside(y0 + F::from(oy).unwrap_or(one), g.h);
+        let zi = inside(z0 + F::from(oz).unwrap_or(one), g.d);
+        out.idx[c] = match (xi, yi, zi) {
+            (Some(xi), Some(yi), Some(zi)) => Some((zi * g.h + yi) * g.w + xi),
+            _ => None,
+        };
+        out.w[c] = wx * wy * wz;
+        out.dw[c] = [dwx * wy * wz, wx * dwy * wz, wx * wy * dwz];
+    }
+    out
+}
+
+/// Visits every sample of one batch item: `f(out_pixel, target (x, y, z, 1), voxel coords)`.
+fn for_each_sample<F: Float>(
+    g: &Geometry,
+    theta: &[F],
+    mut f: impl FnMut(usize, [F; 4], (F, F, F)),
+) {
+    let (sx, sy, sz) = (
+        Geometry::half_extent::<F>(g.w),
+        Geometry::half_extent::<F>(g.h),
+        Geometry::half_extent::<F>(g.d),
+    );
+    let one = F::one();
+    for i in 0..g.h {
+        let yt = Geometry::norm::<F>(i, g.h);
+        for j in 0..g.w {
+            let xt = Geometry::norm::<F>(j, g.w);
+            for k in 0..g.d {
+                let zt = Geometry::norm::<F>(k, g.d);
+                let t = [xt, yt, zt, one];
+                let row = |r: usize| {
+                    theta[4 * r] * t[0]
+                        + theta[4 * r + 1] * t[1]
+                        + theta[4 * r + 2] * t[2]
+                        + theta[4 * r + 3]
+                };
+                let (xs, ys, zs) = (row(0), row(1), row(2));
+                f(
+                    i * g.w + j,
+                    t,
+                    ((xs + one) * sx, (ys + one) * sy, (zs + one) * sz),
+                );
+            }
+        }
+    }
+}
+
+fn forward<F: Float + Send + Sync>(vol: &[F], theta: &[F], b: usize, g: Geometry) -> Vec<F> {
+    let hw = g.h * g.w;
+    let mut out = vec![F::zero(); b * hw];
+    out.par_chunks_mut(hw)
+        .zip(vol.par_chunks(g.voxels()))
+        .zip(theta.par_chunks(12))
+        .for_each(|((u, v), th)| {
+            for_each_sample(&g, th, |p, _, (x, y, z)| {
+                let c = corners(&g, x, y, z);
+                let mut s = F::zero();
+                for n in 0..8 {
+                    if let Some(ix) = c.idx[n] {
+                        s = s + v[ix] * c.w[n];
+                    }
+                }
+                u[p] = u[p] + s;
+            });
+        });
+    out
+}
+
+/// Gradients for one batch item: returns `[grad_volume (D*H*W) ..., grad_theta (12)]`.
+fn backward_item<F: Float>(v: &[F], th: &[F], gu: &[F], g: &Geometry, out: &mut [F]) {
+    let (gv, gt) = out.split_at_mut(g.voxels());
+    let scale = [
+        Geometry::half_extent::<F>(g.w),
+        Geometry::half_extent::<F>(g.h),
+        Geometry::half_extent::<F>(g.d),
+    ];
+    for_each_sample(g, th, |p, t, (x, y, z)| {
+        let up = gu[p];
+        if up == F::zero() {
+            return;
+        }
+        let c = corners(g, x, y, z);
+        let mut dcoord = [F::zero(); 3];
+        for n in 0..8 {
+            if let Some(ix) = c.idx[n] {
+                gv[ix] = gv[ix] + up * c.w[n];
+                for (dc, dw) in dcoord.iter_mut().zip(c.dw[n]) {
+                    *dc = *dc + v[ix] * dw;
+                }
+            }
+        }
+        for r in 0..3 {
+            let d = up * dcoord[r] * scale[r];
+            for (cix, tc) in t.iter().enumerate() {
+                gt[4 * r + cix] = gt[4 * r + cix] + d * *tc;
+            }
+        }
+    });
+}
+
+fn backward<F: Float + Send + Sync>(
+    vol: &[F],
+    theta: &[F],
+    grad_u: &[F],
+    b: usize,
+    g: Geometry,
+) -> Vec<F> {
+    let per = g.voxels() + 12;
+    let hw = g.h * g.w;
+    let mut out = vec![F::zero(); b * per];
+    out.par_chunks_mut(per)
+        .zip(vol.par_chunks(g.voxels()))
+        .zip(theta.par_chunks(12))
+        .zip(grad_u.par_chunks(hw))
+        .for_each(|(((o, v), th), gu)| backward_item(v, th, gu, &g, o));
+    out
+}
+
+/// A contiguous slice of a CPU storage, checked against its layout.
+fn slice<'a, F: candle_core::WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [F]> {
+    let Some((start, end)) = l.contiguous_offsets() else {
+        candle_core::bail!("sampler: inputs must be contiguous");
+    };
+    let all = s.as_slice::<F>()?;
+    all.get(start..end)
+        .ok_or_else(|| candle_core::Error::Msg("sampler: layout out of bounds".into()))
+}
+
+impl CustomOp2 for ProjectedSampler {
+    fn name(&self) -> &'static str {
+        "projected-trilinear-sampler"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (b, g) = Geometry::from_layout(l1)?;
+        let shape = Shape::from((b, g.h, g.w));
+        let out = match s1.dtype() {
+            DType::F32 => CpuStorage::F32(forward(slice(s1, l1)?, slice(s2, l2)?, b, g)),
+            DType::F64 => CpuStorage::F64(forward(slice(s1, l1)?, slice(s2, l2)?, b, g)),
+            dt => candle_core::bail!("sampler: unsupported dtype {dt:?}"),
+        };
+        Ok((out, shape))
+    }
+
+    fn bwd(
+        &self,
+        vol: &Tensor,
+        theta: &Tensor,
+        _res: &Tensor,
+        grad_res: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (b, d, h, w) = vol.dims4()?;
+        let flat = vol.apply_op3_no_bwd(theta, &grad_res.contiguous()?, &SamplerGrad)?;
+        let n = d * h * w;
+        let gv = flat.narrow(1, 0, n)?.reshape((b, d, h, w))?;
+        let gt = flat.narrow(1, n, 12)?.reshape((b, 3, 4))?;
+        Ok((Some(gv), Some(gt)))
+    }
+}
+
+struct SamplerGrad;
+
+impl CustomOp3 for SamplerGrad {
+    fn name(&self) -> &'static str {
+        "projected-trilinear-sampler-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (b, g) = Geometry::from_layout(l1)?;
+        let shape = Shape::from((b, g.voxels() + 12));
+        let out = match s1.dtype() {
+            DType::F32 => CpuStorage::F32(backward(
+                slice(s1, l1)?,
+                slice(s2, l2)?,
+                slice(s3, l3)?,
+                b,
+                g,
+            )),
+            DType::F64 => CpuStorage::F64(backward(
+                slice(s1, l1)?,
+                slice(s2, l2)?,
+                slice(s3, l3)?,
+                b,
+                g,
+            )),
+            dt => candle_core::bail!("sampler: unsupported dtype {dt:?}"),
+        };
+        Ok((out, shape))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    fn identity(b: usize) -> Tensor {
+        let id = [
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0f64,
+        ];
+        Tensor::from_slice(&id, (1, 3, 4), &Device::Cpu)
+            .unwrap()
+            .repeat((b, 1, 1))
+            .unwrap()
+    }
+
+    #[test]
+    fn identity_theta_is_the_plain_depth_sum() {
+        let vol = Tensor::rand(0f64, 1.0, (3, 5, 6, 7), &Device::Cpu).unwrap();
+        let u = project(&vol, &identity(3)).unwrap();
+        let plain = vol.sum(1).unwrap();
+        let diff = (u - plain)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
+        assert!(diff < 1e-12, "max difference {diff}");
+    }
+
+    #[test]
+    fn a_translation_by_one_voxel_shifts_the_projection() {
+        // Shifting x by 2/(W-1) in normalised units reads the neighbouring column.
+        let (d, h, w) = (4, 5, 9);
+        let vol = Tensor::rand(0f64, 1.0, (1, d, h, w), &Device::Cpu).unwrap();
+        let mut th = [
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0f64,
+        ];
+        th[3] = 2.0 / (w as f64 - 1.0);
+        let theta = Tensor::from_slice(&th, (1, 3, 4), &Device::Cpu).unwrap();
+        let u = project(&vol, &theta).unwrap();
+        let plain = vol.sum(1).unwrap();
+        let shifted = u.narrow(2, 0, w - 1).unwrap();
+        let expect = plain.narrow(2, 1, w - 1).unwrap();
+        let diff = (shifted - expect)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
+        assert!(diff < 1e-12);
+        // The last column samples outside the volume and reads zero.
+        let last = u
+            .narrow(2, w - 1, 1)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        assert!(last.to_scalar::<f64>().unwrap() < 1e-12);
+    }
+
+    /// Autograd through the custom op against central finite differences, for both inputs.
+    #[test]
+    fn gradients_match_finite_differences() {
+        let dev = Device::Cpu;
+        let (b, d, h, w) = (2, 4, 5, 6);
+        let vol = Var::rand(0f64, 1.0, (b, d, h, w), &dev).unwrap();
+        // Near-identity transforms with a rotation, off the lattice (autograd is one-sided there).
+        let th: Vec<f64> = (0..b)
+            .flat_map(|i| {
+                let a = 0.3 + 0.1 * i as f64;
+                [
+                    a.cos(),
+                    -a.sin(),
+                    0.05,
+                    0.031,
+                    a.sin(),
+                    a.cos(),
+                    0.02,
+                    -0.047,
+                    0.03,
+                    -0.04,
+                    0.9,
+                    0.013,
+                ]
+            })
+            .collect();
+        let theta = Var::from_slice(&th, (b, 3, 4), &dev).unwrap();
+        let weights = Tensor::rand(-1f64, 1.0, (b, h, w), &dev).unwrap();
+        let loss = |v: &Tensor, t: &Tensor| -> f64 {
+            (project(v, t).unwrap() * &weights)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f64>()
+                .unwrap()
+        };
+        let l = (project(vol.as_tensor(), theta.as_tensor()).unwrap() * &weights)
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let grads = l.backward().unwrap();
+        let gv: Vec<f64> = grads
+            .get(vol.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let gt: Vec<f64> = grads
+            .get(theta.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let eps = 1e-6;
+        let v0: Vec<f64> = vol.flatten_all().unwrap().to_vec1().unwrap();
+        let t = theta.as_tensor().clone();
+        for idx in (0..v0.len()).step_by(7) {
+            let mut p = v0.clone();
+            p[idx] += eps;
+            let mut m = v0.clone();
+            m[idx] -= eps;
+            let vp = Tensor::from_vec(p, (b, d, h, w), &dev).unwrap();
+            let vm = Tensor::from_vec(m, (b, d, h, w), &dev).unwrap();
+            let fd = (loss(&vp, &t) - loss(&vm, &t)) / (2.0 * eps);
+            assert!(
+                (fd - gv[idx]).abs() < 1e-6,
+                "volume[{idx}]: fd {fd} vs {}",
+                gv[idx]
+            );
+        }
+        let vt = vol.as_tensor().clone();
+        for (idx, g) in gt.iter().enumerate() {
+            let mut p = th.clone();
+            p[idx] += eps;
+            let mut m = th.clone();
+            m[idx] -= eps;
+            let tp = Tensor::from_vec(p, (b, 3, 4), &dev).unwrap();
+            let tm = Tensor::from_vec(m, (b, 3, 4), &dev).unwrap();
+            let fd = (loss(&vt, &tp) - loss(&vt, &tm)) / (2.0 * eps);
+            assert!(
+                (fd - g).abs() < 1e-5 * (1.0 + fd.abs()),
+                "theta[{idx}]: fd {fd} vs {g}"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_shapes_are_named() {
+        let vol = Tensor::zeros((2, 3, 4, 5), DType::F32, &Device::Cpu).unwrap();
+        let theta = Tensor::zeros((3, 3, 4), DType::F32, &Device::Cpu).unwrap();
+        let e = project(&vol, &theta).unwrap_err().to_string();
+        assert!(e.contains("theta must be (2, 3, 4)"), "{e}");
+        let theta64 = Tensor::zeros((2, 3, 4), DType::F64, &Device::Cpu).unwrap();
+        assert!(project(&vol, &theta64).is_err());
+    }
+}
