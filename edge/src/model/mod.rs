@@ -4,6 +4,16 @@
 //! This module owns the network and its building blocks; training and evaluation drivers live in
 //! `tools` and call into it, so the unit runs exactly the code that was trained.
 //!
+//! - [`config`]: the `paper` and `edge` presets and the ablation switches.
+//! - [`glimpse`]: retina-like glimpses cut from the depth image around each joint estimate.
+//! - [`input`]: glimpses, occupancy volumes and heatmaps as input tensors.
 //! - [`sampler`]: the differentiable trilinear sampler fused with the depth projection.
+//! - [`ref_net`]: the network (localisation net, CNN trunk, dense layers, LSTM, heads).
+//! - [`refine`]: the T-iteration refinement loop from the placed mean pose.
 
+pub mod config;
+pub mod glimpse;
+pub mod input;
+pub mod ref_net;
+pub mod refine;
 pub mod sampler;

@@ -1,0 +1,149 @@
+//! Builds the network's input tensors from depth frames and the current pose estimates.
+//!
+//! Glimpse input: for every joint of every frame, the glimpse (relative depth / range and the
+//! valid fraction, for the localisation network) and its occupancy volume. The volume is
+//! "solid behind the surface": voxel k of a pixel is occupied by the share of its depth bin
+//! that lies behind the observed surface, times the pixel's valid fraction. Summing it along
+//! depth therefore gives back the relative depth linearly (`U / D = (R - r) / 2R`), so the
+//! identity transform already shows the network the glimpse itself; rotated volumes show the
+//! surface from elsewhere. No-reading pixels have an empty column, like open space.
+//!
+//! Heatmap input (the ablation): the whole image box-averaged to G x G relative to the pose's
+//! mean depth, plus one Gaussian indicator per joint at its current image position.
+
+use candle_core::{Device, Result, Tensor};
+
+use super::config::{Config, JOINTS};
+use super::glimpse::DepthFrame;
+
+/// A skeleton: J joints, camera frame, metres.
+pub type Pose = [[f32; 3]; JOINTS];
+
+/// Occupancy of the D bins of one pixel with relative depth `r` (metres, already clipped).
+fn column(r: f32, valid: f32, range: f32, out: &mut [f32]) {
+    let d = out.len();
+    let bin = 2.0 * range / d as f32;
+    for (k, o) in out.iter_mut().enumerate() {
+        let centre = -range + (k as f32 + 0.5) * bin;
+        *o = ((centre - r) / bin + 0.5).clamp(0.0, 1.0) * valid;
+    }
+}
+
+/// Glimpse tensors for a batch: `(glimpses (B*J, 2, G, G), volume (B*J, D, G, G))`.
+///
+/// # Errors
+/// Mismatched lengths of `frames` and `poses`, or glimpse errors (named in the message).
+pub fn glimpse_inputs(
+    cfg: &Config,
+    frames: &[&DepthFrame],
+    poses: &[Pose],
+    device: &Device,
+) -> Result<(Tensor, Tensor)> {
+    if frames.len() != poses.len() {
+        candle_core::bail!(
+            "input: {} frames but {} pose estimates",
+            frames.len(),
+            poses.len()
+        );
+    }
+    let g = cfg.glimpse.size;
+    let gg = g * g;
+    let d = cfg.depth_bins;
+    let n = frames.len() * JOINTS;
+    let range = cfg.glimpse.depth_range;
+    let mut gl = vec![0f32; n * 2 * gg];
+    let mut vol = vec![0f32; n * d * gg];
+    let mut depth = vec![0f32; gg];
+    let mut valid = vec![0f32; gg];
+    let mut col = vec![0f32; d];
+    for (b, (frame, pose)) in frames.iter().zip(poses).enumerate() {
+        for (j, joint) in pose.iter().enumerate() {
+            let item = b * JOINTS + j;
+            frame
+                .glimpse(&cfg.glimpse, *joint, &mut depth, &mut valid)
+                .map_err(candle_core::Error::Msg)?;
+            let gbase = item * 2 * gg;
+            for p in 0..gg {
+                gl[gbase + p] = depth[p] / range;
+                gl[gbase + gg + p] = valid[p];
+            }
+            let vbase = item * d * gg;
+            for p in 0..gg {
+                column(depth[p], valid[p], range, &mut col);
+                for (k, c) in col.iter().enumerate() {
+                    vol[vbase + k * gg + p] = *c;
+                }
+            }
+        }
+    }
+    Ok((
+        Tensor::from_vec(gl, (n, 2, g, g), device)?,
+        Tensor::from_vec(vol, (n, d, g, g), device)?,
+    ))
+}
+
+/// Heatmap tensors for a batch: (B, J + 1, G, G).
+///
+/// # Errors
+/// Mismatched lengths of `frames` and `poses`.
+pub fn heatmap_inputs(
+    cfg: &Config,
+    frames: &[&DepthFrame],
+    poses: &[Pose],
+    device: &Device,
+) -> Result<Tensor> {
+    if frames.len() != poses.len() {
+        candle_core::bail!(
+            "input: {} frames but {} pose estimates",
+            frames.len(),
+            poses.len()
+        );
+    }
+    let g = cfg.glimpse.size;
+    let gg = g * g;
+    let c = JOINTS + 1;
+    let mut out = vec![0f32; frames.len() * c * gg];
+    let range = 1.0;
+    for (b, (frame, pose)) in frames.iter().zip(poses).enumerate() {
+        let base = b * c * gg;
+        let mean_z = pose.iter().map(|p| p[2]).sum::<f32>() / JOINTS as f32;
+        let img = frame.downsample(g, mean_z, range);
+        for (o, v) in out[base..base + gg].iter_mut().zip(&img) {
+            *o = v / range;
+        }
+        let (w, h) = frame.size();
+        let cam = frame.camera();
+        for (j, p) in pose.iter().enumerate() {
+            let z = p[2].max(0.3);
+            let (u, v) = cam.project([p[0], p[1], z]);
+            // Joint position in heatmap pixels; a Gaussian of one heatmap pixel.
+            let (x, y) = (u * g as f32 / w as f32, v * g as f32 / h as f32);
+            let hm = &mut out[base + (j + 1) * gg..base + (j + 2) * gg];
+            for (i, row) in hm.chunks_mut(g).enumerate() {
+                for (k, o) in row.iter_mut().enumerate() {
+                    let dx = k as f32 + 0.5 - x;
+                    let dy = i as f32 + 0.5 - y;
+                    *o = (-(dx * dx + dy * dy) / 2.0).exp();
+                }
+            }
+        }
+    }
+    Tensor::from_vec(out, (frames.len(), c, g, g), device)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_column_sums_back_to_the_relative_depth() {
+        let mut col = [0f32; 8];
+        for r in [-0.5f32, -0.31, 0.0, 0.07, 0.44, 0.5] {
+            column(r, 1.0, 0.5, &mut col);
+            let u: f32 = col.iter().sum::<f32>() / 8.0;
+            assert!((u - (0.5 - r) / 1.0).abs() < 1e-5, "r {r}: U/D {u}");
+        }
+        column(0.2, 0.0, 0.5, &mut col);
+        assert!(col.iter().all(|&c| c == 0.0));
+    }
+}

@@ -1,0 +1,308 @@
+//! The REF network: spatial-transformer embedding of each joint's glimpse, a CNN trunk over the
+//! stacked embeddings, dense layers, an LSTM, and the visibility and offset heads.
+//!
+//! Haque et al., *Towards Viewpoint Invariant 3D Human Pose Estimation*, ECCV 2016, Section 3.
+//! One call of [`RefNet::step`] is one refinement iteration; the loop that cuts new glimpses at
+//! the updated pose lives in [`super::refine`].
+//!
+//! Tensor names follow the struct tree (`loc.conv0.weight`, `trunk.s1c0.bias`, `lstm.w_ih`,
+//! `vis.weight`, ...), so one constructor serves safetensors at inference, a `VarMap` in training
+//! and zeros in tests.
+
+use candle_core::{Module, Result, Tensor, D};
+use candle_nn::{Conv2d, Conv2dConfig, Init, Linear, VarBuilder};
+
+use super::config::{Config, Feedback, JOINTS};
+use super::sampler;
+
+/// 2x2 max-pool with correct gradients (candle's `max_pool2d` backward is 4x too small).
+fn max_pool2(x: &Tensor) -> Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    x.reshape((b, c, h / 2, 2, w / 2, 2))?.max(5)?.max(3)
+}
+
+fn conv3(cin: usize, cout: usize, vb: VarBuilder) -> Result<Conv2d> {
+    let cfg = Conv2dConfig {
+        padding: 1,
+        ..Default::default()
+    };
+    candle_nn::conv2d(cin, cout, 3, cfg, vb)
+}
+
+/// The localisation network: conv-ReLU-pool blocks and a dense layer to the 12 parameters of a
+/// 3D affine transform, initialised to the identity.
+struct LocNet {
+    convs: Vec<Conv2d>,
+    fc: Linear,
+}
+
+impl LocNet {
+    fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        let mut convs = Vec::new();
+        let mut cin = 2; // relative depth and valid fraction
+        for (i, &c) in cfg.loc_channels.iter().enumerate() {
+            convs.push(conv3(cin, c, vb.pp(format!("conv{i}")))?);
+            cin = c;
+        }
+        let side = cfg.glimpse.size >> cfg.loc_channels.len();
+        let fin = cin * side * side;
+        // Zero-initialised and read as a deviation from the identity (see `forward`), so
+        // training starts from the plain depth sum, as the paper's identity initialisation.
+        let w = vb.get_with_hints((12, fin), "fc.weight", Init::Const(0.0))?;
+        let b = vb.get_with_hints(12, "fc.bias", Init::Const(0.0))?;
+        Ok(LocNet {
+            convs,
+            fc: Linear::new(w, Some(b)),
+        })
+    }
+
+    /// (N, 2, G, G) glimpses -> (N, 3, 4) transforms.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for c in &self.convs {
+            h = max_pool2(&c.forward(&h)?.relu()?)?;
+        }
+        let n = h.dim(0)?;
+        let theta = self.fc.forward(&h.flatten_from(1)?)?;
+        let id = Tensor::new(
+            &[1f32, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0.],
+            x.device(),
+        )?
+        .to_dtype(x.dtype())?;
+        theta.broadcast_add(&id)?.reshape((n, 3, 4))
+    }
+}
+
+/// The trunk: VGG-style stages of 3x3 convolutions, each stage ending in a 2x2 max-pool.
+struct Trunk {
+    stages: Vec<Vec<Conv2d>>,
+    dense: Vec<Linear>,
+}
+
+impl Trunk {
+    fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        let mut cin = cfg.trunk_channels();
+        let mut stages = Vec::new();
+        for (s, &(c, n)) in cfg.cnn_stages.iter().enumerate() {
+            let mut convs = Vec::new();
+            for i in 0..n {
+                convs.push(conv3(cin, c, vb.pp(format!("s{s}c{i}")))?);
+                cin = c;
+            }
+            stages.push(convs);
+        }
+        let side = cfg.glimpse.size >> cfg.cnn_stages.len();
+        let mut fin = cin * side * side;
+        let mut dense = Vec::new();
+        for (i, &w) in cfg.dense.iter().enumerate() {
+            dense.push(candle_nn::linear(fin, w, vb.pp(format!("fc{i}")))?);
+            fin = w;
+        }
+        Ok(Trunk { stages, dense })
+    }
+
+    /// (B, C, G, G) -> (B, dense[-1]).
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for stage in &self.stages {
+            for c in stage {
+                h = c.forward(&h)?.relu()?;
+            }
+            h = max_pool2(&h)?;
+        }
+        let mut h = h.flatten_from(1)?;
+        for d in &self.dense {
+            h = d.forward(&h)?.relu()?;
+        }
+        Ok(h)
+    }
+}
+
+/// A single-layer LSTM cell with weights stored (in, 4h) so both passes are plain matmuls
+/// (about 1.8x faster to train than candle-nn's transposed layout). Gate order i, f, g, o.
+struct Lstm {
+    w_ih: Tensor,
+    w_hh: Tensor,
+    bias: Tensor,
+    hidden: usize,
+}
+
+/// The LSTM's hidden and cell state, (B, hidden) each.
+#[derive(Clone, Debug)]
+pub struct LstmState {
+    /// Hidden state h.
+    pub h: Tensor,
+    /// Cell state c.
+    pub c: Tensor,
+}
+
+impl Lstm {
+    fn new(input: usize, hidden: usize, vb: VarBuilder) -> Result<Self> {
+        let bound = 1.0 / (hidden as f64).sqrt();
+        let init = Init::Uniform {
+            lo: -bound,
+            up: bound,
+        };
+        let w_ih = vb.get_with_hints((input, 4 * hidden), "w_ih", init)?;
+        let w_hh = vb.get_with_hints((hidden, 4 * hidden), "w_hh", init)?;
+        let bias = vb.get_with_hints(4 * hidden, "bias", Init::Const(0.0))?;
+        Ok(Lstm {
+            w_ih,
+            w_hh,
+            bias,
+            hidden,
+        })
+    }
+
+    fn step(&self, x: &Tensor, state: Option<&LstmState>) -> Result<LstmState> {
+        let b = x.dim(0)?;
+        let mut gates = x.matmul(&self.w_ih)?.broadcast_add(&self.bias)?;
+        if let Some(s) = state {
+            gates = (gates + s.h.matmul(&self.w_hh)?)?;
+        }
+        let h = self.hidden;
+        let i = candle_nn::ops::sigmoid(&gates.narrow(1, 0, h)?)?;
+        // A constant +1 on the forget gate keeps the memory open early in training.
+        let f = candle_nn::ops::sigmoid(&(gates.narrow(1, h, h)? + 1.0)?)?;
+        let g = gates.narrow(1, 2 * h, h)?.tanh()?;
+        let o = candle_nn::ops::sigmoid(&gates.narrow(1, 3 * h, h)?)?;
+        let c = match state {
+            Some(s) => ((f * &s.c)? + (i * g)?)?,
+            None => (i * g)?,
+        };
+        let hn = (o * c.tanh()?)?;
+        debug_assert_eq!(hn.dims(), &[b, h]);
+        Ok(LstmState { h: hn, c })
+    }
+}
+
+/// What one iteration predicts.
+#[derive(Debug, Clone)]
+pub struct StepOutput {
+    /// Visibility logits, (B, J).
+    pub vis_logits: Tensor,
+    /// Offsets delta, (B, J, 3), metres.
+    pub delta: Tensor,
+    /// The recurrent state to pass to the next iteration (recurrent feedback only).
+    pub state: Option<LstmState>,
+}
+
+/// The network.
+pub struct RefNet {
+    cfg: Config,
+    loc: Option<LocNet>,
+    trunk: Trunk,
+    lstm: Option<Lstm>,
+    vis: Linear,
+    delta: Linear,
+}
+
+impl RefNet {
+    /// Builds the network; tensors come from (or are created in) `vb`.
+    ///
+    /// # Errors
+    /// An invalid configuration, or a tensor missing or of the wrong shape in `vb` (the error
+    /// names the tensor).
+    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        cfg.validate().map_err(candle_core::Error::Msg)?;
+        let loc = if cfg.spatial_transformer && cfg.input == super::config::InputKind::Glimpse {
+            Some(LocNet::new(cfg, vb.pp("loc"))?)
+        } else {
+            None
+        };
+        let trunk = Trunk::new(cfg, vb.pp("trunk"))?;
+        let feat = cfg.dense.last().copied().unwrap_or(1);
+        let (lstm, head_in) = if cfg.feedback == Feedback::Recurrent {
+            (
+                Some(Lstm::new(feat, cfg.hidden, vb.pp("lstm"))?),
+                cfg.hidden,
+            )
+        } else {
+            (None, feat)
+        };
+        let vis = candle_nn::linear(head_in, JOINTS, vb.pp("vis"))?;
+        // Small initial offsets: the first iterations should not throw the pose away.
+        let dw = vb.get_with_hints(
+            (3 * JOINTS, head_in),
+            "delta.weight",
+            Init::Randn {
+                mean: 0.0,
+                stdev: 1e-3,
+            },
+        )?;
+        let db = vb.get_with_hints(3 * JOINTS, "delta.bias", Init::Const(0.0))?;
+        Ok(RefNet {
+            cfg: cfg.clone(),
+            loc,
+            trunk,
+            lstm,
+            vis,
+            delta: Linear::new(dw, Some(db)),
+        })
+    }
+
+    /// The configuration the network was built with.
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// The viewpoint-invariant embedding U of each glimpse: (N, G, G), scaled to [0, 1].
+    ///
+    /// `glimpses` is (N, 2, G, G) (relative depth / range, valid fraction), `volume` is
+    /// (N, D, G, G) occupancy. Without the spatial transformer U is the plain depth sum.
+    ///
+    /// # Errors
+    /// Shape mismatches.
+    pub fn embed(&self, glimpses: &Tensor, volume: &Tensor) -> Result<Tensor> {
+        let d = self.cfg.depth_bins as f64;
+        let u = match &self.loc {
+            Some(loc) => sampler::project(volume, &loc.forward(glimpses)?)?,
+            None => volume.sum(1)?,
+        };
+        u / d
+    }
+
+    /// One refinement iteration on trunk input `x` (B, C, G, G).
+    ///
+    /// # Errors
+    /// Shape mismatches.
+    pub fn step(&self, x: &Tensor, state: Option<&LstmState>) -> Result<StepOutput> {
+        let b = x.dim(0)?;
+        let feat = self.trunk.forward(x)?;
+        let (head_in, state) = match &self.lstm {
+            Some(l) => {
+                let s = l.step(&feat, state)?;
+                (s.h.clone(), Some(s))
+            }
+            None => (feat, None),
+        };
+        let vis_logits = self.vis.forward(&head_in)?;
+        let delta = self.delta.forward(&head_in)?.reshape((b, JOINTS, 3))?;
+        Ok(StepOutput {
+            vis_logits,
+            delta,
+            state,
+        })
+    }
+}
+
+/// Sigmoid visibility from logits, as used to gate the offsets.
+///
+/// # Errors
+/// Tensor errors.
+pub fn visibility(logits: &Tensor) -> Result<Tensor> {
+    candle_nn::ops::sigmoid(logits)
+}
+
+/// `y_t = y_{t-1} + alpha (.) delta`, broadcasting alpha over the 3 coordinates.
+///
+/// # Errors
+/// Shape mismatches.
+pub fn apply_feedback(y_prev: &Tensor, alpha: &Tensor, delta: &Tensor) -> Result<Tensor> {
+    y_prev + delta.broadcast_mul(&alpha.unsqueeze(D::Minus1)?)?
+}
+
+/// Number of parameters in a var map (for reports).
+pub fn parameter_count(vars: &candle_nn::VarMap) -> usize {
+    vars.all_vars().iter().map(|v| v.elem_count()).sum()
+}
