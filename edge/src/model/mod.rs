@@ -10,10 +10,14 @@
 //! - [`sampler`]: the differentiable trilinear sampler fused with the depth projection.
 //! - [`ref_net`]: the network (localisation net, CNN trunk, dense layers, LSTM, heads).
 //! - [`refine`]: the T-iteration refinement loop from the placed mean pose.
+//! - [`loss`]: the multi-task loss (visibility cross-entropy, visibility-masked offsets).
+//! - [`weights`]: model files (safetensors + JSON description) and their loading.
 
 pub mod config;
 pub mod glimpse;
 pub mod input;
+pub mod loss;
 pub mod ref_net;
 pub mod refine;
 pub mod sampler;
+pub mod weights;

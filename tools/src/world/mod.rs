@@ -1,0 +1,107 @@
+//! The synthetic depth world: people, poses, rooms, cameras, the renderer and the PS1080
+//! sensor model.
+//!
+//! The build machines have neither the real ITOP data nor an Xtion, so this world is the
+//! project's source of training and test frames and the scene behind the loopback simulator.
+//!
+//! - [`body`]: shape parameters, kinematic skeleton, ITOP joint derivation.
+//! - [`pose`]: joint-angle poses with anatomical limits, the action library, motion over time.
+//! - [`surface`]: analytic solids (spheres, round cones, ellipsoids, boxes) and body surfaces.
+//! - [`scene`]: rooms, furniture, grounded people, seeded scene descriptions.
+//! - [`camera`]: intrinsics (ITOP 320x240, PS1080 640x480), projection, side and ceiling rigs.
+//! - [`render`]: the parallel ray caster (depth, ITOP part labels, instance ids).
+//! - [`labels`]: per-person ITOP labels, the visibility and validity rules.
+//! - [`sensor`]: PS1080 quantisation, noise, projector shadows, edges, holes, range.
+//!
+//! [`generate_frame`] ties them together: one seed and frame index give one labelled frame,
+//! bit for bit the same on every run.
+
+pub mod body;
+pub mod camera;
+pub mod labels;
+pub mod pose;
+pub mod render;
+pub mod scene;
+pub mod sensor;
+pub mod surface;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use camera::Camera;
+use labels::{person_labels, PersonLabels, ValidityRule};
+use render::{render, Render};
+use scene::{Scene, SceneConfig, SceneSpec};
+use sensor::Sensor;
+
+/// Errors of the synthetic world.
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    /// Intrinsics or a rig that cannot form an image.
+    #[error("bad camera: {0}")]
+    BadCamera(String),
+    /// Body shape parameters out of range.
+    #[error("bad body shape: {0}")]
+    BadShape(String),
+    /// A scene the renderer cannot handle.
+    #[error("bad scene: {0}")]
+    BadScene(String),
+    /// A configuration that cannot produce frames.
+    #[error("bad configuration: {0}")]
+    BadConfig(String),
+    /// An image buffer of the wrong size.
+    #[error("bad image: {0}")]
+    BadImage(String),
+}
+
+/// One generated, labelled frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// The scene as rendered.
+    pub scene: Scene,
+    /// The camera.
+    pub camera: Camera,
+    /// Clean ground-truth render (depth, part labels, instances).
+    pub render: Render,
+    /// Sensor depth (metres, 0 = no reading), what ITOP's `data` holds.
+    pub depth: Vec<f32>,
+    /// Labels of the subject (person 0).
+    pub labels: PersonLabels,
+}
+
+/// Random-stream index of frame `index` under `seed`: frames are independent, so any subset
+/// can be generated in any order or in parallel.
+fn frame_rng(seed: u64, index: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(index);
+    rng
+}
+
+/// Generates frame `index` of the set defined by `cfg` and `seed`.
+pub fn generate_frame(
+    cfg: &SceneConfig,
+    sensor: &Sensor,
+    rule: &ValidityRule,
+    seed: u64,
+    index: u64,
+) -> Result<Sample, WorldError> {
+    let mut rng = frame_rng(seed, index);
+    let spec = SceneSpec::random(&mut rng, cfg)?;
+    let scene = spec.scene_at(0.0);
+    let camera = spec.camera;
+    let render = render(&scene, &camera)?;
+    let noise_seed = rand::Rng::random::<u64>(&mut rng);
+    let depth = sensor.apply(&camera.intrinsics, &render.depth, noise_seed)?;
+    let subject = scene
+        .people
+        .first()
+        .ok_or_else(|| WorldError::BadScene("scene without a subject".into()))?;
+    let labels = person_labels(subject, &camera, &render, rule);
+    Ok(Sample {
+        scene,
+        camera,
+        render,
+        depth,
+        labels,
+    })
+}
