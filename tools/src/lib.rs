@@ -7,6 +7,7 @@
 //! - the demo that runs a simulated site (`tools demo`).
 //!
 //! The `tools` binary (`src/main.rs`) is the command-line front end to all of it.
+pub mod bench;
 pub mod train;
 pub mod wire_demo;
 pub mod world;

@@ -25,6 +25,22 @@ enum Command {
         #[arg(long, default_value_t = 200)]
         clock_offset_ms: u64,
     },
+    /// Train the REF pose model on the synthetic world (resumes from --out if present).
+    Train(tools::train::cli::TrainArgs),
+    /// Benchmarks (figures, not tests).
+    Bench {
+        /// What to measure: `model`.
+        what: String,
+        /// Inference repetitions.
+        #[arg(long, default_value_t = 10)]
+        reps: usize,
+        /// Training steps to time (batch 8).
+        #[arg(long, default_value_t = 3)]
+        train_steps: usize,
+        /// Also time the paper preset (slow).
+        #[arg(long)]
+        paper: bool,
+    },
 }
 
 fn main() -> Result<()> {
@@ -33,5 +49,15 @@ fn main() -> Result<()> {
             frames,
             clock_offset_ms,
         } => tools::wire_demo::print(frames, clock_offset_ms.saturating_mul(1000)),
+        Command::Train(args) => tools::train::cli::run(args),
+        Command::Bench {
+            what,
+            reps,
+            train_steps,
+            paper,
+        } => match what.as_str() {
+            "model" => tools::bench::model::run(reps, train_steps, paper),
+            other => anyhow::bail!("unknown benchmark {other:?} (expected: model)"),
+        },
     }
 }
