@@ -8,6 +8,7 @@
 //!
 //! The `tools` binary (`src/main.rs`) is the command-line front end to all of it.
 pub mod bench;
+pub mod dataset;
 pub mod train;
 pub mod wire_demo;
 pub mod world;

@@ -1,7 +1,14 @@
 //! `tools`: the command-line front end of the ceiling-pose workbench.
 
-use anyhow::Result;
-use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use tools::dataset::generate::{write_set_files, SetSpec, WriteReport};
+use tools::dataset::itop::WriteOptions;
+use tools::dataset::{benchmark, Split};
+use tools::world::camera::View;
 
 #[derive(Parser)]
 #[command(
@@ -41,6 +48,131 @@ enum Command {
         #[arg(long)]
         paper: bool,
     },
+    /// Generate a synthetic ITOP set: ITOP_{view}_{split}_{depth_map,labels}.h5 in --out.
+    GenDataset {
+        /// Camera view.
+        #[arg(long, value_enum)]
+        view: ViewArg,
+        /// Split (decides the subject pool: train ids 00-79, test ids 80-99).
+        #[arg(long, value_enum)]
+        split: SplitArg,
+        /// Number of frames.
+        #[arg(long)]
+        frames: usize,
+        /// Frame seed.
+        #[arg(long)]
+        seed: u64,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Deflate level 0-9 of depth and segmentation (shuffle filter on); -1 stores raw.
+        #[arg(long, default_value_t = 1, allow_hyphen_values = true)]
+        deflate: i8,
+    },
+    /// Generate the fixed benchmark synthetic-v1 (all four sets) in --out.
+    GenBenchmark {
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write PNG previews (depth, part labels, skeleton) of generated frames.
+    Preview {
+        /// Camera view.
+        #[arg(long, value_enum)]
+        view: ViewArg,
+        /// Frame seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Number of frames.
+        #[arg(long, default_value_t = 4)]
+        count: usize,
+        /// Split whose subject pool to draw from.
+        #[arg(long, value_enum, default_value_t = SplitArg::Test)]
+        split: SplitArg,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Compare the PS1080 sensor model with real PrimeSense frames (quantisation, noise, holes).
+    SensorCheck {
+        /// Directory of the real 16-bit depth TIFFs.
+        #[arg(long, default_value = "../shared/data/real-primesense")]
+        real: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ViewArg {
+    Top,
+    Side,
+}
+
+impl From<ViewArg> for View {
+    fn from(v: ViewArg) -> Self {
+        match v {
+            ViewArg::Top => View::Top,
+            ViewArg::Side => View::Side,
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum SplitArg {
+    Train,
+    Test,
+}
+
+impl From<SplitArg> for Split {
+    fn from(s: SplitArg) -> Self {
+        match s {
+            SplitArg::Train => Split::Train,
+            SplitArg::Test => Split::Test,
+        }
+    }
+}
+
+fn write_options(deflate: i8) -> Result<WriteOptions> {
+    let deflate = match deflate {
+        -1 => None,
+        0..=9 => Some(deflate as u8),
+        _ => anyhow::bail!("--deflate {deflate}: expected -1 (raw) or 0-9"),
+    };
+    Ok(WriteOptions {
+        deflate,
+        shuffle: deflate.is_some(),
+    })
+}
+
+/// Generates one set with a progress bar and prints what was written.
+fn generate(spec: &SetSpec, out: &Path, opts: WriteOptions) -> Result<WriteReport> {
+    let bar = ProgressBar::new(spec.frames as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames, {per_sec}, eta {eta}")
+            .context("progress bar template")?
+            .progress_chars("=> "),
+    );
+    bar.set_message(format!(
+        "{} {}",
+        tools::dataset::view_name(spec.view),
+        spec.split
+    ));
+    let report = write_set_files(spec, out, opts, &mut |n| bar.set_position(n as u64));
+    bar.finish_and_clear();
+    let r = report?;
+    let mb = |b: u64| b as f64 / 1e6;
+    println!(
+        "{} + {}: {} frames ({} valid) in {:.1} s = {:.0} frames/s; {:.1} + {:.1} MB = {:.1} MB per 1000 frames",
+        r.depth_path.display(),
+        r.labels_path.display(),
+        r.frames,
+        r.valid,
+        r.seconds,
+        r.frames as f64 / r.seconds.max(1e-9),
+        mb(r.depth_bytes),
+        mb(r.labels_bytes),
+        mb(r.depth_bytes + r.labels_bytes) * 1000.0 / r.frames as f64,
+    );
+    Ok(r)
 }
 
 fn main() -> Result<()> {
@@ -59,5 +191,52 @@ fn main() -> Result<()> {
             "model" => tools::bench::model::run(reps, train_steps, paper),
             other => anyhow::bail!("unknown benchmark {other:?} (expected: model)"),
         },
+        Command::GenDataset {
+            view,
+            split,
+            frames,
+            seed,
+            out,
+            deflate,
+        } => {
+            let spec = SetSpec::new(view.into(), split.into(), frames, seed);
+            generate(&spec, &out, write_options(deflate)?)?;
+            Ok(())
+        }
+        Command::GenBenchmark { out } => {
+            println!(
+                "{}: {} sets into {}",
+                benchmark::NAME,
+                benchmark::SETS.len(),
+                out.display()
+            );
+            for set in benchmark::SETS {
+                generate(&set.spec(), &out, WriteOptions::default())?;
+            }
+            Ok(())
+        }
+        Command::Preview {
+            view,
+            seed,
+            count,
+            split,
+            out,
+        } => {
+            let paths = tools::dataset::preview::write_previews(
+                view.into(),
+                split.into(),
+                seed,
+                count,
+                &out,
+            )?;
+            for p in paths {
+                println!("{}", p.display());
+            }
+            Ok(())
+        }
+        Command::SensorCheck { real } => {
+            print!("{}", tools::dataset::sensor_check::report(&real)?);
+            Ok(())
+        }
     }
 }

@@ -1,0 +1,834 @@
+//! The ITOP HDF5 layout: reader and writer.
+//!
+//! This module owns the two files of one ITOP set and nothing else:
+//!
+//! | file | dataset | shape | written as | read from |
+//! |---|---|---|---|---|
+//! | `*_depth_map.h5` | `data` | (N, 240, 320) | float16, metres | any float |
+//! | | `id` | (N,) | fixed 8-byte ASCII `PP_FFFFF` | fixed or variable-length ASCII/UTF-8 |
+//! | `*_labels.h5` | `id` | (N,) | as above | as above |
+//! | | `is_valid` | (N,) | uint8 0/1 | any integer or boolean |
+//! | | `visible_joints` | (N, 15) | uint8 0/1 | any integer or boolean |
+//! | | `image_coordinates` | (N, 15, 2) | int64 (u, v) | any integer, or float (rounded) |
+//! | | `real_world_coordinates` | (N, 15, 3) | float32, metres | any float |
+//! | | `segmentation` | (N, 240, 320) | int8, -1 = background | any integer in -1..=127 |
+//!
+//! The reader accepts every dtype real ITOP files use (float16 `data`, byte-string ids) and
+//! the common variants other tools write; whatever it cannot interpret, and a file that is
+//! missing, truncated or not HDF5, a missing dataset, a wrong rank or shape, frame counts that
+//! differ between datasets or between the two files, and ids that differ between the two
+//! files, is a [`DatasetError`] naming the file, the dataset and what was expected. Nothing
+//! here panics on bad input.
+//!
+//! Non-zero `is_valid` and `visible_joints` values read as `true`. The writer chunks the large
+//! datasets one frame per chunk (fast random access for training) and compresses them with
+//! HDF5's shuffle and deflate filters (see [`WriteOptions`]).
+
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use half::f16;
+use hdf5::types::{
+    FixedAscii, FixedUnicode, FloatSize, TypeDescriptor, VarLenAscii, VarLenUnicode,
+};
+use ndarray::{s, Array1, Array2, Array3};
+
+use super::{set_paths, DatasetError, Split, HEIGHT, PIXELS, WIDTH};
+use crate::world::body::NUM_JOINTS;
+use crate::world::camera::View;
+
+/// Longest `id` string the reader accepts, bytes.
+pub const MAX_ID_LEN: usize = 64;
+/// Length of the ids the writer writes (`PP_FFFFF`).
+pub const ID_LEN: usize = 8;
+
+/// One labelled frame in ITOP's layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ItopFrame {
+    /// `PP_FFFFF`: person id and frame number.
+    pub id: String,
+    /// Depth Z in metres, row-major 240 x 320, 0 = no reading.
+    pub depth: Vec<f32>,
+    /// Whether the frame is scored.
+    pub is_valid: bool,
+    /// Per-joint visibility.
+    pub visible_joints: [bool; NUM_JOINTS],
+    /// Integer pixel coordinates (u = column, v = row).
+    pub image_coordinates: [[i32; 2]; NUM_JOINTS],
+    /// Joints in the camera frame, metres.
+    pub real_world_coordinates: [[f32; 3]; NUM_JOINTS],
+    /// Row-major 240 x 320 body-part labels, -1 = background.
+    pub segmentation: Vec<i8>,
+}
+
+impl ItopFrame {
+    /// The frame as the writer stores it: depth rounded to float16 (and back to f32).
+    pub fn f16_rounded(&self) -> Self {
+        Self {
+            depth: self
+                .depth
+                .iter()
+                .map(|&z| f16::from_f32(z).to_f32())
+                .collect(),
+            ..self.clone()
+        }
+    }
+}
+
+/// Formats an ITOP id: two-digit person id, underscore, five-digit frame number.
+pub fn format_id(person: u8, frame: u32) -> String {
+    format!("{person:02}_{:05}", frame % 100_000)
+}
+
+/// Parses an ITOP id `PP_FFFFF` into (person, frame); `None` if it is not of that form.
+pub fn parse_id(id: &str) -> Option<(u8, u32)> {
+    let (p, f) = id.split_once('_')?;
+    if p.len() != 2 || f.len() != 5 {
+        return None;
+    }
+    if !p.bytes().chain(f.bytes()).all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    Some((p.parse().ok()?, f.parse().ok()?))
+}
+
+/// What class of values a dataset must hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Class {
+    Float,
+    Int,
+    /// Integer or float (floats are rounded).
+    Number,
+    Str,
+}
+
+impl Class {
+    fn describe(self) -> &'static str {
+        match self {
+            Class::Float => "float (16, 32 or 64-bit)",
+            Class::Int => "integer or boolean",
+            Class::Number => "integer or float",
+            Class::Str => "string (fixed or variable length)",
+        }
+    }
+
+    fn accepts(self, d: &TypeDescriptor) -> bool {
+        use TypeDescriptor as T;
+        let float = matches!(d, T::Float(_));
+        let int = matches!(d, T::Integer(_) | T::Unsigned(_) | T::Boolean);
+        match self {
+            Class::Float => float,
+            Class::Int => int,
+            Class::Number => float || int,
+            Class::Str => matches!(
+                d,
+                T::FixedAscii(_) | T::FixedUnicode(_) | T::VarLenAscii | T::VarLenUnicode
+            ),
+        }
+    }
+}
+
+/// A dataset the layout requires: name, class and shape after the frame axis.
+struct Expect {
+    name: &'static str,
+    class: Class,
+    tail: &'static [usize],
+}
+
+const DATA: Expect = Expect {
+    name: "data",
+    class: Class::Float,
+    tail: &[HEIGHT, WIDTH],
+};
+const ID: Expect = Expect {
+    name: "id",
+    class: Class::Str,
+    tail: &[],
+};
+const IS_VALID: Expect = Expect {
+    name: "is_valid",
+    class: Class::Int,
+    tail: &[],
+};
+const VISIBLE: Expect = Expect {
+    name: "visible_joints",
+    class: Class::Int,
+    tail: &[NUM_JOINTS],
+};
+const IMAGE: Expect = Expect {
+    name: "image_coordinates",
+    class: Class::Number,
+    tail: &[NUM_JOINTS, 2],
+};
+const WORLD: Expect = Expect {
+    name: "real_world_coordinates",
+    class: Class::Float,
+    tail: &[NUM_JOINTS, 3],
+};
+const SEGMENTATION: Expect = Expect {
+    name: "segmentation",
+    class: Class::Int,
+    tail: &[HEIGHT, WIDTH],
+};
+
+fn shape_text(tail: &[usize]) -> String {
+    let mut s = String::from("(N");
+    for d in tail {
+        s.push_str(&format!(", {d}"));
+    }
+    s.push(')');
+    s
+}
+
+fn open_file(path: &Path) -> Result<hdf5::File, DatasetError> {
+    if !path.exists() {
+        let mut gz = path.as_os_str().to_owned();
+        gz.push(".gz");
+        let hint = if Path::new(&gz).exists() {
+            " (a .gz of it is there: ITOP is distributed gzipped, gunzip it first)"
+        } else {
+            ""
+        };
+        return Err(DatasetError::file(
+            path,
+            format!("file not found{hint}; expected an ITOP HDF5 file"),
+        ));
+    }
+    hdf5::File::open(path).map_err(|e| {
+        DatasetError::file(
+            path,
+            format!("cannot open as HDF5 (truncated, still gzipped or not an HDF5 file?): {e}"),
+        )
+    })
+}
+
+/// An opened, checked dataset: its handle, dtype and frame count.
+struct Checked {
+    ds: hdf5::Dataset,
+    dtype: TypeDescriptor,
+    frames: usize,
+}
+
+fn check(file: &hdf5::File, path: &Path, e: &Expect) -> Result<Checked, DatasetError> {
+    let want = format!(
+        "expected a {} array of shape {}",
+        e.class.describe(),
+        shape_text(e.tail)
+    );
+    let ds = file
+        .dataset(e.name)
+        .map_err(|_| DatasetError::dataset(path, e.name, format!("missing; {want}")))?;
+    let dtype = ds.dtype().and_then(|t| t.to_descriptor()).map_err(|err| {
+        DatasetError::dataset(path, e.name, format!("unreadable dtype ({err}); {want}"))
+    })?;
+    if !e.class.accepts(&dtype) {
+        return Err(DatasetError::dataset(
+            path,
+            e.name,
+            format!("wrong dtype {dtype}; {want}"),
+        ));
+    }
+    if let TypeDescriptor::FixedAscii(n) | TypeDescriptor::FixedUnicode(n) = dtype {
+        if n > MAX_ID_LEN {
+            return Err(DatasetError::dataset(
+                path,
+                e.name,
+                format!("strings of {n} bytes; expected at most {MAX_ID_LEN}"),
+            ));
+        }
+    }
+    let shape = ds
+        .space()
+        .map(|s| s.shape())
+        .map_err(|err| DatasetError::dataset(path, e.name, format!("unreadable shape ({err})")))?;
+    if shape.len() != e.tail.len() + 1 || shape[1..] != *e.tail {
+        return Err(DatasetError::dataset(
+            path,
+            e.name,
+            format!("wrong shape {shape:?}; {want}"),
+        ));
+    }
+    Ok(Checked {
+        ds,
+        dtype,
+        frames: shape[0],
+    })
+}
+
+fn read_err(path: &Path, name: &str, e: hdf5::Error) -> DatasetError {
+    DatasetError::dataset(
+        path,
+        name,
+        format!("read failed (truncated or corrupt file?): {e}"),
+    )
+}
+
+fn read_strings(c: &Checked, path: &Path, name: &str) -> Result<Vec<String>, DatasetError> {
+    let r = |e| read_err(path, name, e);
+    Ok(match c.dtype {
+        TypeDescriptor::FixedAscii(_) => {
+            c.ds.read_raw::<FixedAscii<MAX_ID_LEN>>()
+                .map_err(r)?
+                .iter()
+                .map(|s| s.as_str().to_string())
+                .collect()
+        }
+        TypeDescriptor::FixedUnicode(_) => {
+            c.ds.read_raw::<FixedUnicode<MAX_ID_LEN>>()
+                .map_err(r)?
+                .iter()
+                .map(|s| s.as_str().to_string())
+                .collect()
+        }
+        TypeDescriptor::VarLenAscii => {
+            c.ds.read_raw::<VarLenAscii>()
+                .map_err(r)?
+                .iter()
+                .map(|s| s.as_str().to_string())
+                .collect()
+        }
+        _ => {
+            c.ds.read_raw::<VarLenUnicode>()
+                .map_err(r)?
+                .iter()
+                .map(|s| s.as_str().to_string())
+                .collect()
+        }
+    })
+}
+
+/// Reads a whole integer (or boolean, or, for [`Class::Number`], float) dataset as i64.
+fn read_ints(c: &Checked, path: &Path, name: &str) -> Result<Vec<i64>, DatasetError> {
+    let r = |e| read_err(path, name, e);
+    Ok(match c.dtype {
+        TypeDescriptor::Boolean => {
+            c.ds.read_raw::<bool>()
+                .map_err(r)?
+                .into_iter()
+                .map(i64::from)
+                .collect()
+        }
+        TypeDescriptor::Float(_) => {
+            let v = c.ds.read_raw::<f64>().map_err(r)?;
+            let mut out = Vec::with_capacity(v.len());
+            for x in v {
+                if !x.is_finite() || x.abs() > 1e9 {
+                    return Err(DatasetError::dataset(
+                        path,
+                        name,
+                        format!("value {x} is not a pixel coordinate"),
+                    ));
+                }
+                out.push(x.round() as i64);
+            }
+            out
+        }
+        _ => c.ds.read_raw::<i64>().map_err(r)?,
+    })
+}
+
+fn read_floats(c: &Checked, path: &Path, name: &str) -> Result<Vec<f32>, DatasetError> {
+    let r = |e| read_err(path, name, e);
+    Ok(match c.dtype {
+        TypeDescriptor::Float(FloatSize::U2) => {
+            c.ds.read_raw::<f16>()
+                .map_err(r)?
+                .into_iter()
+                .map(f16::to_f32)
+                .collect()
+        }
+        _ => c.ds.read_raw::<f32>().map_err(r)?,
+    })
+}
+
+/// Labels of one frame, without the segmentation (see [`ItopReader::labels`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameLabels {
+    /// The id.
+    pub id: String,
+    /// Whether the frame is scored.
+    pub is_valid: bool,
+    /// Per-joint visibility.
+    pub visible_joints: [bool; NUM_JOINTS],
+    /// Integer pixel coordinates (u, v).
+    pub image_coordinates: [[i32; 2]; NUM_JOINTS],
+    /// Joints in the camera frame, metres.
+    pub real_world_coordinates: [[f32; 3]; NUM_JOINTS],
+}
+
+/// An opened, checked ITOP set (a depth-map file and its labels file).
+///
+/// Opening reads and checks every dataset's dtype and shape and reads the small label
+/// arrays; depth maps and segmentations are read on demand by frame range, so a full
+/// 40,000-frame real ITOP set does not have to fit in memory.
+#[derive(Debug)]
+pub struct ItopReader {
+    depth_path: PathBuf,
+    labels_path: PathBuf,
+    data: hdf5::Dataset,
+    data_f16: bool,
+    segmentation: hdf5::Dataset,
+    labels: Vec<FrameLabels>,
+}
+
+impl ItopReader {
+    /// Opens `ITOP_{view}_{split}_{depth_map,labels}.h5` in `dir`.
+    pub fn open_dir(dir: &Path, view: View, split: Split) -> Result<Self, DatasetError> {
+        let (d, l) = set_paths(dir, view, split);
+        Self::open(&d, &l)
+    }
+
+    /// Opens a depth-map file and its labels file.
+    pub fn open(depth_path: &Path, labels_path: &Path) -> Result<Self, DatasetError> {
+        let df = open_file(depth_path)?;
+        let lf = open_file(labels_path)?;
+        let data = check(&df, depth_path, &DATA)?;
+        let n = data.frames;
+        let same_count = |c: &Checked, path: &Path, name: &str| {
+            if c.frames == n {
+                Ok(())
+            } else {
+                Err(DatasetError::dataset(
+                    path,
+                    name,
+                    format!(
+                        "{} frames; expected {n}, the frame count of `data` in {}",
+                        c.frames,
+                        depth_path.display()
+                    ),
+                ))
+            }
+        };
+        let depth_id = check(&df, depth_path, &ID)?;
+        same_count(&depth_id, depth_path, ID.name)?;
+        let mut label_sets = Vec::new();
+        for e in [&ID, &IS_VALID, &VISIBLE, &IMAGE, &WORLD, &SEGMENTATION] {
+            let c = check(&lf, labels_path, e)?;
+            same_count(&c, labels_path, e.name)?;
+            label_sets.push(c);
+        }
+        let [lid, valid, vis, img, world, seg]: [Checked; 6] = label_sets
+            .try_into()
+            .map_err(|_| DatasetError::Invalid("internal: label dataset count".into()))?;
+        let ids = read_strings(&depth_id, depth_path, ID.name)?;
+        let label_ids = read_strings(&lid, labels_path, ID.name)?;
+        if let Some(i) = (0..n).find(|&i| ids[i] != label_ids[i]) {
+            return Err(DatasetError::dataset(
+                labels_path,
+                ID.name,
+                format!(
+                    "frame {i} has id {:?}; expected {:?}, the same id as in {} (same frames, same order)",
+                    label_ids[i],
+                    ids[i],
+                    depth_path.display()
+                ),
+            ));
+        }
+        let valid = read_ints(&valid, labels_path, IS_VALID.name)?;
+        let vis = read_ints(&vis, labels_path, VISIBLE.name)?;
+        let img = read_ints(&img, labels_path, IMAGE.name)?;
+        let world = read_floats(&world, labels_path, WORLD.name)?;
+        let sizes_ok = valid.len() == n
+            && vis.len() == n * NUM_JOINTS
+            && img.len() == n * NUM_JOINTS * 2
+            && world.len() == n * NUM_JOINTS * 3;
+        if !sizes_ok {
+            return Err(DatasetError::file(
+                labels_path,
+                "label datasets returned fewer values than their shapes say",
+            ));
+        }
+        let mut labels = Vec::with_capacity(n);
+        for (i, id) in ids.into_iter().enumerate() {
+            let mut l = FrameLabels {
+                id,
+                is_valid: valid[i] != 0,
+                visible_joints: [false; NUM_JOINTS],
+                image_coordinates: [[0; 2]; NUM_JOINTS],
+                real_world_coordinates: [[0.0; 3]; NUM_JOINTS],
+            };
+            for j in 0..NUM_JOINTS {
+                l.visible_joints[j] = vis[i * NUM_JOINTS + j] != 0;
+                for a in 0..2 {
+                    let v = img[(i * NUM_JOINTS + j) * 2 + a];
+                    l.image_coordinates[j][a] = i32::try_from(v).map_err(|_| {
+                        DatasetError::dataset(
+                            labels_path,
+                            IMAGE.name,
+                            format!("frame {i} joint {j}: {v} does not fit a 32-bit pixel index"),
+                        )
+                    })?;
+                }
+                for a in 0..3 {
+                    l.real_world_coordinates[j][a] = world[(i * NUM_JOINTS + j) * 3 + a];
+                }
+            }
+            labels.push(l);
+        }
+        Ok(Self {
+            depth_path: depth_path.to_path_buf(),
+            labels_path: labels_path.to_path_buf(),
+            data_f16: data.dtype == TypeDescriptor::Float(FloatSize::U2),
+            data: data.ds,
+            segmentation: seg.ds,
+            labels,
+        })
+    }
+
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.labels.len()
+    }
+
+    /// Whether the set has no frames.
+    pub fn is_empty(&self) -> bool {
+        self.labels.is_empty()
+    }
+
+    /// The labels of every frame (without segmentations), in file order.
+    pub fn labels(&self) -> &[FrameLabels] {
+        &self.labels
+    }
+
+    /// Whether the depth file stores `data` as float16 (as ITOP does).
+    pub fn depth_is_f16(&self) -> bool {
+        self.data_f16
+    }
+
+    fn check_range(&self, r: &Range<usize>) -> Result<(), DatasetError> {
+        if r.start > r.end || r.end > self.len() {
+            return Err(DatasetError::Invalid(format!(
+                "frames {}..{} of {} ({} frames)",
+                r.start,
+                r.end,
+                self.depth_path.display(),
+                self.len()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Depth maps of frames `range` as f32 metres, row-major, `PIXELS` per frame.
+    pub fn read_depth(&self, range: Range<usize>) -> Result<Vec<f32>, DatasetError> {
+        self.check_range(&range)?;
+        if range.is_empty() {
+            return Ok(Vec::new());
+        }
+        let sel = s![range.start..range.end, .., ..];
+        let r = |e| read_err(&self.depth_path, DATA.name, e);
+        let v: Vec<f32> = if self.data_f16 {
+            let a: Array3<f16> = self.data.read_slice(sel).map_err(r)?;
+            a.iter().map(|x| x.to_f32()).collect()
+        } else {
+            let a: Array3<f32> = self.data.read_slice(sel).map_err(r)?;
+            a.iter().copied().collect()
+        };
+        Ok(v)
+    }
+
+    /// Segmentations of frames `range`, row-major, `PIXELS` per frame.
+    pub fn read_segmentation(&self, range: Range<usize>) -> Result<Vec<i8>, DatasetError> {
+        self.check_range(&range)?;
+        if range.is_empty() {
+            return Ok(Vec::new());
+        }
+        let a: Array3<i16> = self
+            .segmentation
+            .read_slice(s![range.start..range.end, .., ..])
+            .map_err(|e| read_err(&self.labels_path, SEGMENTATION.name, e))?;
+        a.iter()
+            .map(|&x| {
+                i8::try_from(x).ok().filter(|&v| v >= -1).ok_or_else(|| {
+                    DatasetError::dataset(
+                        &self.labels_path,
+                        SEGMENTATION.name,
+                        format!("label {x}; expected -1 (background) or a part index 0..=127"),
+                    )
+                })
+            })
+            .collect()
+    }
+
+    /// Frames `range` with depth and segmentation.
+    pub fn read_frames(&self, range: Range<usize>) -> Result<Vec<ItopFrame>, DatasetError> {
+        let depth = self.read_depth(range.clone())?;
+        let seg = self.read_segmentation(range.clone())?;
+        Ok(self.labels[range]
+            .iter()
+            .zip(depth.chunks_exact(PIXELS).zip(seg.chunks_exact(PIXELS)))
+            .map(|(l, (d, s))| ItopFrame {
+                id: l.id.clone(),
+                depth: d.to_vec(),
+                is_valid: l.is_valid,
+                visible_joints: l.visible_joints,
+                image_coordinates: l.image_coordinates,
+                real_world_coordinates: l.real_world_coordinates,
+                segmentation: s.to_vec(),
+            })
+            .collect())
+    }
+
+    /// Every frame (small sets only: a frame takes about 400 KB in memory).
+    pub fn read_all(&self) -> Result<Vec<ItopFrame>, DatasetError> {
+        self.read_frames(0..self.len())
+    }
+}
+
+/// HDF5 filters of the writer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WriteOptions {
+    /// Deflate (gzip) level 0-9 for `data` and `segmentation`; `None` stores them raw.
+    pub deflate: Option<u8>,
+    /// Whether to apply the byte-shuffle filter before deflate.
+    pub shuffle: bool,
+}
+
+impl Default for WriteOptions {
+    /// Shuffle + deflate level 1: see docs/synthetic-v1.md for the measured speed and size.
+    fn default() -> Self {
+        Self {
+            deflate: Some(1),
+            shuffle: true,
+        }
+    }
+}
+
+/// Writes one ITOP set: create it with the frame count, [`append`](Self::append) frames in
+/// order, then [`finish`](Self::finish) (which writes the ids and small label arrays and
+/// checks that every frame was written). Files of a writer that is dropped unfinished are
+/// incomplete.
+#[derive(Debug)]
+pub struct ItopWriter {
+    depth_path: PathBuf,
+    labels_path: PathBuf,
+    depth_file: hdf5::File,
+    labels_file: hdf5::File,
+    data: hdf5::Dataset,
+    segmentation: hdf5::Dataset,
+    frames: usize,
+    ids: Vec<FixedAscii<ID_LEN>>,
+    is_valid: Vec<u8>,
+    visible: Vec<u8>,
+    image: Vec<i64>,
+    world: Vec<f32>,
+}
+
+fn create_err(path: &Path, name: &str, e: hdf5::Error) -> DatasetError {
+    DatasetError::dataset(path, name, format!("cannot create or write: {e}"))
+}
+
+impl ItopWriter {
+    /// Creates `ITOP_{view}_{split}_{depth_map,labels}.h5` in `dir` (replacing them).
+    pub fn create_dir(
+        dir: &Path,
+        view: View,
+        split: Split,
+        frames: usize,
+        opts: WriteOptions,
+    ) -> Result<Self, DatasetError> {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| DatasetError::file(dir, format!("cannot create directory: {e}")))?;
+        let (d, l) = set_paths(dir, view, split);
+        Self::create(&d, &l, frames, opts)
+    }
+
+    /// Creates the two files of a set of `frames` frames (at least one).
+    pub fn create(
+        depth_path: &Path,
+        labels_path: &Path,
+        frames: usize,
+        opts: WriteOptions,
+    ) -> Result<Self, DatasetError> {
+        if frames == 0 {
+            return Err(DatasetError::Invalid(
+                "an ITOP set needs at least one frame".into(),
+            ));
+        }
+        if let Some(l) = opts.deflate {
+            if l > 9 {
+                return Err(DatasetError::Invalid(format!(
+                    "deflate level {l}; expected 0-9"
+                )));
+            }
+        }
+        let create = |p: &Path| {
+            hdf5::File::create(p)
+                .map_err(|e| DatasetError::file(p, format!("cannot create HDF5 file: {e}")))
+        };
+        let depth_file = create(depth_path)?;
+        let labels_file = create(labels_path)?;
+        let image_shape = (frames, HEIGHT, WIDTH);
+        let chunk = (1, HEIGHT, WIDTH);
+        let mut b = depth_file.new_dataset::<f16>().chunk(chunk);
+        if opts.shuffle {
+            b = b.shuffle();
+        }
+        if let Some(l) = opts.deflate {
+            b = b.deflate(l);
+        }
+        let data = b
+            .shape(image_shape)
+            .create(DATA.name)
+            .map_err(|e| create_err(depth_path, DATA.name, e))?;
+        let mut b = labels_file.new_dataset::<i8>().chunk(chunk);
+        if opts.shuffle {
+            b = b.shuffle();
+        }
+        if let Some(l) = opts.deflate {
+            b = b.deflate(l);
+        }
+        let segmentation = b
+            .shape(image_shape)
+            .create(SEGMENTATION.name)
+            .map_err(|e| create_err(labels_path, SEGMENTATION.name, e))?;
+        Ok(Self {
+            depth_path: depth_path.to_path_buf(),
+            labels_path: labels_path.to_path_buf(),
+            depth_file,
+            labels_file,
+            data,
+            segmentation,
+            frames,
+            ids: Vec::with_capacity(frames),
+            is_valid: Vec::with_capacity(frames),
+            visible: Vec::with_capacity(frames * NUM_JOINTS),
+            image: Vec::with_capacity(frames * NUM_JOINTS * 2),
+            world: Vec::with_capacity(frames * NUM_JOINTS * 3),
+        })
+    }
+
+    /// Frames written so far.
+    pub fn written(&self) -> usize {
+        self.ids.len()
+    }
+
+    /// Appends frames after those already written.
+    pub fn append(&mut self, frames: &[ItopFrame]) -> Result<(), DatasetError> {
+        let start = self.written();
+        if start + frames.len() > self.frames {
+            return Err(DatasetError::Invalid(format!(
+                "{} frames appended to a set of {} that already has {start}",
+                frames.len(),
+                self.frames
+            )));
+        }
+        if frames.is_empty() {
+            return Ok(());
+        }
+        let mut ids = Vec::with_capacity(frames.len());
+        for (k, f) in frames.iter().enumerate() {
+            let i = start + k;
+            if f.depth.len() != PIXELS || f.segmentation.len() != PIXELS {
+                return Err(DatasetError::Invalid(format!(
+                    "frame {i} ({}): {} depth and {} segmentation pixels; expected {PIXELS} each",
+                    f.id,
+                    f.depth.len(),
+                    f.segmentation.len()
+                )));
+            }
+            if let Some(x) = f.segmentation.iter().find(|&&x| x < -1) {
+                return Err(DatasetError::Invalid(format!(
+                    "frame {i} ({}): segmentation label {x}; expected -1 or a part index",
+                    f.id
+                )));
+            }
+            let id = FixedAscii::<ID_LEN>::from_ascii(f.id.as_bytes()).map_err(|_| {
+                DatasetError::Invalid(format!(
+                    "frame {i}: id {:?} is not ASCII of at most {ID_LEN} bytes",
+                    f.id
+                ))
+            })?;
+            ids.push(id);
+        }
+        let n = frames.len();
+        let mut depth = Vec::with_capacity(n * PIXELS);
+        let mut seg = Vec::with_capacity(n * PIXELS);
+        for f in frames {
+            depth.extend(f.depth.iter().map(|&z| f16::from_f32(z)));
+            seg.extend_from_slice(&f.segmentation);
+        }
+        let shape = (n, HEIGHT, WIDTH);
+        let sel = s![start..start + n, .., ..];
+        let depth = Array3::from_shape_vec(shape, depth)
+            .map_err(|e| DatasetError::Invalid(format!("depth batch: {e}")))?;
+        self.data
+            .write_slice(&depth, sel)
+            .map_err(|e| create_err(&self.depth_path, DATA.name, e))?;
+        let seg = Array3::from_shape_vec(shape, seg)
+            .map_err(|e| DatasetError::Invalid(format!("segmentation batch: {e}")))?;
+        self.segmentation
+            .write_slice(&seg, sel)
+            .map_err(|e| create_err(&self.labels_path, SEGMENTATION.name, e))?;
+        self.ids.extend(ids);
+        for f in frames {
+            self.is_valid.push(u8::from(f.is_valid));
+            for j in 0..NUM_JOINTS {
+                self.visible.push(u8::from(f.visible_joints[j]));
+                self.image
+                    .extend(f.image_coordinates[j].iter().map(|&c| i64::from(c)));
+                self.world.extend_from_slice(&f.real_world_coordinates[j]);
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes the ids and label arrays and closes the files; an error if frames are missing.
+    pub fn finish(self) -> Result<(), DatasetError> {
+        let n = self.frames;
+        if self.written() != n {
+            return Err(DatasetError::Invalid(format!(
+                "{} of {n} frames written to {}",
+                self.written(),
+                self.depth_path.display()
+            )));
+        }
+        let ids = Array1::from_vec(self.ids);
+        for (file, path) in [
+            (&self.depth_file, &self.depth_path),
+            (&self.labels_file, &self.labels_path),
+        ] {
+            file.new_dataset_builder()
+                .with_data(&ids)
+                .create(ID.name)
+                .map_err(|e| create_err(path, ID.name, e))?;
+        }
+        let lp = &self.labels_path;
+        let lf = &self.labels_file;
+        let bad = |e: ndarray::ShapeError| DatasetError::Invalid(format!("label arrays: {e}"));
+        lf.new_dataset_builder()
+            .with_data(&Array1::from_vec(self.is_valid))
+            .create(IS_VALID.name)
+            .map_err(|e| create_err(lp, IS_VALID.name, e))?;
+        lf.new_dataset_builder()
+            .with_data(&Array2::from_shape_vec((n, NUM_JOINTS), self.visible).map_err(bad)?)
+            .create(VISIBLE.name)
+            .map_err(|e| create_err(lp, VISIBLE.name, e))?;
+        lf.new_dataset_builder()
+            .with_data(&Array3::from_shape_vec((n, NUM_JOINTS, 2), self.image).map_err(bad)?)
+            .create(IMAGE.name)
+            .map_err(|e| create_err(lp, IMAGE.name, e))?;
+        lf.new_dataset_builder()
+            .with_data(&Array3::from_shape_vec((n, NUM_JOINTS, 3), self.world).map_err(bad)?)
+            .create(WORLD.name)
+            .map_err(|e| create_err(lp, WORLD.name, e))?;
+        for (file, path) in [(self.depth_file, &self.depth_path), (self.labels_file, lp)] {
+            file.flush()
+                .map_err(|e| DatasetError::file(path, format!("cannot flush: {e}")))?;
+        }
+        Ok(())
+    }
+}
+
+/// Writes `frames` as one ITOP set in `dir` (small sets; for large ones use [`ItopWriter`]).
+pub fn write_set(
+    dir: &Path,
+    view: View,
+    split: Split,
+    frames: &[ItopFrame],
+    opts: WriteOptions,
+) -> Result<(PathBuf, PathBuf), DatasetError> {
+    let mut w = ItopWriter::create_dir(dir, view, split, frames.len(), opts)?;
+    w.append(frames)?;
+    w.finish()?;
+    Ok(set_paths(dir, view, split))
+}
