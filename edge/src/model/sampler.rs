@@ -159,6 +159,37 @@ fn for_each_sample<F: Float>(
     }
 }
 
+/// The fast path: a sample whose 8 corners all lie inside the volume (most of them). Returns
+/// the flat index of the (x0, y0, z0) corner and the fractional offsets.
+#[inline(always)]
+fn interior<F: Float>(g: &Geometry, x: F, y: F, z: F) -> Option<(usize, F, F, F)> {
+    let (x0, y0, z0) = (x.floor(), y.floor(), z.floor());
+    let (xi, yi, zi) = (x0.to_i64()?, y0.to_i64()?, z0.to_i64()?);
+    let inside = |i: i64, n: usize| i >= 0 && (i as usize) + 1 < n;
+    if !(inside(xi, g.w) && inside(yi, g.h) && inside(zi, g.d)) {
+        return None;
+    }
+    let base = (zi as usize * g.h + yi as usize) * g.w + xi as usize;
+    Some((base, x - x0, y - y0, z - z0))
+}
+
+/// The 8 corner values of an interior sample, in the order (x, y, z) = 000, 100, 010, 110, 001,
+/// 101, 011, 111.
+#[inline(always)]
+fn corner_values<F: Float>(v: &[F], g: &Geometry, base: usize) -> [F; 8] {
+    let (sy, sz) = (g.w, g.h * g.w);
+    [
+        v[base],
+        v[base + 1],
+        v[base + sy],
+        v[base + sy + 1],
+        v[base + sz],
+        v[base + sz + 1],
+        v[base + sz + sy],
+        v[base + sz + sy + 1],
+    ]
+}
+
 fn forward<F: Float + Send + Sync>(vol: &[F], theta: &[F], b: usize, g: Geometry) -> Vec<F> {
     let hw = g.h * g.w;
     let mut out = vec![F::zero(); b * hw];
@@ -167,6 +198,17 @@ fn forward<F: Float + Send + Sync>(vol: &[F], theta: &[F], b: usize, g: Geometry
         .zip(theta.par_chunks(12))
         .for_each(|((u, v), th)| {
             for_each_sample(&g, th, |p, _, (x, y, z)| {
+                if let Some((base, fx, fy, fz)) = interior(&g, x, y, z) {
+                    let c = corner_values(v, &g, base);
+                    let c00 = c[0] + (c[1] - c[0]) * fx;
+                    let c10 = c[2] + (c[3] - c[2]) * fx;
+                    let c01 = c[4] + (c[5] - c[4]) * fx;
+                    let c11 = c[6] + (c[7] - c[6]) * fx;
+                    let c0 = c00 + (c10 - c00) * fy;
+                    let c1 = c01 + (c11 - c01) * fy;
+                    u[p] = u[p] + c0 + (c1 - c0) * fz;
+                    return;
+                }
                 let c = corners(&g, x, y, z);
                 let mut s = F::zero();
                 for n in 0..8 {
@@ -178,6 +220,26 @@ fn forward<F: Float + Send + Sync>(vol: &[F], theta: &[F], b: usize, g: Geometry
             });
         });
     out
+}
+
+/// The general (slow) backward step of one sample near or outside the volume's edge.
+fn accumulate_edge<F: Float>(
+    g: &Geometry,
+    v: &[F],
+    up: F,
+    (x, y, z): (F, F, F),
+    gv: &mut [F],
+    dcoord: &mut [F; 3],
+) {
+    let c = corners(g, x, y, z);
+    for n in 0..8 {
+        if let Some(ix) = c.idx[n] {
+            gv[ix] = gv[ix] + up * c.w[n];
+            for (dc, dw) in dcoord.iter_mut().zip(c.dw[n]) {
+                *dc = *dc + v[ix] * dw;
+            }
+        }
+    }
 }
 
 /// Gradients for one batch item: returns `[grad_volume (D*H*W) ..., grad_theta (12)]`.
@@ -193,15 +255,45 @@ fn backward_item<F: Float>(v: &[F], th: &[F], gu: &[F], g: &Geometry, out: &mut 
         if up == F::zero() {
             return;
         }
-        let c = corners(g, x, y, z);
         let mut dcoord = [F::zero(); 3];
-        for n in 0..8 {
-            if let Some(ix) = c.idx[n] {
-                gv[ix] = gv[ix] + up * c.w[n];
-                for (dc, dw) in dcoord.iter_mut().zip(c.dw[n]) {
-                    *dc = *dc + v[ix] * dw;
-                }
+        if let Some((base, fx, fy, fz)) = interior(g, x, y, z) {
+            let one = F::one();
+            let (gx, gy, gz) = (one - fx, one - fy, one - fz);
+            let c = corner_values(v, g, base);
+            let w = [
+                gx * gy * gz,
+                fx * gy * gz,
+                gx * fy * gz,
+                fx * fy * gz,
+                gx * gy * fz,
+                fx * gy * fz,
+                gx * fy * fz,
+                fx * fy * fz,
+            ];
+            let (sy, sz) = (g.w, g.h * g.w);
+            let idx = [
+                base,
+                base + 1,
+                base + sy,
+                base + sy + 1,
+                base + sz,
+                base + sz + 1,
+                base + sz + sy,
+                base + sz + sy + 1,
+            ];
+            for (ix, wn) in idx.iter().zip(w) {
+                gv[*ix] = gv[*ix] + up * wn;
             }
+            dcoord = [
+                gz * (gy * (c[1] - c[0]) + fy * (c[3] - c[2]))
+                    + fz * (gy * (c[5] - c[4]) + fy * (c[7] - c[6])),
+                gz * (gx * (c[2] - c[0]) + fx * (c[3] - c[1]))
+                    + fz * (gx * (c[6] - c[4]) + fx * (c[7] - c[5])),
+                gy * (gx * (c[4] - c[0]) + fx * (c[5] - c[1]))
+                    + fy * (gx * (c[6] - c[2]) + fx * (c[7] - c[3])),
+            ];
+        } else {
+            accumulate_edge(g, v, up, (x, y, z), gv, &mut dcoord);
         }
         for r in 0..3 {
             let d = up * dcoord[r] * scale[r];
