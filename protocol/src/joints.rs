@@ -124,6 +124,24 @@ impl Joint {
     }
 }
 
+/// The 14 bones of the ITOP skeleton as (parent, child), from the head down.
+pub const BONES: [(Joint, Joint); JOINT_COUNT - 1] = [
+    (Joint::Head, Joint::Neck),
+    (Joint::Neck, Joint::RShoulder),
+    (Joint::Neck, Joint::LShoulder),
+    (Joint::RShoulder, Joint::RElbow),
+    (Joint::LShoulder, Joint::LElbow),
+    (Joint::RElbow, Joint::RHand),
+    (Joint::LElbow, Joint::LHand),
+    (Joint::Neck, Joint::Torso),
+    (Joint::Torso, Joint::RHip),
+    (Joint::Torso, Joint::LHip),
+    (Joint::RHip, Joint::RKnee),
+    (Joint::LHip, Joint::LKnee),
+    (Joint::RKnee, Joint::RFoot),
+    (Joint::LKnee, Joint::LFoot),
+];
+
 /// Joint positions of one skeleton: `[x, y, z]` millimetres per joint, in ITOP order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

@@ -53,7 +53,7 @@ use postcard::experimental::max_size::MaxSize;
 
 pub use error::{Error, Malformed, ReplayKind};
 pub use header::{Header, UnitId, HEADER_LEN, MAGIC};
-pub use joints::{Joint, Joints, VisibilityMask, JOINT_COUNT};
+pub use joints::{Joint, Joints, VisibilityMask, BONES, JOINT_COUNT};
 pub use msg::{
     Direction, Downlink, Hello, Intrinsics, Message, ModelFamily, ModelVersion, Person, SemVer,
     SensorState, Skeletons, Status, TimeRequest, TimeResponse, Uplink, MAX_PEOPLE,

@@ -14,23 +14,6 @@ use edge::model::ref_net::RefNet;
 use edge::model::refine::refine;
 use tools::train::adam::{Adam, AdamParams};
 
-const BONES: [(usize, usize); 14] = [
-    (0, 1),
-    (1, 2),
-    (1, 3),
-    (2, 4),
-    (3, 5),
-    (4, 6),
-    (5, 7),
-    (1, 8),
-    (8, 9),
-    (8, 10),
-    (9, 11),
-    (10, 12),
-    (11, 13),
-    (12, 14),
-];
-
 fn pose(shift: [f32; 3], arm: f32) -> Pose {
     let base: Pose = [
         [0.0, 0.75, 3.0],
@@ -65,8 +48,8 @@ fn draw(p: &Pose) -> Vec<f32> {
     let (w, h) = (320usize, 240usize);
     let cam = Camera::ITOP;
     let mut d = vec![4.5f32; w * h];
-    for &(a, b) in &BONES {
-        let (pa, pb) = (p[a], p[b]);
+    for (a, b) in protocol::BONES {
+        let (pa, pb) = (p[a.index()], p[b.index()]);
         let (ua, va) = cam.project(pa);
         let (ub, vb) = cam.project(pb);
         let r = 0.06 * cam.fx / pa[2];

@@ -29,6 +29,17 @@ fn column(r: f32, valid: f32, range: f32, out: &mut [f32]) {
     }
 }
 
+fn same_batch(frames: &[&DepthFrame], poses: &[Pose]) -> Result<()> {
+    if frames.len() != poses.len() {
+        candle_core::bail!(
+            "input: {} frames but {} pose estimates",
+            frames.len(),
+            poses.len()
+        );
+    }
+    Ok(())
+}
+
 /// Glimpse tensors for a batch: `(glimpses (B*J, 2, G, G), volume (B*J, D, G, G))`.
 ///
 /// # Errors
@@ -39,13 +50,7 @@ pub fn glimpse_inputs(
     poses: &[Pose],
     device: &Device,
 ) -> Result<(Tensor, Tensor)> {
-    if frames.len() != poses.len() {
-        candle_core::bail!(
-            "input: {} frames but {} pose estimates",
-            frames.len(),
-            poses.len()
-        );
-    }
+    same_batch(frames, poses)?;
     let g = cfg.glimpse.size;
     let gg = g * g;
     let d = cfg.depth_bins;
@@ -92,13 +97,7 @@ pub fn heatmap_inputs(
     poses: &[Pose],
     device: &Device,
 ) -> Result<Tensor> {
-    if frames.len() != poses.len() {
-        candle_core::bail!(
-            "input: {} frames but {} pose estimates",
-            frames.len(),
-            poses.len()
-        );
-    }
+    same_batch(frames, poses)?;
     let g = cfg.glimpse.size;
     let gg = g * g;
     let c = JOINTS + 1;

@@ -173,21 +173,27 @@ fn interior<F: Float>(g: &Geometry, x: F, y: F, z: F) -> Option<(usize, F, F, F)
     Some((base, x - x0, y - y0, z - z0))
 }
 
-/// The 8 corner values of an interior sample, in the order (x, y, z) = 000, 100, 010, 110, 001,
-/// 101, 011, 111.
+/// Flat indices of the 8 corners of an interior sample, in the order (x, y, z) = 000, 100,
+/// 010, 110, 001, 101, 011, 111.
 #[inline(always)]
-fn corner_values<F: Float>(v: &[F], g: &Geometry, base: usize) -> [F; 8] {
+fn corner_indices(g: &Geometry, base: usize) -> [usize; 8] {
     let (sy, sz) = (g.w, g.h * g.w);
     [
-        v[base],
-        v[base + 1],
-        v[base + sy],
-        v[base + sy + 1],
-        v[base + sz],
-        v[base + sz + 1],
-        v[base + sz + sy],
-        v[base + sz + sy + 1],
+        base,
+        base + 1,
+        base + sy,
+        base + sy + 1,
+        base + sz,
+        base + sz + 1,
+        base + sz + sy,
+        base + sz + sy + 1,
     ]
+}
+
+/// The 8 corner values of an interior sample, in [`corner_indices`] order.
+#[inline(always)]
+fn corner_values<F: Float>(v: &[F], g: &Geometry, base: usize) -> [F; 8] {
+    corner_indices(g, base).map(|i| v[i])
 }
 
 fn forward<F: Float + Send + Sync>(vol: &[F], theta: &[F], b: usize, g: Geometry) -> Vec<F> {
@@ -270,18 +276,7 @@ fn backward_item<F: Float>(v: &[F], th: &[F], gu: &[F], g: &Geometry, out: &mut 
                 gx * fy * fz,
                 fx * fy * fz,
             ];
-            let (sy, sz) = (g.w, g.h * g.w);
-            let idx = [
-                base,
-                base + 1,
-                base + sy,
-                base + sy + 1,
-                base + sz,
-                base + sz + 1,
-                base + sz + sy,
-                base + sz + sy + 1,
-            ];
-            for (ix, wn) in idx.iter().zip(w) {
+            for (ix, wn) in corner_indices(g, base).iter().zip(w) {
                 gv[*ix] = gv[*ix] + up * wn;
             }
             dcoord = [

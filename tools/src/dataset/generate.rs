@@ -33,9 +33,8 @@ use super::itop::{format_id, ItopFrame, ItopWriter, WriteOptions};
 use super::{set_paths, DatasetError, Split, HEIGHT, PIXELS, WIDTH};
 use crate::world::body::{Body, BodyShape, ShapeRanges, NUM_JOINTS};
 use crate::world::camera::View;
-use crate::world::labels::{person_labels, ValidityRule};
+use crate::world::labels::ValidityRule;
 use crate::world::pose::{Pose, POSE_DOF};
-use crate::world::render::render;
 use crate::world::scene::{SceneConfig, SceneSpec};
 use crate::world::sensor::{Sensor, SensorParams};
 use crate::world::Sample;
@@ -195,23 +194,7 @@ pub fn subject_frame(
             spec
         }
     };
-    let scene = spec.scene_at(0.0);
-    let camera = spec.camera;
-    let render = render(&scene, &camera)?;
-    let noise_seed = rng.random::<u64>();
-    let depth = sensor.apply(&camera.intrinsics, &render.depth, noise_seed)?;
-    let person = scene
-        .people
-        .first()
-        .ok_or_else(|| DatasetError::Invalid("scene without a subject".into()))?;
-    let labels = person_labels(person, &camera, &render, rule);
-    Ok(Sample {
-        scene,
-        camera,
-        render,
-        depth,
-        labels,
-    })
+    Ok(crate::world::sample_of(&spec, sensor, rule, &mut rng)?)
 }
 
 /// Converts a 320 x 240 sample to an ITOP frame with `id`.

@@ -21,24 +21,6 @@ use crate::world::body::NUM_JOINTS;
 use crate::world::camera::View;
 use crate::world::Sample;
 
-/// The bones drawn (ITOP joint indices).
-pub const BONES: [(usize, usize); 14] = [
-    (0, 1),
-    (1, 2),
-    (1, 3),
-    (2, 4),
-    (3, 5),
-    (4, 6),
-    (5, 7),
-    (1, 8),
-    (8, 9),
-    (8, 10),
-    (9, 11),
-    (10, 12),
-    (11, 13),
-    (12, 14),
-];
-
 /// Colours of the 15 part labels.
 const PART_COLOURS: [[u8; 3]; 15] = [
     [230, 25, 75],
@@ -190,7 +172,7 @@ pub fn preview_image(sample: &Sample) -> Result<RgbImage, DatasetError> {
     let l = &sample.labels;
     let x0 = 2 * WIDTH as i64;
     let side_colour = [[60, 220, 60], [235, 50, 50], [60, 120, 255]];
-    for (a, b) in BONES {
+    for (a, b) in protocol::BONES.map(|(a, b)| (a.index(), b.index())) {
         let side = joint_side(a).max(joint_side(b));
         line(&mut img, l.image[a], l.image[b], x0, side_colour[side]);
     }

@@ -87,10 +87,21 @@ pub fn generate_frame(
 ) -> Result<Sample, WorldError> {
     let mut rng = frame_rng(seed, index);
     let spec = SceneSpec::random(&mut rng, cfg)?;
+    sample_of(&spec, sensor, rule, &mut rng)
+}
+
+/// Renders a drawn scene at t = 0 through the sensor and labels its subject (person 0). The
+/// sensor noise seed is the next draw of `rng`, so the caller's stream fixes every byte.
+pub fn sample_of(
+    spec: &SceneSpec,
+    sensor: &Sensor,
+    rule: &ValidityRule,
+    rng: &mut ChaCha8Rng,
+) -> Result<Sample, WorldError> {
     let scene = spec.scene_at(0.0);
     let camera = spec.camera;
     let render = render(&scene, &camera)?;
-    let noise_seed = rand::Rng::random::<u64>(&mut rng);
+    let noise_seed = rand::Rng::random::<u64>(rng);
     let depth = sensor.apply(&camera.intrinsics, &render.depth, noise_seed)?;
     let subject = scene
         .people
