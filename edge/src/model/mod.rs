@@ -8,15 +8,21 @@
 //! - [`glimpse`]: retina-like glimpses cut from the depth image around each joint estimate.
 //! - [`input`]: glimpses, occupancy volumes and heatmaps as input tensors.
 //! - [`sampler`]: the differentiable trilinear sampler fused with the depth projection.
+//! - [`conv`]: 3x3 convolutions as row-copy im2col and a matmul.
+//! - [`bias_relu`]: the fused per-channel bias and ReLU after every convolution.
+//! - [`pool`]: 2x2 max-pooling with a correct, fast backward.
 //! - [`ref_net`]: the network (localisation net, CNN trunk, dense layers, LSTM, heads).
 //! - [`refine`]: the T-iteration refinement loop from the placed mean pose.
 //! - [`loss`]: the multi-task loss (visibility cross-entropy, visibility-masked offsets).
 //! - [`weights`]: model files (safetensors + JSON description) and their loading.
 
+pub mod bias_relu;
 pub mod config;
+pub mod conv;
 pub mod glimpse;
 pub mod input;
 pub mod loss;
+pub mod pool;
 pub mod ref_net;
 pub mod refine;
 pub mod sampler;

@@ -10,29 +10,50 @@
 //! and zeros in tests.
 
 use candle_core::{Module, Result, Tensor, D};
-use candle_nn::{Conv2d, Conv2dConfig, Init, Linear, VarBuilder};
+use candle_nn::{Init, Linear, VarBuilder};
 
+use super::bias_relu::bias_relu;
 use super::config::{Config, Feedback, JOINTS};
+use super::conv::conv3x3;
+use super::pool::max_pool2;
 use super::sampler;
 
-/// 2x2 max-pool with correct gradients (candle's `max_pool2d` backward is 4x too small).
-fn max_pool2(x: &Tensor) -> Result<Tensor> {
-    let (b, c, h, w) = x.dims4()?;
-    x.reshape((b, c, h / 2, 2, w / 2, 2))?.max(5)?.max(3)
+/// A 3x3 convolution (padding 1) always followed by its bias and a ReLU, fused in
+/// [`bias_relu`], computed by [`conv3x3`]. Parameters and their initialisation are candle-nn's `conv2d`.
+struct Conv3 {
+    weight: Tensor,
+    bias: Tensor,
 }
 
-fn conv3(cin: usize, cout: usize, vb: VarBuilder) -> Result<Conv2d> {
-    let cfg = Conv2dConfig {
-        padding: 1,
-        ..Default::default()
-    };
-    candle_nn::conv2d(cin, cout, 3, cfg, vb)
+impl Conv3 {
+    fn new(cin: usize, cout: usize, vb: VarBuilder) -> Result<Self> {
+        let weight = vb.get_with_hints(
+            (cout, cin, 3, 3),
+            "weight",
+            candle_nn::init::DEFAULT_KAIMING_NORMAL,
+        )?;
+        let bound = 1. / (cin as f64).sqrt();
+        let bias = vb.get_with_hints(
+            cout,
+            "bias",
+            Init::Uniform {
+                lo: -bound,
+                up: bound,
+            },
+        )?;
+        Ok(Conv3 { weight, bias })
+    }
+
+    /// `relu(conv(x) + b)`.
+    fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
+        bias_relu(&conv3x3(x, &self.weight)?, &self.bias)
+    }
 }
 
 /// The localisation network: conv-ReLU-pool blocks and a dense layer to the 12 parameters of a
 /// 3D affine transform, initialised to the identity.
 struct LocNet {
-    convs: Vec<Conv2d>,
+    convs: Vec<Conv3>,
     fc: Linear,
 }
 
@@ -41,7 +62,7 @@ impl LocNet {
         let mut convs = Vec::new();
         let mut cin = 2; // relative depth and valid fraction
         for (i, &c) in cfg.loc_channels.iter().enumerate() {
-            convs.push(conv3(cin, c, vb.pp(format!("conv{i}")))?);
+            convs.push(Conv3::new(cin, c, vb.pp(format!("conv{i}")))?);
             cin = c;
         }
         let side = cfg.glimpse.size >> cfg.loc_channels.len();
@@ -60,7 +81,7 @@ impl LocNet {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for c in &self.convs {
-            h = max_pool2(&c.forward(&h)?.relu()?)?;
+            h = max_pool2(&c.forward_relu(&h)?)?;
         }
         let n = h.dim(0)?;
         let theta = self.fc.forward(&h.flatten_from(1)?)?;
@@ -75,7 +96,7 @@ impl LocNet {
 
 /// The trunk: VGG-style stages of 3x3 convolutions, each stage ending in a 2x2 max-pool.
 struct Trunk {
-    stages: Vec<Vec<Conv2d>>,
+    stages: Vec<Vec<Conv3>>,
     dense: Vec<Linear>,
 }
 
@@ -86,7 +107,7 @@ impl Trunk {
         for (s, &(c, n)) in cfg.cnn_stages.iter().enumerate() {
             let mut convs = Vec::new();
             for i in 0..n {
-                convs.push(conv3(cin, c, vb.pp(format!("s{s}c{i}")))?);
+                convs.push(Conv3::new(cin, c, vb.pp(format!("s{s}c{i}")))?);
                 cin = c;
             }
             stages.push(convs);
@@ -106,7 +127,7 @@ impl Trunk {
         let mut h = x.clone();
         for stage in &self.stages {
             for c in stage {
-                h = c.forward(&h)?.relu()?;
+                h = c.forward_relu(&h)?;
             }
             h = max_pool2(&h)?;
         }

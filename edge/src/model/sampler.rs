@@ -124,53 +124,82 @@ fn corners<F: Float>(g: &Geometry, x: F, y: F, z: F) -> Corners<F> {
 }
 
 /// Visits every sample of one batch item: `f(out_pixel, target (x, y, z, 1), voxel coords)`.
+///
+/// The target grid is fixed, so its normalised coordinates are computed once per axis, and
+/// theta is folded with the normalised-to-voxel scale so each sample costs 9 multiply-adds.
 fn for_each_sample<F: Float>(
     g: &Geometry,
     theta: &[F],
     mut f: impl FnMut(usize, [F; 4], (F, F, F)),
 ) {
-    let (sx, sy, sz) = (
+    let scale = [
         Geometry::half_extent::<F>(g.w),
         Geometry::half_extent::<F>(g.h),
         Geometry::half_extent::<F>(g.d),
-    );
+    ];
+    // voxel_r = scale_r * (theta_r . t + 1)
+    let row = |r: usize| -> [F; 4] {
+        let s = scale[r];
+        [
+            theta[4 * r] * s,
+            theta[4 * r + 1] * s,
+            theta[4 * r + 2] * s,
+            (theta[4 * r + 3] + F::one()) * s,
+        ]
+    };
+    let (rx, ry, rz) = (row(0), row(1), row(2));
+    let xs: Vec<F> = (0..g.w).map(|j| Geometry::norm::<F>(j, g.w)).collect();
+    let ys: Vec<F> = (0..g.h).map(|i| Geometry::norm::<F>(i, g.h)).collect();
+    let zs: Vec<F> = (0..g.d).map(|k| Geometry::norm::<F>(k, g.d)).collect();
     let one = F::one();
-    for i in 0..g.h {
-        let yt = Geometry::norm::<F>(i, g.h);
-        for j in 0..g.w {
-            let xt = Geometry::norm::<F>(j, g.w);
-            for k in 0..g.d {
-                let zt = Geometry::norm::<F>(k, g.d);
-                let t = [xt, yt, zt, one];
-                let row = |r: usize| {
-                    theta[4 * r] * t[0]
-                        + theta[4 * r + 1] * t[1]
-                        + theta[4 * r + 2] * t[2]
-                        + theta[4 * r + 3]
-                };
-                let (xs, ys, zs) = (row(0), row(1), row(2));
+    for (i, &yt) in ys.iter().enumerate() {
+        for (j, &xt) in xs.iter().enumerate() {
+            let bx = rx[0] * xt + rx[1] * yt + rx[3];
+            let by = ry[0] * xt + ry[1] * yt + ry[3];
+            let bz = rz[0] * xt + rz[1] * yt + rz[3];
+            for &zt in &zs {
                 f(
                     i * g.w + j,
-                    t,
-                    ((xs + one) * sx, (ys + one) * sy, (zs + one) * sz),
+                    [xt, yt, zt, one],
+                    (bx + rx[2] * zt, by + ry[2] * zt, bz + rz[2] * zt),
                 );
             }
         }
     }
 }
 
+/// `floor(v)` as an integer without a libm call (the baseline x86-64 target has no SSE4.1
+/// `roundss`, so `f32::floor` is a function call); `None` for NaN or out of range.
+#[inline(always)]
+fn floor_int<F: Float>(v: F) -> Option<i64> {
+    let t = v.to_i64()?; // truncates toward zero
+    Some(if F::from(t)? > v { t - 1 } else { t })
+}
+
 /// The fast path: a sample whose 8 corners all lie inside the volume (most of them). Returns
-/// the flat index of the (x0, y0, z0) corner and the fractional offsets.
+/// the flat index of the (x0, y0, z0) corner and the fractional offsets. A sample exactly on
+/// the last voxel centre of an axis uses the cell below it with offset 1, so the plain depth
+/// sum (identity theta) never leaves this path.
 #[inline(always)]
 fn interior<F: Float>(g: &Geometry, x: F, y: F, z: F) -> Option<(usize, F, F, F)> {
-    let (x0, y0, z0) = (x.floor(), y.floor(), z.floor());
-    let (xi, yi, zi) = (x0.to_i64()?, y0.to_i64()?, z0.to_i64()?);
-    let inside = |i: i64, n: usize| i >= 0 && (i as usize) + 1 < n;
-    if !(inside(xi, g.w) && inside(yi, g.h) && inside(zi, g.d)) {
-        return None;
-    }
-    let base = (zi as usize * g.h + yi as usize) * g.w + xi as usize;
-    Some((base, x - x0, y - y0, z - z0))
+    let cell = |v: F, n: usize| -> Option<(usize, F)> {
+        let i = floor_int(v)?;
+        let last = n as i64 - 1;
+        if i < 0 || i > last || n < 2 {
+            return None;
+        }
+        if i == last {
+            // Only the exact upper edge is inside (v == n - 1).
+            let lo = last - 1;
+            let f = v - F::from(lo)?;
+            return (f <= F::one()).then_some((lo as usize, f));
+        }
+        Some((i as usize, v - F::from(i)?))
+    };
+    let (xi, fx) = cell(x, g.w)?;
+    let (yi, fy) = cell(y, g.h)?;
+    let (zi, fz) = cell(z, g.d)?;
+    Some(((zi * g.h + yi) * g.w + xi, fx, fy, fz))
 }
 
 /// Flat indices of the 8 corners of an interior sample, in the order (x, y, z) = 000, 100,
@@ -240,7 +269,9 @@ fn accumulate_edge<F: Float>(
     let c = corners(g, x, y, z);
     for n in 0..8 {
         if let Some(ix) = c.idx[n] {
-            gv[ix] = gv[ix] + up * c.w[n];
+            if let Some(gvi) = gv.get_mut(ix) {
+                *gvi = *gvi + up * c.w[n];
+            }
             for (dc, dw) in dcoord.iter_mut().zip(c.dw[n]) {
                 *dc = *dc + v[ix] * dw;
             }
@@ -248,9 +279,11 @@ fn accumulate_edge<F: Float>(
     }
 }
 
-/// Gradients for one batch item: returns `[grad_volume (D*H*W) ..., grad_theta (12)]`.
+/// Gradients for one batch item into `out`: `[grad_volume (D*H*W) ..., grad_theta (12)]`, or
+/// only `grad_theta` when `out` has 12 elements (the volume is data, not a parameter).
 fn backward_item<F: Float>(v: &[F], th: &[F], gu: &[F], g: &Geometry, out: &mut [F]) {
-    let (gv, gt) = out.split_at_mut(g.voxels());
+    let with_volume = out.len() > 12;
+    let (gv, gt) = out.split_at_mut(if with_volume { g.voxels() } else { 0 });
     let scale = [
         Geometry::half_extent::<F>(g.w),
         Geometry::half_extent::<F>(g.h),
@@ -276,8 +309,10 @@ fn backward_item<F: Float>(v: &[F], th: &[F], gu: &[F], g: &Geometry, out: &mut 
                 gx * fy * fz,
                 fx * fy * fz,
             ];
-            for (ix, wn) in corner_indices(g, base).iter().zip(w) {
-                gv[*ix] = gv[*ix] + up * wn;
+            if with_volume {
+                for (ix, wn) in corner_indices(g, base).iter().zip(w) {
+                    gv[*ix] = gv[*ix] + up * wn;
+                }
             }
             dcoord = [
                 gz * (gy * (c[1] - c[0]) + fy * (c[3] - c[2]))
@@ -305,8 +340,9 @@ fn backward<F: Float + Send + Sync>(
     grad_u: &[F],
     b: usize,
     g: Geometry,
+    with_volume: bool,
 ) -> Vec<F> {
-    let per = g.voxels() + 12;
+    let per = if with_volume { g.voxels() + 12 } else { 12 };
     let hw = g.h * g.w;
     let mut out = vec![F::zero(); b * per];
     out.par_chunks_mut(per)
@@ -357,15 +393,24 @@ impl CustomOp2 for ProjectedSampler {
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let (b, d, h, w) = vol.dims4()?;
-        let flat = vol.apply_op3_no_bwd(theta, &grad_res.contiguous()?, &SamplerGrad)?;
-        let n = d * h * w;
-        let gv = flat.narrow(1, 0, n)?.reshape((b, d, h, w))?;
+        // In training the volume is input data: skip its (large) gradient.
+        let with_volume = vol.track_op();
+        let op = SamplerGrad { with_volume };
+        let flat = vol.apply_op3_no_bwd(theta, &grad_res.contiguous()?, &op)?;
+        let n = if with_volume { d * h * w } else { 0 };
+        let gv = if with_volume {
+            Some(flat.narrow(1, 0, n)?.reshape((b, d, h, w))?)
+        } else {
+            None
+        };
         let gt = flat.narrow(1, n, 12)?.reshape((b, 3, 4))?;
-        Ok((Some(gv), Some(gt)))
+        Ok((gv, Some(gt)))
     }
 }
 
-struct SamplerGrad;
+struct SamplerGrad {
+    with_volume: bool,
+}
 
 impl CustomOp3 for SamplerGrad {
     fn name(&self) -> &'static str {
@@ -382,7 +427,12 @@ impl CustomOp3 for SamplerGrad {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let (b, g) = Geometry::from_layout(l1)?;
-        let shape = Shape::from((b, g.voxels() + 12));
+        let per = if self.with_volume {
+            g.voxels() + 12
+        } else {
+            12
+        };
+        let shape = Shape::from((b, per));
         let out = match s1.dtype() {
             DType::F32 => CpuStorage::F32(backward(
                 slice(s1, l1)?,
@@ -390,6 +440,7 @@ impl CustomOp3 for SamplerGrad {
                 slice(s3, l3)?,
                 b,
                 g,
+                self.with_volume,
             )),
             DType::F64 => CpuStorage::F64(backward(
                 slice(s1, l1)?,
@@ -397,6 +448,7 @@ impl CustomOp3 for SamplerGrad {
                 slice(s3, l3)?,
                 b,
                 g,
+                self.with_volume,
             )),
             dt => candle_core::bail!("sampler: unsupported dtype {dt:?}"),
         };
@@ -565,5 +617,64 @@ mod tests {
         assert!(e.contains("theta must be (2, 3, 4)"), "{e}");
         let theta64 = Tensor::zeros((2, 3, 4), DType::F64, &Device::Cpu).unwrap();
         assert!(project(&vol, &theta64).is_err());
+    }
+
+    #[test]
+    fn a_data_volume_gets_no_gradient_and_theta_the_same() {
+        let dev = Device::Cpu;
+        let vol = Tensor::rand(0f64, 1.0, (3, 4, 5, 6), &dev).unwrap();
+        let mut th = Vec::new();
+        for i in 0..3 {
+            let e = 0.03 * i as f64;
+            th.extend([
+                1.0 + e,
+                0.1,
+                -0.05,
+                0.2,
+                -0.1,
+                0.9,
+                0.07,
+                e,
+                0.02,
+                0.1,
+                1.1,
+                -0.3,
+            ]);
+        }
+        let theta = Var::from_slice(&th, (3, 3, 4), &dev).unwrap();
+        let vvar = Var::from_tensor(&vol).unwrap();
+        let g_data = project(&vol, theta.as_tensor())
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let g_var = project(vvar.as_tensor(), theta.as_tensor())
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        assert!(g_data.get(&vol).is_none());
+        assert!(g_var.get(vvar.as_tensor()).is_some());
+        let a: Vec<f64> = g_data
+            .get(&theta)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let b: Vec<f64> = g_var
+            .get(&theta)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(a, b);
     }
 }
