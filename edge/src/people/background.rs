@@ -1,0 +1,273 @@
+//! The background model: the depth of the empty scene, per pixel.
+//!
+//! Learned from the first frames after start-up (people walking through are tolerated: each
+//! pixel keeps a high percentile of its readings, and a person is nearer than the room behind
+//! them), or loaded from a file saved on an earlier run. A pixel that almost never reads
+//! (black or shiny surfaces, out of range) has an unknown background: any reading there later is
+//! something new.
+
+use std::io::{Read, Write};
+use std::path::Path;
+
+/// File magic and version of a saved background.
+const MAGIC: &[u8; 4] = b"CPBG";
+const VERSION: u8 = 1;
+
+/// Errors of loading or learning a background.
+#[derive(Debug, thiserror::Error)]
+pub enum BackgroundError {
+    /// The file could not be read or written.
+    #[error("background file {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file is not a background of this format or is cut short.
+    #[error("background file {path}: {reason}")]
+    Format {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A frame of another size than the model.
+    #[error("frame is {got_w}x{got_h} but the background is {w}x{h}")]
+    Size {
+        /// Background width.
+        w: usize,
+        /// Background height.
+        h: usize,
+        /// Frame width.
+        got_w: usize,
+        /// Frame height.
+        got_h: usize,
+    },
+    /// No frames to learn from.
+    #[error("no frames to learn the background from")]
+    Empty,
+}
+
+/// Per-pixel depth of the empty scene, metres; 0 = unknown.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Background {
+    /// Width.
+    pub width: usize,
+    /// Height.
+    pub height: usize,
+    /// Row-major depth, metres, 0 = unknown.
+    pub depth: Vec<f32>,
+}
+
+/// Accumulates frames and turns them into a [`Background`].
+#[derive(Debug, Clone)]
+pub struct BackgroundLearner {
+    width: usize,
+    height: usize,
+    /// Readings per pixel (pixel-major), at most `capacity` each.
+    samples: Vec<Vec<f32>>,
+    frames: usize,
+}
+
+/// Share of frames a pixel must read in for its background to be known.
+const MIN_VALID_SHARE: f32 = 0.3;
+/// Percentile of a pixel's readings taken as its background (the far side: people are nearer).
+const PERCENTILE: f32 = 0.8;
+
+impl BackgroundLearner {
+    /// A learner for `width` x `height` frames.
+    pub fn new(width: usize, height: usize) -> Self {
+        BackgroundLearner {
+            width,
+            height,
+            samples: vec![Vec::new(); width * height],
+            frames: 0,
+        }
+    }
+
+    /// Frames added so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Adds a frame (metres, 0 = no reading).
+    ///
+    /// # Errors
+    /// [`BackgroundError::Size`] for a frame of another size.
+    pub fn add(
+        &mut self,
+        depth: &[f32],
+        width: usize,
+        height: usize,
+    ) -> Result<(), BackgroundError> {
+        if width != self.width || height != self.height || depth.len() != width * height {
+            return Err(BackgroundError::Size {
+                w: self.width,
+                h: self.height,
+                got_w: width,
+                got_h: depth.len() / width.max(1),
+            });
+        }
+        for (s, &z) in self.samples.iter_mut().zip(depth) {
+            if z > 0.0 && z.is_finite() {
+                s.push(z);
+            }
+        }
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// The learned background.
+    ///
+    /// # Errors
+    /// [`BackgroundError::Empty`] if no frame was added.
+    pub fn finish(&self) -> Result<Background, BackgroundError> {
+        if self.frames == 0 {
+            return Err(BackgroundError::Empty);
+        }
+        let need = ((self.frames as f32 * MIN_VALID_SHARE).ceil() as usize).max(1);
+        let depth = self
+            .samples
+            .iter()
+            .map(|s| {
+                if s.len() < need {
+                    return 0.0;
+                }
+                let mut v = s.clone();
+                v.sort_by(f32::total_cmp);
+                let k = ((v.len() - 1) as f32 * PERCENTILE).round() as usize;
+                v[k.min(v.len() - 1)]
+            })
+            .collect();
+        Ok(Background {
+            width: self.width,
+            height: self.height,
+            depth,
+        })
+    }
+}
+
+impl Background {
+    /// Saves to `path` (a small binary file: magic, version, size, f32 little-endian).
+    ///
+    /// # Errors
+    /// [`BackgroundError::Io`].
+    pub fn save(&self, path: &Path) -> Result<(), BackgroundError> {
+        let io = |source| BackgroundError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let mut f = std::fs::File::create(path).map_err(io)?;
+        let mut bytes = Vec::with_capacity(13 + 4 * self.depth.len());
+        bytes.extend_from_slice(MAGIC);
+        bytes.push(VERSION);
+        bytes.extend_from_slice(&(self.width as u32).to_le_bytes());
+        bytes.extend_from_slice(&(self.height as u32).to_le_bytes());
+        for z in &self.depth {
+            bytes.extend_from_slice(&z.to_le_bytes());
+        }
+        f.write_all(&bytes).map_err(io)
+    }
+
+    /// Loads a file written by [`Background::save`].
+    ///
+    /// # Errors
+    /// [`BackgroundError::Io`], or [`BackgroundError::Format`] naming what is wrong.
+    pub fn load(path: &Path) -> Result<Background, BackgroundError> {
+        let p = path.display().to_string();
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|mut f| f.read_to_end(&mut bytes))
+            .map_err(|source| BackgroundError::Io {
+                path: p.clone(),
+                source,
+            })?;
+        let bad = |reason: String| BackgroundError::Format {
+            path: p.clone(),
+            reason,
+        };
+        if bytes.len() < 13 || &bytes[..4] != MAGIC {
+            return Err(bad("not a ceiling-pose background (bad magic)".into()));
+        }
+        if bytes[4] != VERSION {
+            return Err(bad(format!("unsupported version {}", bytes[4])));
+        }
+        let u32_at =
+            |i: usize| u32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
+        let (w, h) = (u32_at(5) as usize, u32_at(9) as usize);
+        if w == 0 || h == 0 || w > 4096 || h > 4096 {
+            return Err(bad(format!("implausible size {w}x{h}")));
+        }
+        let want = 13 + 4 * w * h;
+        if bytes.len() != want {
+            return Err(bad(format!(
+                "{} bytes, expected {want} for {w}x{h} (truncated?)",
+                bytes.len()
+            )));
+        }
+        let depth: Vec<f32> = bytes[13..]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        if depth.iter().any(|z| !z.is_finite() || *z < 0.0) {
+            return Err(bad("negative or non-finite depth".into()));
+        }
+        Ok(Background {
+            width: w,
+            height: h,
+            depth,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_passer_by_does_not_enter_the_background() {
+        let (w, h) = (4, 2);
+        let mut l = BackgroundLearner::new(w, h);
+        for i in 0..20 {
+            let mut d = vec![3.0f32; w * h];
+            d[7] = 0.0; // never reads
+            if i < 5 {
+                d[0] = 1.2; // someone stands there for a quarter of the time
+            }
+            if i % 2 == 0 {
+                d[1] = 0.0; // reads half the time
+            }
+            l.add(&d, w, h).unwrap();
+        }
+        let bg = l.finish().unwrap();
+        assert_eq!(bg.depth[0], 3.0);
+        assert_eq!(bg.depth[1], 3.0);
+        assert_eq!(bg.depth[7], 0.0);
+        assert!(l.add(&[0.0; 3], 3, 1).is_err());
+    }
+
+    #[test]
+    fn save_load_round_trip_and_bad_files_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let bg = Background {
+            width: 3,
+            height: 2,
+            depth: vec![1.0, 2.0, 0.0, 3.5, 2.25, 4.0],
+        };
+        let p = dir.path().join("bg.bin");
+        bg.save(&p).unwrap();
+        assert_eq!(Background::load(&p).unwrap(), bg);
+        let bytes = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &bytes[..bytes.len() - 3]).unwrap();
+        let e = Background::load(&p).unwrap_err().to_string();
+        assert!(e.contains("truncated"), "{e}");
+        std::fs::write(&p, b"nonsense-bytes-here").unwrap();
+        let e = Background::load(&p).unwrap_err().to_string();
+        assert!(e.contains("bad magic"), "{e}");
+        let e = Background::load(&dir.path().join("missing"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing"), "{e}");
+    }
+}

@@ -1,0 +1,163 @@
+//! Finding the people in a depth frame: background model, depth-difference foreground,
+//! depth-continuous connected components, and for the ceiling view the split of people standing
+//! close together. Each person found gets its own run of the pose model, with the mean pose
+//! placed at the centroid of their points.
+//!
+//! - [`background`]: the empty scene, learned at start-up or loaded from a file.
+//! - [`foreground`]: the nearer-than-background mask and its cleaning.
+//! - [`components`]: depth-aware connected components.
+//! - [`split`]: one region per head, seen from above.
+
+pub mod background;
+pub mod components;
+pub mod foreground;
+pub mod split;
+
+use background::{Background, BackgroundError};
+use foreground::Margin;
+use split::SplitConfig;
+
+use crate::model::glimpse::Camera;
+
+/// What the finder looks for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FinderConfig {
+    /// Foreground margin against the background.
+    pub margin: Margin,
+    /// Nearest usable reading, metres.
+    pub near: f32,
+    /// Furthest usable reading, metres.
+    pub far: f32,
+    /// Smallest person, as surface area seen by the sensor, square metres (a head and
+    /// shoulders from above is about 0.1).
+    pub min_area: f32,
+    /// Split regions holding several heads (ceiling view); `None` for the front view.
+    pub split: Option<SplitConfig>,
+}
+
+impl FinderConfig {
+    /// Defaults for a ceiling unit.
+    pub fn ceiling() -> Self {
+        FinderConfig {
+            margin: Margin::default(),
+            near: 0.4,
+            far: 6.0,
+            min_area: 0.05,
+            split: Some(SplitConfig::default()),
+        }
+    }
+
+    /// Defaults for a front (wall-mounted) unit.
+    pub fn front() -> Self {
+        FinderConfig {
+            split: None,
+            min_area: 0.08,
+            ..FinderConfig::ceiling()
+        }
+    }
+}
+
+/// One person found in a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Person {
+    /// Row-major pixel indices of the person's points.
+    pub pixels: Vec<usize>,
+    /// Centroid of their points, camera frame, metres.
+    pub centroid: [f32; 3],
+    /// Surface area seen by the sensor, square metres.
+    pub area: f32,
+    /// Bounding box in pixels: (u_min, v_min, u_max, v_max), inclusive.
+    pub bbox: (usize, usize, usize, usize),
+}
+
+/// The finder: a background plus settings.
+#[derive(Debug, Clone)]
+pub struct PeopleFinder {
+    /// Settings.
+    pub config: FinderConfig,
+    /// The empty scene.
+    pub background: Background,
+}
+
+impl PeopleFinder {
+    /// A finder against `background`.
+    pub fn new(config: FinderConfig, background: Background) -> Self {
+        PeopleFinder { config, background }
+    }
+
+    /// The people in `depth` (metres, 0 = no reading), largest first.
+    ///
+    /// # Errors
+    /// [`BackgroundError::Size`] if the frame's size differs from the background's.
+    pub fn find(
+        &self,
+        depth: &[f32],
+        width: usize,
+        height: usize,
+        camera: &Camera,
+    ) -> Result<Vec<Person>, BackgroundError> {
+        let bg = &self.background;
+        if width != bg.width || height != bg.height || depth.len() != width * height {
+            return Err(BackgroundError::Size {
+                w: bg.width,
+                h: bg.height,
+                got_w: width,
+                got_h: depth.len() / width.max(1),
+            });
+        }
+        let c = &self.config;
+        let raw = foreground::mask(depth, bg, &c.margin, c.near, c.far);
+        let mask = foreground::open3(&raw, width, height);
+        let (labels, n) = components::label(&mask, depth, width, height);
+        let mut regions: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for (p, &l) in labels.iter().enumerate() {
+            if l != u32::MAX {
+                regions[l as usize].push(p);
+            }
+        }
+        let area_of = |px: &[usize]| -> f32 {
+            px.iter()
+                .map(|&p| (depth[p] / camera.fx) * (depth[p] / camera.fy))
+                .sum()
+        };
+        let mut people = Vec::new();
+        for region in regions {
+            if area_of(&region) < c.min_area {
+                continue;
+            }
+            let parts = match &c.split {
+                Some(s) => split::split(&region, depth, width, camera, s),
+                None => vec![region],
+            };
+            for px in parts {
+                let area = area_of(&px);
+                if area < c.min_area {
+                    continue;
+                }
+                people.push(person(px, area, depth, width, camera));
+            }
+        }
+        people.sort_by(|a, b| b.area.total_cmp(&a.area));
+        Ok(people)
+    }
+}
+
+fn person(pixels: Vec<usize>, area: f32, depth: &[f32], w: usize, camera: &Camera) -> Person {
+    let mut sum = [0f64; 3];
+    let mut bbox = (usize::MAX, usize::MAX, 0, 0);
+    for &p in &pixels {
+        let (u, v) = (p % w, p / w);
+        let q = camera.unproject(u as f32, v as f32, depth[p]);
+        for (s, c) in sum.iter_mut().zip(q) {
+            *s += f64::from(c);
+        }
+        bbox = (bbox.0.min(u), bbox.1.min(v), bbox.2.max(u), bbox.3.max(v));
+    }
+    let n = pixels.len().max(1) as f64;
+    Person {
+        centroid: sum.map(|s| (s / n) as f32),
+        area,
+        bbox,
+        pixels,
+    }
+}
