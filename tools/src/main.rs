@@ -34,6 +34,8 @@ enum Command {
     },
     /// Train the REF pose model on the synthetic world (resumes from --out if present).
     Train(tools::train::cli::TrainArgs),
+    /// Score a model on an ITOP-format test set with the ITOP protocol (table, curves, .npy).
+    Eval(tools::eval::run::EvalArgs),
     /// Benchmarks (figures, not tests).
     Bench {
         /// What to measure: `model`.
@@ -182,6 +184,18 @@ fn main() -> Result<()> {
             clock_offset_ms,
         } => tools::wire_demo::print(frames, clock_offset_ms.saturating_mul(1000)),
         Command::Train(args) => tools::train::cli::run(args),
+        Command::Eval(args) => {
+            let r = tools::eval::run::evaluate(&args)?;
+            println!(
+                "{} frames: Full Body {:.1} mAP at {:.0} cm, mean error {:.1} cm; outputs in {}",
+                r.frames,
+                r.rows[11],
+                r.threshold * 100.0,
+                r.error_per_iteration.last().copied().unwrap_or(f64::NAN) * 100.0,
+                args.out.display()
+            );
+            Ok(())
+        }
         Command::Bench {
             what,
             reps,

@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use edge::model::config::{Config, Feedback, InputKind};
 use edge::model::loss::LossConfig;
 
+use super::augment::Augment;
 use super::run::{train, TrainSettings};
 
 /// Train the REF model on the synthetic world.
@@ -59,6 +60,14 @@ pub struct TrainArgs {
     /// Steps between checkpoints.
     #[arg(long, default_value_t = 50)]
     pub checkpoint_every: u64,
+    /// Train from the ITOP-format files `ITOP_{view}_train_{depth_map,labels}.h5` in this
+    /// directory (real ITOP or `gen-dataset` output) instead of the streaming synthetic world.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Turn augmentation off (default: mirror half the samples, rotate +-10 degrees about the
+    /// optical axis, scale +-8 % along the rays).
+    #[arg(long)]
+    pub no_augment: bool,
     /// Output directory (resumed if it holds a checkpoint of the same settings).
     #[arg(long)]
     pub out: PathBuf,
@@ -106,6 +115,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
         clip: args.clip,
         checkpoint_every: args.checkpoint_every,
         command: std::env::args().collect::<Vec<_>>().join(" "),
+        data: args.data.clone(),
+        augment: if args.no_augment {
+            Augment::none()
+        } else {
+            Augment::default()
+        },
     };
     let model = train(settings, &args.out)?;
     println!("weights: {}.safetensors / .json", model.display());

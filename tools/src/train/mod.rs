@@ -7,7 +7,9 @@
 //! - [`cli`]: the `tools train` command line.
 
 pub mod adam;
+pub mod augment;
 pub mod cli;
+pub mod files;
 pub mod init;
 pub mod run;
 pub mod sample;

@@ -21,9 +21,12 @@ use edge::model::loss::{loss, LossConfig};
 use edge::model::ref_net::RefNet;
 use edge::model::refine::{place_mean_pose, refine};
 use edge::model::weights::ModelMeta;
+use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamParams};
+use super::augment::Augment;
+use super::files::ItopStream;
 use super::init::seeded_var_builder;
 use super::sample::{mean_pose, TrainSample, WorldStream};
 use crate::world::camera::View;
@@ -59,6 +62,47 @@ pub struct TrainSettings {
     pub checkpoint_every: u64,
     /// The command line, recorded in the model description.
     pub command: String,
+    /// Train from the ITOP-format set `ITOP_{view}_train_*` in this directory instead of the
+    /// streaming synthetic world.
+    #[serde(default)]
+    pub data: Option<PathBuf>,
+    /// Augmentation (runs from before augmentation existed resume with none).
+    #[serde(default = "Augment::none")]
+    pub augment: Augment,
+}
+
+/// Where training samples come from.
+enum Source {
+    World(Box<WorldStream>),
+    Files(Box<ItopStream>),
+}
+
+impl Source {
+    fn open(settings: &TrainSettings, view: View, start: u64, seed: u64) -> Result<Source> {
+        Ok(match &settings.data {
+            Some(dir) => Source::Files(Box::new(ItopStream::open(dir, view, seed, start)?)),
+            None => Source::World(Box::new(WorldStream::new(
+                SceneConfig::new(view),
+                Sensor::new(SensorParams::default()),
+                seed,
+                start,
+            ))),
+        })
+    }
+
+    fn next_batch(&mut self, n: usize) -> Result<Vec<TrainSample>> {
+        match self {
+            Source::World(w) => Ok(w.next_batch(n)?),
+            Source::Files(f) => f.next_batch(n),
+        }
+    }
+
+    fn position(&self) -> u64 {
+        match self {
+            Source::World(w) => w.next_index,
+            Source::Files(f) => f.next_index,
+        }
+    }
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -128,8 +172,6 @@ pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
             ..Default::default()
         },
     )?;
-    let cfg = SceneConfig::new(view);
-    let sensor = Sensor::new(SensorParams::default());
 
     let state_path = out.join("state.json");
     let mut state = if state_path.exists() {
@@ -155,8 +197,9 @@ pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
             ..s
         }
     } else {
-        // The mean pose from a stream disjoint from the training frames' start.
-        let mut probe = WorldStream::new(cfg.clone(), sensor.clone(), settings.data_seed, 1 << 40);
+        // The mean pose from a stream disjoint from the training frames' start (for files:
+        // another shuffle of the same frames).
+        let mut probe = Source::open(&settings, view, 1 << 40, settings.data_seed ^ 1)?;
         let probe_samples = probe.next_batch(512)?;
         RunState {
             settings: settings.clone(),
@@ -165,7 +208,7 @@ pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
             mean_pose: mean_pose(&probe_samples),
         }
     };
-    let mut stream = WorldStream::new(cfg, sensor, settings.data_seed, state.next_index);
+    let mut stream = Source::open(&settings, view, state.next_index, settings.data_seed)?;
     let log_path = out.join("log.csv");
     let new_log = !log_path.exists();
     let mut log = std::fs::OpenOptions::new()
@@ -181,6 +224,11 @@ pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
     }
     let started = Instant::now();
     let first_step = state.step;
+    let bar = ProgressBar::new(settings.steps).with_position(state.step);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} steps, eta {eta} | {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     while state.step < settings.steps {
         let t0 = Instant::now();
         let lr = settings.lr
@@ -188,7 +236,16 @@ pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
                 .lr_decay
                 .powf((state.step / settings.lr_decay_every.max(1)) as f64);
         opt.set_learning_rate(lr);
-        let batch: Vec<TrainSample> = stream.next_batch(settings.batch)?;
+        let base = stream.position();
+        let mut batch: Vec<TrainSample> = stream.next_batch(settings.batch)?;
+        if !settings.augment.is_none() {
+            for (i, s) in batch.iter_mut().enumerate() {
+                *s = settings
+                    .augment
+                    .draw(settings.data_seed, base + i as u64)
+                    .apply(s);
+            }
+        }
         let frames: Vec<DepthFrame> = batch
             .iter()
             .map(TrainSample::frame)
@@ -217,7 +274,7 @@ pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
             }
         };
         state.step += 1;
-        state.next_index = stream.next_index;
+        state.next_index = stream.position();
         let err = |t: &Tensor| -> Result<f32> {
             Ok((t - &gt)?
                 .sqr()?
@@ -245,24 +302,35 @@ pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
             last * 100.0,
             first * 100.0
         )?;
-        if state.step % 10 == 0 || state.step == settings.steps {
-            let done = (state.step - first_step) as f64;
-            println!(
-                "step {}/{}: loss {:.4}, error {:.1} cm (start {:.1} cm), lr {:.2e}, {:.1} samples/s, {:.0} s elapsed",
-                state.step,
-                settings.steps,
-                l.total.to_scalar::<f32>()?,
-                last * 100.0,
-                first * 100.0,
-                lr,
-                done * settings.batch as f64 / started.elapsed().as_secs_f64(),
-                started.elapsed().as_secs_f64()
-            );
+        let done = (state.step - first_step) as f64;
+        let rate = done * settings.batch as f64 / started.elapsed().as_secs_f64();
+        let line = format!(
+            "loss {:.4}, error {:.1} cm (start {:.1} cm), lr {:.2e}, {:.1} samples/s",
+            l.total.to_scalar::<f32>()?,
+            last * 100.0,
+            first * 100.0,
+            lr,
+            rate
+        );
+        if bar.is_hidden() {
+            // Not a terminal (a background run): a plain line every 10 steps.
+            if state.step % 10 == 0 || state.step == settings.steps {
+                println!(
+                    "step {}/{}: {line}, {:.0} s elapsed",
+                    state.step,
+                    settings.steps,
+                    started.elapsed().as_secs_f64()
+                );
+            }
+        } else {
+            bar.set_position(state.step);
+            bar.set_message(line);
         }
         if state.step % settings.checkpoint_every.max(1) == 0 || state.step == settings.steps {
             log.flush()?;
             save_checkpoint(out, &vars, &opt, &state)?;
         }
     }
+    bar.finish();
     Ok(out.join("model"))
 }

@@ -1,0 +1,339 @@
+//! `tools eval`: runs a model over an ITOP-format test set and writes the protocol's figures.
+//!
+//! Each valid frame's refinement starts from the model's mean pose placed at the centroid of
+//! the person's depth points, the person being the frame's `segmentation >= 0` pixels (both real
+//! ITOP and the synthetic sets carry it). A valid frame without segmented pixels starts at the
+//! centroid of all its depth readings, so that no scored frame is skipped.
+//!
+//! Outputs in `--out`: `results.md` (the Table 1 layout next to the paper's figures, mean error
+//! per iteration), `results.json`, `predictions.npy` (N, 15, 3) metres in frame order with
+//! `predictions_ids.txt`, and `pckh.png`, `precision_vs_threshold.png`,
+//! `error_vs_iteration.png`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use candle_core::Device;
+use edge::model::config::JOINTS;
+use edge::model::glimpse::{Camera, DepthFrame};
+use edge::model::input::Pose;
+use edge::model::refine::{place_mean_pose, refine};
+use edge::model::weights;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+use super::metric::{
+    joint_errors, joint_precision, markdown_table, mean_error, pckh, PartScores, PAPER_REF_SIDE,
+    PAPER_REF_TOP,
+};
+use super::plot::{line_chart, Series};
+use crate::dataset::itop::ItopReader;
+use crate::dataset::Split;
+use crate::train::sample::foreground_centroid;
+use crate::world::camera::View;
+
+/// What to evaluate.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalArgs {
+    /// Model base path (`X` for `X.safetensors` + `X.json`).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Directory holding `ITOP_{view}_{split}_{depth_map,labels}.h5`.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// View of the test set: `side` (front) or `top`.
+    #[arg(long)]
+    pub view: String,
+    /// Split to score.
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// Output directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frames per refinement batch.
+    #[arg(long, default_value_t = 16)]
+    pub batch: usize,
+    /// Score only the first N valid frames (quick checks; the report states N).
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Distance threshold of the table, metres.
+    #[arg(long, default_value_t = 0.10)]
+    pub threshold: f32,
+}
+
+/// The figures of one evaluation.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// Valid frames scored.
+    pub frames: usize,
+    /// Threshold of `rows`, metres.
+    pub threshold: f32,
+    /// Per-joint precision, percent, ITOP joint order.
+    pub joints: Vec<f64>,
+    /// The table's rows: 9 parts, Upper, Lower, Full Body.
+    pub rows: Vec<f64>,
+    /// Mean joint error after each iteration (index 0 = the placed mean pose), metres.
+    pub error_per_iteration: Vec<f64>,
+    /// Full Body mAP after each iteration.
+    pub map_per_iteration: Vec<f64>,
+    /// PCKh fractions and values (percent).
+    pub pckh: Vec<(f32, f64)>,
+    /// Precision (percent) of all joints against the threshold (metres).
+    pub precision_curve: Vec<(f32, f64)>,
+    /// Wall time of the refinement, seconds.
+    pub seconds: f64,
+}
+
+fn parse_view(s: &str) -> Result<View> {
+    match s {
+        "side" | "front" => Ok(View::Side),
+        "top" => Ok(View::Top),
+        other => bail!("--view must be side or top, got {other:?}"),
+    }
+}
+
+fn parse_split(s: &str) -> Result<Split> {
+    match s {
+        "test" => Ok(Split::Test),
+        "train" => Ok(Split::Train),
+        other => bail!("--split must be train or test, got {other:?}"),
+    }
+}
+
+/// Writes an (N, 15, 3) f32 array.
+fn write_npy(path: &Path, poses: &[Pose]) -> Result<()> {
+    let flat: Vec<f32> = poses.iter().flatten().flatten().copied().collect();
+    let arr = ndarray::Array3::from_shape_vec((poses.len(), JOINTS, 3), flat)?;
+    ndarray_npy::write_npy(path, &arr).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Scores predictions `per_iter[t][i]` (iteration t, frame i) against `truths`.
+pub fn score(per_iter: &[Vec<Pose>], truths: &[Pose], threshold: f32) -> EvalReport {
+    let errs = |preds: &[Pose]| -> Vec<[f32; JOINTS]> {
+        preds
+            .iter()
+            .zip(truths)
+            .map(|(p, t)| joint_errors(p, t))
+            .collect()
+    };
+    let last = per_iter.last().map(Vec::as_slice).unwrap_or(&[]);
+    let final_errors = errs(last);
+    let joints = joint_precision(&final_errors, threshold);
+    let rows = PartScores::from_joints(&joints);
+    let mut error_per_iteration = Vec::new();
+    let mut map_per_iteration = Vec::new();
+    for preds in per_iter {
+        let e = errs(preds);
+        error_per_iteration.push(mean_error(&e));
+        map_per_iteration.push(PartScores::from_joints(&joint_precision(&e, threshold)).full());
+    }
+    let fractions: Vec<f32> = (0..=20).map(|i| i as f32 * 0.05).collect();
+    let pckh_values = pckh(last, truths, &fractions);
+    let precision_curve = (0..=20)
+        .map(|i| {
+            let t = i as f32 * 0.01;
+            let p = joint_precision(&final_errors, t);
+            (t, p.iter().sum::<f64>() / JOINTS as f64)
+        })
+        .collect();
+    EvalReport {
+        frames: truths.len(),
+        threshold,
+        joints: joints.to_vec(),
+        rows: rows.rows.to_vec(),
+        error_per_iteration,
+        map_per_iteration,
+        pckh: fractions.into_iter().zip(pckh_values).collect(),
+        precision_curve,
+        seconds: 0.0,
+    }
+}
+
+/// Runs the evaluation and writes its outputs.
+///
+/// # Errors
+/// Unreadable model or data (the error names the file), bad arguments, unwritable outputs.
+pub fn evaluate(args: &EvalArgs) -> Result<EvalReport> {
+    let view = parse_view(&args.view)?;
+    let split = parse_split(&args.split)?;
+    if args.batch == 0 {
+        bail!("--batch must be at least 1");
+    }
+    let dev = Device::Cpu;
+    let (meta, net) = weights::load(&args.weights, &dev)
+        .with_context(|| format!("loading model {}", args.weights.display()))?;
+    let reader = ItopReader::open_dir(&args.data, view, split)
+        .with_context(|| format!("opening the ITOP set in {}", args.data.display()))?;
+    let mut valid: Vec<usize> = (0..reader.len())
+        .filter(|&i| reader.labels()[i].is_valid)
+        .collect();
+    if let Some(n) = args.limit {
+        valid.truncate(n);
+    }
+    if valid.is_empty() {
+        bail!("{}: no valid frames to score", args.data.display());
+    }
+    let iterations = meta.config.effective_iterations();
+    let mut per_iter: Vec<Vec<Pose>> = vec![Vec::with_capacity(valid.len()); iterations + 1];
+    let mut truths = Vec::with_capacity(valid.len());
+    let mut ids = Vec::with_capacity(valid.len());
+    let bar = ProgressBar::new(valid.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let camera = Camera::ITOP;
+    let started = Instant::now();
+    for chunk in valid.chunks(args.batch) {
+        let mut frames = Vec::with_capacity(chunk.len());
+        let mut init = Vec::with_capacity(chunk.len());
+        for &i in chunk {
+            let f = reader
+                .read_frames(i..i + 1)
+                .with_context(|| format!("reading frame {i}"))?
+                .pop()
+                .context("reader returned no frame")?;
+            let w = 320;
+            let person = foreground_centroid(&f.depth, w, &camera, |k| f.segmentation[k] >= 0);
+            let centroid = person
+                .or_else(|| foreground_centroid(&f.depth, w, &camera, |_| true))
+                .with_context(|| format!("frame {} ({}) has no depth readings", i, f.id))?;
+            init.push(place_mean_pose(&meta.mean_pose, centroid));
+            truths.push(f.real_world_coordinates);
+            ids.push(f.id.clone());
+            frames.push(DepthFrame::new(&f.depth, w, 240, camera).map_err(anyhow::Error::msg)?);
+        }
+        let refs: Vec<&DepthFrame> = frames.iter().collect();
+        let r = refine(&net, &refs, &init, &dev)?;
+        for (t, p) in r.poses.iter().enumerate() {
+            let v: Vec<Vec<Vec<f32>>> = p.to_vec3()?;
+            for frame in v {
+                let mut pose = [[0f32; 3]; JOINTS];
+                for (o, j) in pose.iter_mut().zip(frame) {
+                    o.copy_from_slice(&j);
+                }
+                per_iter[t].push(pose);
+            }
+        }
+        bar.inc(chunk.len() as u64);
+    }
+    bar.finish_and_clear();
+    let mut report = score(&per_iter, &truths, args.threshold);
+    report.seconds = started.elapsed().as_secs_f64();
+
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let last = per_iter.last().map(Vec::as_slice).unwrap_or(&[]);
+    write_npy(&args.out.join("predictions.npy"), last)?;
+    std::fs::write(args.out.join("predictions_ids.txt"), ids.join("\n") + "\n")?;
+    std::fs::write(
+        args.out.join("results.json"),
+        serde_json::to_string_pretty(&report)?,
+    )?;
+    std::fs::write(
+        args.out.join("results.md"),
+        report_markdown(args, &meta, &report),
+    )?;
+    write_plots(&args.out, &report)?;
+    Ok(report)
+}
+
+fn report_markdown(args: &EvalArgs, meta: &weights::ModelMeta, r: &EvalReport) -> String {
+    let ours = PartScores {
+        rows: r.rows.clone().try_into().unwrap_or([f64::NAN; 12]),
+    };
+    let paper = PartScores {
+        rows: if args.view == "top" {
+            PAPER_REF_TOP
+        } else {
+            PAPER_REF_SIDE
+        },
+    };
+    let mut s = format!(
+        "# Evaluation: {} on {} ({} view, {} split)\n\n\
+         {} valid frames, all 15 joints, precision at {:.0} cm. Model preset `{}`, trained on \
+         the {} view.\n\n",
+        args.weights.display(),
+        args.data.display(),
+        args.view,
+        args.split,
+        r.frames,
+        r.threshold * 100.0,
+        meta.config.preset,
+        meta.view,
+    );
+    s.push_str(&markdown_table(&[
+        ("this model", &ours),
+        ("REF, paper (real ITOP)", &paper),
+    ]));
+    s.push_str("\n| iteration | mean error (cm) | Full Body mAP |\n|---:|---:|---:|\n");
+    for (t, (e, m)) in r
+        .error_per_iteration
+        .iter()
+        .zip(&r.map_per_iteration)
+        .enumerate()
+    {
+        s.push_str(&format!("| {t} | {:.1} | {m:.1} |\n", e * 100.0));
+    }
+    s.push_str(&format!(
+        "\nRefinement took {:.1} s ({:.1} ms per frame).\n",
+        r.seconds,
+        1000.0 * r.seconds / r.frames.max(1) as f64
+    ));
+    s
+}
+
+fn write_plots(out: &Path, r: &EvalReport) -> Result<()> {
+    line_chart(
+        &out.join("pckh.png"),
+        "PCKh",
+        "fraction of the head segment",
+        "joints within (%)",
+        (0.0, 1.0),
+        (0.0, 100.0),
+        &[Series {
+            label: "this model",
+            points: r.pckh.iter().map(|&(f, v)| (f64::from(f), v)).collect(),
+        }],
+    )?;
+    line_chart(
+        &out.join("precision_vs_threshold.png"),
+        "Precision against the distance threshold",
+        "threshold (cm)",
+        "mean precision (%)",
+        (0.0, 20.0),
+        (0.0, 100.0),
+        &[Series {
+            label: "this model",
+            points: r
+                .precision_curve
+                .iter()
+                .map(|&(t, v)| (f64::from(t) * 100.0, v))
+                .collect(),
+        }],
+    )?;
+    let max_e = r
+        .error_per_iteration
+        .iter()
+        .copied()
+        .fold(0.0, f64::max)
+        .max(0.01);
+    line_chart(
+        &out.join("error_vs_iteration.png"),
+        "Mean joint error against iteration",
+        "iteration",
+        "mean error (cm)",
+        (0.0, (r.error_per_iteration.len().max(2) - 1) as f64),
+        (0.0, max_e * 110.0),
+        &[Series {
+            label: "this model",
+            points: r
+                .error_per_iteration
+                .iter()
+                .enumerate()
+                .map(|(t, &e)| (t as f64, e * 100.0))
+                .collect(),
+        }],
+    )
+}
