@@ -12,7 +12,12 @@
 //! unit runs exactly the code that training and evaluation in `tools` exercise. The wire format
 //! itself belongs to the `protocol` crate; this crate never depends on `tools` or `host`.
 //!
-//! Implemented so far: [`model::sampler`], the spatial transformer's differentiable sampler. The
-//! other modules arrive with the edge-runtime and model issues.
+//! Implemented so far: [`source`] (the `DepthSource` trait), [`ps1080`] (the Xtion driver over
+//! `UsbTransport`, with `rusb` for real hardware), [`people`] (background, foreground, one
+//! region per person) and [`model`] (the REF network, its training-time pieces and weights).
+//! The capture-to-uplink pipeline arrives with the edge-runtime issue.
 
 pub mod model;
+pub mod people;
+pub mod ps1080;
+pub mod source;

@@ -9,6 +9,8 @@
 //! The `tools` binary (`src/main.rs`) is the command-line front end to all of it.
 pub mod bench;
 pub mod dataset;
+pub mod eval;
 pub mod train;
 pub mod wire_demo;
 pub mod world;
+pub mod xtion_sim;
