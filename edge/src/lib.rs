@@ -17,7 +17,11 @@
 //! region per person) and [`model`] (the REF network, its training-time pieces and weights).
 //! The capture-to-uplink pipeline arrives with the edge-runtime issue.
 
+pub mod config;
 pub mod model;
 pub mod people;
+pub mod pipeline;
 pub mod ps1080;
+pub mod queue;
 pub mod source;
+pub mod uplink;

@@ -14,11 +14,13 @@
 //! - [`ref_net`]: the network (localisation net, CNN trunk, dense layers, LSTM, heads).
 //! - [`refine`]: the T-iteration refinement loop from the placed mean pose.
 //! - [`loss`]: the multi-task loss (visibility cross-entropy, visibility-masked offsets).
+//! - [`estimator`]: the loaded model as the unit runs it, people in, skeletons out.
 //! - [`weights`]: model files (safetensors + JSON description) and their loading.
 
 pub mod bias_relu;
 pub mod config;
 pub mod conv;
+pub mod estimator;
 pub mod glimpse;
 pub mod input;
 pub mod loss;

@@ -457,23 +457,18 @@ impl SceneSpec {
             for _ in 0..n {
                 // A shelf against a random wall, away from the camera.
                 let wall = rng.random_range(0..4);
+                // A wall shorter than a shelf's margins has no room for one (and an empty
+                // range must not be sampled).
+                let (a, b) = if wall < 2 { (lo.x, hi.x) } else { (lo.z, hi.z) };
+                if b - a <= 1.2 {
+                    continue;
+                }
+                let along = rng.random_range(a + 0.6..b - 0.6);
                 let (c, yaw) = match wall {
-                    0 => (
-                        Point3::new(rng.random_range(lo.x + 0.6..hi.x - 0.6), 0.0, lo.z),
-                        0.0,
-                    ),
-                    1 => (
-                        Point3::new(rng.random_range(lo.x + 0.6..hi.x - 0.6), 0.0, hi.z),
-                        PI,
-                    ),
-                    2 => (
-                        Point3::new(lo.x, 0.0, rng.random_range(lo.z + 0.6..hi.z - 0.6)),
-                        PI * 0.5,
-                    ),
-                    _ => (
-                        Point3::new(hi.x, 0.0, rng.random_range(lo.z + 0.6..hi.z - 0.6)),
-                        -PI * 0.5,
-                    ),
+                    0 => (Point3::new(along, 0.0, lo.z), 0.0),
+                    1 => (Point3::new(along, 0.0, hi.z), PI),
+                    2 => (Point3::new(lo.x, 0.0, along), PI * 0.5),
+                    _ => (Point3::new(hi.x, 0.0, along), -PI * 0.5),
                 };
                 if (Point3::new(cp.x, 0.0, cp.z) - c).norm() > 1.0 {
                     let w = rng.random_range(0.6..1.4);

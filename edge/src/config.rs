@@ -1,0 +1,312 @@
+//! The unit's configuration file (TOML), e.g. `/etc/ceiling-pose/unit.toml`:
+//!
+//! ```toml
+//! unit_id = 7
+//! key_file = "/etc/ceiling-pose/unit.key"   # 64 hex digits, the unit's 32-byte key
+//! host = "192.168.10.2:7700"
+//! bind = "0.0.0.0:0"                        # optional
+//!
+//! [sensor]
+//! kind = "xtion"          # xtion (rusb)
+//! resolution = "qvga"     # qvga | vga (halved to QVGA for the model)
+//! fps = 30
+//! serial = "1234"         # optional: pick one Xtion of several
+//! view = "top"            # top (ceiling) | side (wall)
+//!
+//! [model]
+//! path = "/usr/share/ceiling-pose/edge-top"   # X.safetensors + X.json
+//! threads = 1
+//!
+//! [people]
+//! background = "/var/lib/ceiling-pose/background.bin"   # optional; learned if absent
+//! learn_frames = 30
+//! ```
+//!
+//! Every error names the key at fault (`sensor.fps: ...`), and a value given on the command
+//! line replaces the file's.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use protocol::UnitKey;
+use serde::Deserialize;
+
+/// Errors of reading or checking a configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, an unknown key, or a value of the wrong type (the message names the key).
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// toml's message, with the key and line.
+        message: String,
+    },
+    /// A value that parses but cannot work.
+    #[error("{key}: {reason}")]
+    Invalid {
+        /// Dotted key.
+        key: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+fn invalid(key: &'static str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        key,
+        reason: reason.into(),
+    }
+}
+
+/// Sensor section.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorConfig {
+    /// `xtion`.
+    #[serde(default = "default_kind")]
+    pub kind: String,
+    /// `qvga` or `vga`.
+    #[serde(default = "default_resolution")]
+    pub resolution: String,
+    /// Frames per second (25, 30 or 60).
+    #[serde(default = "default_fps")]
+    pub fps: u8,
+    /// USB serial of the Xtion to open.
+    #[serde(default)]
+    pub serial: Option<String>,
+    /// `top` or `side`.
+    #[serde(default = "default_view")]
+    pub view: String,
+}
+
+/// Model section.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Base path of the weights.
+    pub path: PathBuf,
+    /// Inference threads.
+    #[serde(default = "default_threads")]
+    pub threads: usize,
+}
+
+/// People section.
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct PeopleConfig {
+    /// Saved background file.
+    #[serde(default)]
+    pub background: Option<PathBuf>,
+    /// Frames to learn the background from.
+    #[serde(default)]
+    pub learn_frames: Option<usize>,
+}
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UnitConfig {
+    /// This unit's id (1..=65535).
+    pub unit_id: u16,
+    /// File holding the key as 64 hex digits.
+    pub key_file: PathBuf,
+    /// Host address, `ip:port`.
+    pub host: String,
+    /// Local address to bind.
+    #[serde(default = "default_bind")]
+    pub bind: String,
+    /// Sensor.
+    pub sensor: SensorConfig,
+    /// Model.
+    pub model: ModelConfig,
+    /// People finding.
+    #[serde(default)]
+    pub people: PeopleConfig,
+}
+
+fn default_kind() -> String {
+    "xtion".into()
+}
+fn default_resolution() -> String {
+    "qvga".into()
+}
+fn default_fps() -> u8 {
+    30
+}
+fn default_view() -> String {
+    "top".into()
+}
+fn default_threads() -> usize {
+    1
+}
+fn default_bind() -> String {
+    "0.0.0.0:0".into()
+}
+
+impl UnitConfig {
+    /// Parses TOML text (`path` is only used in messages).
+    ///
+    /// # Errors
+    /// [`ConfigError::Parse`] naming the key and line.
+    pub fn parse(text: &str, path: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.into(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Reads and parses a file.
+    ///
+    /// # Errors
+    /// [`ConfigError::Io`] or [`ConfigError::Parse`].
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Checks every value; returns the host address.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming the key.
+    pub fn check(&self) -> Result<(SocketAddr, SocketAddr), ConfigError> {
+        if self.unit_id == 0 {
+            return Err(invalid("unit_id", "must be 1..=65535 (0 is reserved)"));
+        }
+        let host: SocketAddr = self
+            .host
+            .parse()
+            .map_err(|e| invalid("host", format!("{:?} is not ip:port ({e})", self.host)))?;
+        let bind: SocketAddr = self
+            .bind
+            .parse()
+            .map_err(|e| invalid("bind", format!("{:?} is not ip:port ({e})", self.bind)))?;
+        if self.sensor.kind != "xtion" {
+            return Err(invalid(
+                "sensor.kind",
+                format!("{:?}: expected \"xtion\"", self.sensor.kind),
+            ));
+        }
+        if !matches!(self.sensor.resolution.as_str(), "qvga" | "vga") {
+            return Err(invalid(
+                "sensor.resolution",
+                format!("{:?}: expected \"qvga\" or \"vga\"", self.sensor.resolution),
+            ));
+        }
+        if !matches!(self.sensor.fps, 25 | 30 | 60) {
+            return Err(invalid(
+                "sensor.fps",
+                format!("{}: expected 25, 30 or 60", self.sensor.fps),
+            ));
+        }
+        if !matches!(self.sensor.view.as_str(), "top" | "side") {
+            return Err(invalid(
+                "sensor.view",
+                format!("{:?}: expected \"top\" or \"side\"", self.sensor.view),
+            ));
+        }
+        if self.model.threads == 0 || self.model.threads > 64 {
+            return Err(invalid("model.threads", "must be 1..=64"));
+        }
+        Ok((host, bind))
+    }
+
+    /// Reads the key file.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] for `key_file` (unreadable, or not 64 hex digits).
+    pub fn key(&self) -> Result<UnitKey, ConfigError> {
+        let text = std::fs::read_to_string(&self.key_file)
+            .map_err(|e| invalid("key_file", format!("{}: {e}", self.key_file.display())))?;
+        UnitKey::from_hex(text.trim()).ok_or_else(|| {
+            invalid(
+                "key_file",
+                format!("{}: expected 64 hex digits", self.key_file.display()),
+            )
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+unit_id = 7
+key_file = "/nonexistent/unit.key"
+host = "127.0.0.1:7700"
+
+[sensor]
+fps = 30
+
+[model]
+path = "weights/edge-top"
+"#;
+
+    #[test]
+    fn a_minimal_file_gets_the_defaults() {
+        let c = UnitConfig::parse(GOOD, "unit.toml").unwrap();
+        let (host, bind) = c.check().unwrap();
+        assert_eq!(host.port(), 7700);
+        assert_eq!(bind.port(), 0);
+        assert_eq!(c.sensor.resolution, "qvga");
+        assert_eq!(c.sensor.view, "top");
+        assert_eq!(c.model.threads, 1);
+    }
+
+    #[test]
+    fn bad_values_name_their_key() {
+        let cases = [
+            (GOOD.replace("fps = 30", "fps = 31"), "sensor.fps"),
+            (GOOD.replace("127.0.0.1:7700", "localhost"), "host"),
+            (GOOD.replace("unit_id = 7", "unit_id = 0"), "unit_id"),
+        ];
+        for (text, key) in cases {
+            let e = UnitConfig::parse(&text, "unit.toml")
+                .unwrap()
+                .check()
+                .unwrap_err();
+            assert!(e.to_string().starts_with(key), "{e}");
+        }
+        // Type errors and unknown keys come from the parser, with the key named.
+        let e = UnitConfig::parse(&GOOD.replace("fps = 30", "fps = \"fast\""), "unit.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("fps"), "{e}");
+        let e = UnitConfig::parse(
+            &format!("{GOOD}\n[people]\nbackgroud = \"x\"\n"),
+            "unit.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("backgroud"), "{e}");
+        let e = UnitConfig::parse(&GOOD.replace("unit_id = 7\n", ""), "unit.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unit_id"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_key_file_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("unit.key");
+        std::fs::write(&p, "abc").unwrap();
+        let mut c = UnitConfig::parse(GOOD, "unit.toml").unwrap();
+        c.key_file = p;
+        let e = c.key().unwrap_err().to_string();
+        assert!(e.starts_with("key_file") && e.contains("64 hex"), "{e}");
+        c.key_file = dir.path().join("missing.key");
+        assert!(c.key().unwrap_err().to_string().contains("missing.key"));
+    }
+}

@@ -1,0 +1,123 @@
+//! The pose model as the unit runs it: a loaded network plus its training-set mean pose, turning
+//! the people found in one frame into skeletons with per-joint visibility.
+//!
+//! Every person of a frame is refined in one batch from the mean pose placed at the centroid of
+//! their foreground points (the same placement as in training and evaluation).
+
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+
+use super::config::JOINTS;
+use super::glimpse::{Camera, DepthFrame};
+use super::input::Pose;
+use super::ref_net::{visibility, RefNet};
+use super::refine::{place_mean_pose, refine};
+use super::weights::{self, ModelMeta, WeightsError};
+
+/// One person's estimate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    /// Joints, camera frame, metres, ITOP order.
+    pub joints: Pose,
+    /// Predicted visibility of the last iteration, 0..=1.
+    pub visibility: [f32; JOINTS],
+}
+
+/// A loaded model ready to run.
+pub struct Estimator {
+    net: RefNet,
+    meta: ModelMeta,
+    device: Device,
+    digest: u32,
+}
+
+impl Estimator {
+    /// Loads `base` (`base.safetensors` + `base.json`).
+    ///
+    /// # Errors
+    /// A [`WeightsError`] naming the file or tensor.
+    pub fn load(base: &Path) -> Result<Self, WeightsError> {
+        let device = Device::Cpu;
+        let (meta, net) = weights::load(base, &device)?;
+        let (st, _) = weights::model_paths(base);
+        // FNV-1a of the weights file: lets the host tell builds apart (not a security check).
+        let digest = std::fs::read(&st)
+            .map(|b| {
+                b.iter().fold(0x811c_9dc5u32, |h, &x| {
+                    (h ^ u32::from(x)).wrapping_mul(0x0100_0193)
+                })
+            })
+            .unwrap_or(0);
+        Ok(Estimator {
+            net,
+            meta,
+            device,
+            digest,
+        })
+    }
+
+    /// The first four bytes' worth of a digest of the weights file (sent in `Hello`).
+    pub fn weights_digest(&self) -> u32 {
+        self.digest
+    }
+
+    /// The model's description.
+    pub fn meta(&self) -> &ModelMeta {
+        &self.meta
+    }
+
+    /// Estimates the pose of each person whose foreground centroid is in `centroids`, in
+    /// `depth` (metres, row-major, 0 = no reading) seen through `camera`.
+    ///
+    /// # Errors
+    /// A frame of the wrong size or a tensor error (named).
+    pub fn estimate(
+        &self,
+        depth: &[f32],
+        width: usize,
+        height: usize,
+        camera: Camera,
+        centroids: &[[f32; 3]],
+    ) -> candle_core::Result<Vec<Estimate>> {
+        if centroids.is_empty() {
+            return Ok(Vec::new());
+        }
+        let frame =
+            DepthFrame::new(depth, width, height, camera).map_err(candle_core::Error::Msg)?;
+        let frames: Vec<&DepthFrame> = centroids.iter().map(|_| &frame).collect();
+        let init: Vec<Pose> = centroids
+            .iter()
+            .map(|&c| place_mean_pose(&self.meta.mean_pose, c))
+            .collect();
+        let r = refine(&self.net, &frames, &init, &self.device)?;
+        let last = r.poses.last().unwrap_or(&r.poses[0]);
+        let joints: Vec<Vec<Vec<f32>>> = last.to_vec3()?;
+        let vis: Vec<Vec<f32>> = match r.steps.last() {
+            Some(s) => visibility(&s.vis_logits)?.to_vec2()?,
+            None => Tensor::ones(
+                (centroids.len(), JOINTS),
+                candle_core::DType::F32,
+                &self.device,
+            )?
+            .to_vec2()?,
+        };
+        Ok(joints
+            .into_iter()
+            .zip(vis)
+            .map(|(j, v)| {
+                let mut e = Estimate {
+                    joints: [[0f32; 3]; JOINTS],
+                    visibility: [0f32; JOINTS],
+                };
+                for (o, p) in e.joints.iter_mut().zip(j) {
+                    o.copy_from_slice(&p);
+                }
+                for (o, p) in e.visibility.iter_mut().zip(v) {
+                    *o = p;
+                }
+                e
+            })
+            .collect())
+    }
+}

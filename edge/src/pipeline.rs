@@ -1,0 +1,488 @@
+//! The unit's main loop: capture thread -> drop-oldest queue -> people -> pose model -> sealed
+//! frames -> UDP, with `Hello` at start and periodically, `Status` every second and the clock
+//! exchange with the host.
+//!
+//! The capture thread owns the depth source. A disconnected sensor is re-opened with a backoff
+//! until it returns (the sensor state in `Status` says `disconnected` meanwhile); a finite
+//! source (a recording) ends the run. Inference always takes the newest frame: when it falls
+//! behind, the queue drops the oldest and counts it.
+//!
+//! The unit clock of `capture_us` and the clock exchange is microseconds since the pipeline
+//! started. The boot epoch of the frame headers is the wall-clock second at start, so it grows
+//! from boot to boot and a host never mistakes a rebooted unit's frames for replays.
+
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use protocol::{
+    Downlink, Hello, Intrinsics as WireIntrinsics, Joints, ModelFamily, ModelVersion, Person,
+    SemVer, SensorState, Skeletons, Status, TimeResponse, UnitId, UnitKey, Uplink, VisibilityMask,
+    JOINT_COUNT,
+};
+
+use crate::model::estimator::Estimator;
+use crate::model::glimpse::Camera;
+use crate::people::background::{Background, BackgroundLearner};
+use crate::people::{FinderConfig, PeopleFinder};
+use crate::queue::{DropOldest, Pop};
+use crate::source::{DepthFrame, DepthSource, SourceError};
+use crate::uplink::{Link, LinkStats};
+
+/// Everything the loop needs besides the source and the model.
+#[derive(Debug, Clone)]
+pub struct PipelineConfig {
+    /// This unit.
+    pub unit: UnitId,
+    /// Its key.
+    pub key: UnitKey,
+    /// Where the host listens.
+    pub host: SocketAddr,
+    /// Local address to bind.
+    pub bind: SocketAddr,
+    /// People finding.
+    pub finder: FinderConfig,
+    /// A saved background; `None` learns one from the first `learn_frames` frames.
+    pub background: Option<Background>,
+    /// Frames to learn the background from.
+    pub learn_frames: usize,
+    /// Most people per frame sent (largest first; the wire allows 4 per message).
+    pub max_people: usize,
+    /// Capacity of the capture queue.
+    pub queue: usize,
+    /// Interval of `Status` messages.
+    pub status_every: Duration,
+    /// Interval of `Hello` messages.
+    pub hello_every: Duration,
+    /// Wait between attempts to re-open a lost sensor.
+    pub reopen_backoff: Duration,
+    /// The sensor's frame rate, for `Hello`.
+    pub nominal_fps: u8,
+    /// Stop after this many processed frames (benchmarks and tests); `None` runs until the
+    /// source ends or `stop` is set.
+    pub max_frames: Option<u64>,
+}
+
+impl PipelineConfig {
+    /// Defaults for a ceiling unit talking to `host`.
+    pub fn new(unit: UnitId, key: UnitKey, host: SocketAddr) -> Self {
+        PipelineConfig {
+            unit,
+            key,
+            host,
+            bind: SocketAddr::from(([0, 0, 0, 0], 0)),
+            finder: FinderConfig::ceiling(),
+            background: None,
+            learn_frames: 30,
+            max_people: protocol::MAX_PEOPLE,
+            queue: 2,
+            status_every: Duration::from_secs(1),
+            hello_every: Duration::from_secs(10),
+            reopen_backoff: Duration::from_millis(500),
+            nominal_fps: 30,
+            max_frames: None,
+        }
+    }
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct PipelineReport {
+    /// Frames the source delivered.
+    pub captured: u64,
+    /// Frames the source lost (gaps in its frame numbers).
+    pub dropped_by_source: u64,
+    /// Frames dropped because inference was behind.
+    pub dropped_by_queue: u64,
+    /// Frames that went through people finding and the model.
+    pub processed: u64,
+    /// Frames used to learn the background.
+    pub learning: u64,
+    /// People sent in `Skeletons` messages.
+    pub people_sent: u64,
+    /// Times the sensor was re-opened after a loss.
+    pub reopens: u64,
+    /// Link counters.
+    pub link: LinkStats,
+}
+
+/// Why the loop could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// The socket could not be bound.
+    #[error("uplink socket on {bind}: {source}")]
+    Socket {
+        /// Address.
+        bind: SocketAddr,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The capture thread could not start.
+    #[error("capture thread: {0}")]
+    Thread(std::io::Error),
+}
+
+#[derive(Default)]
+struct Shared {
+    captured: AtomicU64,
+    dropped_by_source: AtomicU64,
+    reopens: AtomicU64,
+    sensor: AtomicU8,
+}
+
+fn capture<S: DepthSource>(
+    mut source: S,
+    queue: &DropOldest<DepthFrame>,
+    shared: &Shared,
+    stop: &AtomicBool,
+    backoff: Duration,
+) {
+    let set = |s: SensorState| shared.sensor.store(s.0, Ordering::Relaxed);
+    set(SensorState::STARTING);
+    let mut last_number: Option<u64> = None;
+    while !stop.load(Ordering::Relaxed) {
+        match source.next_frame() {
+            Ok(f) => {
+                set(SensorState::STREAMING);
+                shared.captured.fetch_add(1, Ordering::Relaxed);
+                if let Some(n) = last_number {
+                    let gap = f.frame_number.saturating_sub(n).saturating_sub(1);
+                    shared.dropped_by_source.fetch_add(gap, Ordering::Relaxed);
+                }
+                last_number = Some(f.frame_number);
+                queue.push(f);
+            }
+            Err(SourceError::Timeout { .. }) => set(SensorState::STALLED),
+            Err(SourceError::Ended) => break,
+            Err(e) => {
+                let disconnected = matches!(e, SourceError::Disconnected);
+                set(if disconnected {
+                    SensorState::DISCONNECTED
+                } else {
+                    SensorState::FAULT
+                });
+                tracing::warn!("depth source: {e}; re-opening");
+                while !stop.load(Ordering::Relaxed) {
+                    std::thread::sleep(backoff);
+                    match source.reopen() {
+                        Ok(()) => {
+                            shared.reopens.fetch_add(1, Ordering::Relaxed);
+                            tracing::info!("depth source re-opened");
+                            set(SensorState::STARTING);
+                            last_number = None;
+                            break;
+                        }
+                        Err(e) => tracing::debug!("re-open failed: {e}"),
+                    }
+                }
+            }
+        }
+    }
+    queue.close();
+}
+
+/// Keeps a person's wire index while the unit keeps seeing them: each person goes to the
+/// nearest index of the previous frame within 0.5 m (greedy, nearest pairs first), the rest
+/// get the lowest free indices.
+#[derive(Debug, Default)]
+struct Indexer {
+    last: Vec<(u8, [f32; 3])>,
+}
+
+impl Indexer {
+    fn assign(&mut self, centroids: &[[f32; 3]]) -> Vec<u8> {
+        let mut pairs = Vec::new();
+        for (i, c) in centroids.iter().enumerate() {
+            for (k, (_, p)) in self.last.iter().enumerate() {
+                let d = (0..3).map(|a| (c[a] - p[a]).powi(2)).sum::<f32>().sqrt();
+                if d < 0.5 {
+                    pairs.push((d, i, k));
+                }
+            }
+        }
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut out: Vec<Option<u8>> = vec![None; centroids.len()];
+        let mut used = vec![false; self.last.len()];
+        for (_, i, k) in pairs {
+            if out[i].is_none() && !used[k] {
+                out[i] = Some(self.last[k].0);
+                used[k] = true;
+            }
+        }
+        let mut taken: Vec<u8> = out.iter().flatten().copied().collect();
+        let ids: Vec<u8> = out
+            .into_iter()
+            .map(|o| {
+                o.unwrap_or_else(|| {
+                    let free = (0..=u8::MAX).find(|v| !taken.contains(v)).unwrap_or(0);
+                    taken.push(free);
+                    free
+                })
+            })
+            .collect();
+        self.last = ids.iter().copied().zip(centroids.iter().copied()).collect();
+        ids
+    }
+}
+
+fn board_temperature() -> Option<i16> {
+    let s = std::fs::read_to_string("/sys/class/thermal/thermal_zone0/temp").ok()?;
+    let milli: i32 = s.trim().parse().ok()?;
+    i16::try_from(milli / 100).ok()
+}
+
+/// Halves a VGA frame to the QVGA the model was trained on (every other pixel; no depth is
+/// blended across edges).
+fn to_model_resolution(f: &DepthFrame) -> (Vec<f32>, usize, usize, Camera) {
+    let k = f.intrinsics;
+    if f.width >= 640 {
+        let (w, h) = (f.width / 2, f.height / 2);
+        let mut d = vec![0f32; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                d[v * w + u] = f.metres_at(2 * u, 2 * v);
+            }
+        }
+        let cam = Camera {
+            fx: k.fx / 2.0,
+            fy: k.fy / 2.0,
+            cx: k.cx / 2.0,
+            cy: k.cy / 2.0,
+        };
+        (d, w, h, cam)
+    } else {
+        let cam = Camera {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+        };
+        (f.to_metres(), f.width, f.height, cam)
+    }
+}
+
+/// Runs the unit until the source ends, `stop` is set, or `max_frames` frames are processed.
+///
+/// # Errors
+/// The socket cannot be bound or the capture thread cannot start. Everything after that
+/// (sensor loss, host loss, bad frames) is handled and counted, not returned.
+pub fn run<S: DepthSource + Send + 'static>(
+    source: S,
+    estimator: &Estimator,
+    cfg: PipelineConfig,
+    stop: Arc<AtomicBool>,
+) -> Result<PipelineReport, PipelineError> {
+    let started = Instant::now();
+    let now_us = || started.elapsed().as_micros() as u64;
+    let epoch = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs() as u32)
+        .unwrap_or(1);
+    let mut link =
+        Link::new(cfg.bind, cfg.host, cfg.key.clone(), cfg.unit, epoch).map_err(|source| {
+            PipelineError::Socket {
+                bind: cfg.bind,
+                source,
+            }
+        })?;
+    let queue = Arc::new(DropOldest::new(cfg.queue));
+    let shared = Arc::new(Shared::default());
+    let capture_thread = {
+        let (q, s, st) = (queue.clone(), shared.clone(), stop.clone());
+        let backoff = cfg.reopen_backoff;
+        std::thread::Builder::new()
+            .name("capture".into())
+            .spawn(move || capture(source, &q, &s, &st, backoff))
+            .map_err(PipelineError::Thread)?
+    };
+
+    let mut report = PipelineReport::default();
+    let mut finder = cfg
+        .background
+        .clone()
+        .map(|bg| PeopleFinder::new(cfg.finder, bg));
+    let mut learner: Option<BackgroundLearner> = None;
+    let mut indexer = Indexer::default();
+    let mut intrinsics = WireIntrinsics {
+        fx: 0.0,
+        fy: 0.0,
+        cx: 0.0,
+        cy: 0.0,
+        width: 0,
+        height: 0,
+    };
+    let hello = |i: WireIntrinsics| {
+        Uplink::Hello(Hello {
+            firmware: SemVer {
+                major: env!("CARGO_PKG_VERSION_MAJOR").parse().unwrap_or(0),
+                minor: env!("CARGO_PKG_VERSION_MINOR").parse().unwrap_or(0),
+                patch: env!("CARGO_PKG_VERSION_PATCH").parse().unwrap_or(0),
+            },
+            model: ModelVersion {
+                family: ModelFamily::REF,
+                weights_digest: estimator.weights_digest(),
+            },
+            intrinsics: i,
+            nominal_fps: cfg.nominal_fps,
+        })
+    };
+    link.send(&hello(intrinsics));
+    let (mut last_status, mut last_hello) = (Instant::now(), Instant::now());
+    let mut frames_at_status = 0u64;
+
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        if let Some(n) = cfg.max_frames {
+            if report.processed >= n {
+                break;
+            }
+        }
+        while let Some(req) = link.poll() {
+            match req {
+                Downlink::TimeRequest(t) => {
+                    let receive_us = now_us();
+                    link.send(&Uplink::TimeResponse(TimeResponse {
+                        origin_us: t.origin_us,
+                        receive_us,
+                        transmit_us: now_us(),
+                    }));
+                }
+                Downlink::HelloRequest => {
+                    link.send(&hello(intrinsics));
+                    last_hello = Instant::now();
+                }
+            }
+        }
+        match queue.pop(Duration::from_millis(20)) {
+            Pop::Closed => break,
+            Pop::Empty => {}
+            Pop::Item(frame) => {
+                let (depth, w, h, camera) = to_model_resolution(&frame);
+                intrinsics = WireIntrinsics {
+                    fx: camera.fx,
+                    fy: camera.fy,
+                    cx: camera.cx,
+                    cy: camera.cy,
+                    width: w as u16,
+                    height: h as u16,
+                };
+                let capture_us = frame
+                    .received
+                    .saturating_duration_since(started)
+                    .as_micros() as u64;
+                if finder.as_ref().is_some_and(|f| f.background.width != w) {
+                    tracing::warn!("frame size changed to {w}x{h}: re-learning the background");
+                    finder = None;
+                }
+                if finder.is_none() {
+                    let l = learner.get_or_insert_with(|| BackgroundLearner::new(w, h));
+                    if l.add(&depth, w, h).is_err() {
+                        learner = None;
+                        continue;
+                    }
+                    report.learning += 1;
+                    if l.frames() >= cfg.learn_frames.max(1) {
+                        if let Ok(bg) = l.finish() {
+                            tracing::info!("background learned from {} frames", l.frames());
+                            finder = Some(PeopleFinder::new(cfg.finder, bg));
+                        }
+                        learner = None;
+                    }
+                    continue;
+                }
+                let Some(f) = finder.as_ref() else { continue };
+                let people = match f.find(&depth, w, h, &camera) {
+                    Ok(p) => p,
+                    Err(e) => {
+                        tracing::warn!("people finding: {e}");
+                        continue;
+                    }
+                };
+                let people: Vec<_> = people.into_iter().take(cfg.max_people).collect();
+                let centroids: Vec<[f32; 3]> = people.iter().map(|p| p.centroid).collect();
+                let estimates = match estimator.estimate(&depth, w, h, camera, &centroids) {
+                    Ok(e) => e,
+                    Err(e) => {
+                        tracing::error!("pose model: {e}");
+                        continue;
+                    }
+                };
+                let ids = indexer.assign(&centroids);
+                let mut msg = Skeletons {
+                    capture_us,
+                    latency_us: 0,
+                    people: heapless::Vec::new(),
+                };
+                for ((e, id), p) in estimates.iter().zip(ids).zip(&people) {
+                    let visible: [bool; JOINT_COUNT] = e.visibility.map(|a| a > 0.5);
+                    let person = Person {
+                        index: id,
+                        joints: Joints::from_metres(&e.joints),
+                        visible: VisibilityMask::from_flags(&visible),
+                        confidence: e
+                            .visibility
+                            .map(|a| (a.clamp(0.0, 1.0) * 255.0).round() as u8),
+                        // A head and shoulders from above is about 0.1 m^2: smaller regions are
+                        // less certainly a person.
+                        score: ((p.area / 0.1).min(1.0) * 255.0).round() as u8,
+                    };
+                    if msg.people.push(person).is_err() {
+                        break;
+                    }
+                }
+                msg.latency_us =
+                    u32::try_from(frame.received.elapsed().as_micros()).unwrap_or(u32::MAX);
+                report.people_sent += msg.people.len() as u64;
+                link.send(&Uplink::Skeletons(msg));
+                report.processed += 1;
+            }
+        }
+        if last_status.elapsed() >= cfg.status_every {
+            let secs = last_status.elapsed().as_secs_f64();
+            let done = report.processed + report.learning;
+            let fps = (done - frames_at_status) as f64 / secs;
+            frames_at_status = done;
+            last_status = Instant::now();
+            let dropped = shared.dropped_by_source.load(Ordering::Relaxed) + queue.dropped();
+            link.send(&Uplink::Status(Status {
+                fps_centi_hz: (fps * 100.0).round().min(f64::from(u16::MAX)) as u16,
+                frames_captured: shared.captured.load(Ordering::Relaxed) as u32,
+                frames_dropped: dropped as u32,
+                sensor: SensorState(shared.sensor.load(Ordering::Relaxed)),
+                uptime_s: started.elapsed().as_secs() as u32,
+                temperature_decidegc: board_temperature(),
+            }));
+        }
+        if last_hello.elapsed() >= cfg.hello_every {
+            link.send(&hello(intrinsics));
+            last_hello = Instant::now();
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    queue.close();
+    let _ = capture_thread.join();
+    report.captured = shared.captured.load(Ordering::Relaxed);
+    report.dropped_by_source = shared.dropped_by_source.load(Ordering::Relaxed);
+    report.dropped_by_queue = queue.dropped();
+    report.reopens = shared.reopens.load(Ordering::Relaxed);
+    report.link = link.stats;
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn indices_follow_people_and_reuse_free_numbers() {
+        let mut ix = Indexer::default();
+        assert_eq!(ix.assign(&[[0.0, 0.0, 2.0], [1.0, 0.0, 2.0]]), vec![0, 1]);
+        // The two swap places in the list and move a little: indices follow the people.
+        assert_eq!(ix.assign(&[[1.1, 0.0, 2.0], [0.05, 0.0, 2.0]]), vec![1, 0]);
+        // Person 1 leaves, a newcomer far away takes the free index 1.
+        assert_eq!(ix.assign(&[[0.1, 0.0, 2.0], [3.0, 0.0, 2.0]]), vec![0, 1]);
+    }
+}
