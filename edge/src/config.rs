@@ -298,6 +298,17 @@ path = "weights/edge-top"
     }
 
     #[test]
+    fn the_shipped_example_is_valid() {
+        let c = UnitConfig::parse(
+            include_str!("../../deploy/unit.toml.example"),
+            "deploy/unit.toml.example",
+        )
+        .unwrap();
+        c.check().unwrap();
+        assert_eq!(c.sensor.view, "top");
+    }
+
+    #[test]
     fn a_bad_key_file_is_named() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("unit.key");
