@@ -88,7 +88,13 @@ fn real_main() -> anyhow::Result<()> {
     }
     let (host, bind) = cfg.check()?;
     let key = cfg.key()?;
-    // One pool for candle's matmuls and convolutions.
+    // candle's f32 matmuls and convolutions run on rayon; its quantised matmuls on a pool of its
+    // own sized by CANDLE_NUM_THREADS (default: every core, which on a loaded board made Q8_0
+    // 4x slower than f32 instead of faster). Both get the configured count. Set before any
+    // other thread exists.
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", cfg.model.threads.to_string());
+    }
     rayon::ThreadPoolBuilder::new()
         .num_threads(cfg.model.threads)
         .build_global()

@@ -34,11 +34,23 @@ enum Command {
     },
     /// Train the REF pose model on the synthetic world (resumes from --out if present).
     Train(tools::train::cli::TrainArgs),
+    /// Quantise a model's dense and LSTM weights into a GGUF file the unit loads.
+    Quantize {
+        /// Model base path (`X` for `X.safetensors` + `X.json`).
+        #[arg(long)]
+        weights: PathBuf,
+        /// Output `.gguf` file.
+        #[arg(long)]
+        out: PathBuf,
+        /// `q8_0` or `q4k` (layers narrower than 256 inputs fall back to q8_0).
+        #[arg(long, default_value = "q8_0")]
+        quant: String,
+    },
     /// Score a model on an ITOP-format test set with the ITOP protocol (table, curves, .npy).
     Eval(tools::eval::run::EvalArgs),
     /// Benchmarks (figures, not tests).
     Bench {
-        /// What to measure: `model`.
+        /// What to measure: `model` (the pose model) or `edge` (the unit's path per stage).
         what: String,
         /// Inference repetitions.
         #[arg(long, default_value_t = 10)]
@@ -184,6 +196,26 @@ fn main() -> Result<()> {
             clock_offset_ms,
         } => tools::wire_demo::print(frames, clock_offset_ms.saturating_mul(1000)),
         Command::Train(args) => tools::train::cli::run(args),
+        Command::Quantize {
+            weights,
+            out,
+            quant,
+        } => {
+            let q = edge::model::gguf::Quant::parse(&quant)
+                .ok_or_else(|| anyhow::anyhow!("--quant {quant:?}: expected q8_0 or q4k"))?;
+            let r = edge::model::gguf::quantize(&weights, &out, q)?;
+            for (name, dtype) in &r.tensors {
+                println!("{name}: {dtype}");
+            }
+            println!(
+                "{}: {} bytes (f32 safetensors: {} bytes, {:.2}x smaller)",
+                out.display(),
+                r.gguf_bytes,
+                r.f32_bytes,
+                r.f32_bytes as f64 / r.gguf_bytes.max(1) as f64
+            );
+            Ok(())
+        }
         Command::Eval(args) => {
             let r = tools::eval::run::evaluate(&args)?;
             println!(
@@ -203,7 +235,8 @@ fn main() -> Result<()> {
             paper,
         } => match what.as_str() {
             "model" => tools::bench::model::run(reps, train_steps, paper),
-            other => anyhow::bail!("unknown benchmark {other:?} (expected: model)"),
+            "edge" => tools::bench::edge::run(reps),
+            other => anyhow::bail!("unknown benchmark {other:?} (expected: model or edge)"),
         },
         Command::GenDataset {
             view,

@@ -33,14 +33,19 @@ pub struct Estimator {
 }
 
 impl Estimator {
-    /// Loads `base` (`base.safetensors` + `base.json`).
+    /// Loads `base`: a quantised `X.gguf`, or `X` for `X.safetensors` + `X.json`.
     ///
     /// # Errors
     /// A [`WeightsError`] naming the file or tensor.
     pub fn load(base: &Path) -> Result<Self, WeightsError> {
         let device = Device::Cpu;
-        let (meta, net) = weights::load(base, &device)?;
-        let (st, _) = weights::model_paths(base);
+        let gguf = base.extension().is_some_and(|e| e == "gguf");
+        let (meta, net) = weights::load_any(base, &device)?;
+        let st = if gguf {
+            base.to_path_buf()
+        } else {
+            weights::model_paths(base).0
+        };
         // FNV-1a of the weights file: lets the host tell builds apart (not a security check).
         let digest = std::fs::read(&st)
             .map(|b| {

@@ -9,18 +9,22 @@
 //! - [`input`]: glimpses, occupancy volumes and heatmaps as input tensors.
 //! - [`sampler`]: the differentiable trilinear sampler fused with the depth projection.
 //! - [`conv`]: 3x3 convolutions as row-copy im2col and a matmul.
+//! - [`dense`]: dense layers in f32 or quantised (GGUF).
 //! - [`bias_relu`]: the fused per-channel bias and ReLU after every convolution.
 //! - [`pool`]: 2x2 max-pooling with a correct, fast backward.
 //! - [`ref_net`]: the network (localisation net, CNN trunk, dense layers, LSTM, heads).
 //! - [`refine`]: the T-iteration refinement loop from the placed mean pose.
 //! - [`loss`]: the multi-task loss (visibility cross-entropy, visibility-masked offsets).
 //! - [`estimator`]: the loaded model as the unit runs it, people in, skeletons out.
+//! - [`gguf`]: the quantised model file (dense and LSTM weights Q8_0 / Q4K).
 //! - [`weights`]: model files (safetensors + JSON description) and their loading.
 
 pub mod bias_relu;
 pub mod config;
 pub mod conv;
+pub mod dense;
 pub mod estimator;
+pub mod gguf;
 pub mod glimpse;
 pub mod input;
 pub mod loss;

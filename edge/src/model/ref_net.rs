@@ -9,12 +9,16 @@
 //! `vis.weight`, ...), so one constructor serves safetensors at inference, a `VarMap` in training
 //! and zeros in tests.
 
+use std::collections::HashMap;
+
+use candle_core::quantized::{QMatMul, QTensor};
 use candle_core::{Module, Result, Tensor, D};
 use candle_nn::{Init, Linear, VarBuilder};
 
 use super::bias_relu::bias_relu;
 use super::config::{Config, Feedback, JOINTS};
 use super::conv::conv3x3;
+use super::dense::Dense;
 use super::pool::max_pool2;
 use super::sampler;
 
@@ -54,7 +58,7 @@ impl Conv3 {
 /// 3D affine transform, initialised to the identity.
 struct LocNet {
     convs: Vec<Conv3>,
-    fc: Linear,
+    fc: Dense,
 }
 
 impl LocNet {
@@ -73,7 +77,7 @@ impl LocNet {
         let b = vb.get_with_hints(12, "fc.bias", Init::Const(0.0))?;
         Ok(LocNet {
             convs,
-            fc: Linear::new(w, Some(b)),
+            fc: Dense::F32(Linear::new(w, Some(b))),
         })
     }
 
@@ -97,7 +101,7 @@ impl LocNet {
 /// The trunk: VGG-style stages of 3x3 convolutions, each stage ending in a 2x2 max-pool.
 struct Trunk {
     stages: Vec<Vec<Conv3>>,
-    dense: Vec<Linear>,
+    dense: Vec<Dense>,
 }
 
 impl Trunk {
@@ -116,7 +120,11 @@ impl Trunk {
         let mut fin = cin * side * side;
         let mut dense = Vec::new();
         for (i, &w) in cfg.dense.iter().enumerate() {
-            dense.push(candle_nn::linear(fin, w, vb.pp(format!("fc{i}")))?);
+            dense.push(Dense::F32(candle_nn::linear(
+                fin,
+                w,
+                vb.pp(format!("fc{i}")),
+            )?));
             fin = w;
         }
         Ok(Trunk { stages, dense })
@@ -142,10 +150,26 @@ impl Trunk {
 /// A single-layer LSTM cell with weights stored (in, 4h) so both passes are plain matmuls
 /// (about 1.8x faster to train than candle-nn's transposed layout). Gate order i, f, g, o.
 struct Lstm {
-    w_ih: Tensor,
-    w_hh: Tensor,
+    w_ih: LstmWeight,
+    w_hh: LstmWeight,
     bias: Tensor,
     hidden: usize,
+}
+
+/// An LSTM weight: f32 stored (in, 4h) for plain matmuls in training, or quantised (4h, in)
+/// as `QMatMul` wants it.
+enum LstmWeight {
+    F32(Tensor),
+    Quant(QMatMul),
+}
+
+impl LstmWeight {
+    fn apply(&self, x: &Tensor) -> Result<Tensor> {
+        match self {
+            LstmWeight::F32(w) => x.matmul(w),
+            LstmWeight::Quant(q) => q.forward(x),
+        }
+    }
 }
 
 /// The LSTM's hidden and cell state, (B, hidden) each.
@@ -168,8 +192,8 @@ impl Lstm {
         let w_hh = vb.get_with_hints((hidden, 4 * hidden), "w_hh", init)?;
         let bias = vb.get_with_hints(4 * hidden, "bias", Init::Const(0.0))?;
         Ok(Lstm {
-            w_ih,
-            w_hh,
+            w_ih: LstmWeight::F32(w_ih),
+            w_hh: LstmWeight::F32(w_hh),
             bias,
             hidden,
         })
@@ -177,9 +201,9 @@ impl Lstm {
 
     fn step(&self, x: &Tensor, state: Option<&LstmState>) -> Result<LstmState> {
         let b = x.dim(0)?;
-        let mut gates = x.matmul(&self.w_ih)?.broadcast_add(&self.bias)?;
+        let mut gates = self.w_ih.apply(x)?.broadcast_add(&self.bias)?;
         if let Some(s) = state {
-            gates = (gates + s.h.matmul(&self.w_hh)?)?;
+            gates = (gates + self.w_hh.apply(&s.h)?)?;
         }
         let h = self.hidden;
         let i = candle_nn::ops::sigmoid(&gates.narrow(1, 0, h)?)?;
@@ -214,8 +238,8 @@ pub struct RefNet {
     loc: Option<LocNet>,
     trunk: Trunk,
     lstm: Option<Lstm>,
-    vis: Linear,
-    delta: Linear,
+    vis: Dense,
+    delta: Dense,
 }
 
 impl RefNet {
@@ -257,9 +281,60 @@ impl RefNet {
             loc,
             trunk,
             lstm,
-            vis,
-            delta: Linear::new(dw, Some(db)),
+            vis: Dense::F32(vis),
+            delta: Dense::F32(Linear::new(dw, Some(db))),
         })
+    }
+
+    /// Replaces the dense and LSTM weights named in `q` (tensor names as in the safetensors
+    /// file; LSTM weights transposed to (4h, in)) by quantised ones, for inference. Returns how
+    /// many layers were replaced; tensors of f32 / f16 dtype are left as they are.
+    ///
+    /// # Errors
+    /// A tensor whose shape does not fit its layer (named).
+    pub fn quantize_from(&mut self, q: &HashMap<String, QTensor>) -> Result<usize> {
+        use candle_core::quantized::GgmlDType;
+        let take = |name: &str| -> Option<&QTensor> {
+            q.get(name)
+                .filter(|t| !matches!(t.dtype(), GgmlDType::F32 | GgmlDType::F16))
+        };
+        let mut n = 0;
+        let mut swap = |layer: &mut Dense, name: &str| -> Result<()> {
+            if let Some(t) = take(name) {
+                let bytes = t.data()?;
+                let copy = QTensor::new(
+                    candle_core::quantized::QStorage::from_data(bytes, &t.device(), t.dtype())?,
+                    t.shape().clone(),
+                )?;
+                *layer = layer
+                    .with_quantized(copy)
+                    .map_err(|e| candle_core::Error::Msg(format!("{name}: {e}")))?;
+                n += 1;
+            }
+            Ok(())
+        };
+        if let Some(loc) = &mut self.loc {
+            swap(&mut loc.fc, "loc.fc.weight")?;
+        }
+        for (i, d) in self.trunk.dense.iter_mut().enumerate() {
+            swap(d, &format!("trunk.fc{i}.weight"))?;
+        }
+        swap(&mut self.vis, "vis.weight")?;
+        swap(&mut self.delta, "delta.weight")?;
+        if let Some(l) = &mut self.lstm {
+            for (w, name) in [(&mut l.w_ih, "lstm.w_ih"), (&mut l.w_hh, "lstm.w_hh")] {
+                if let Some(t) = take(name) {
+                    let bytes = t.data()?;
+                    let copy = QTensor::new(
+                        candle_core::quantized::QStorage::from_data(bytes, &t.device(), t.dtype())?,
+                        t.shape().clone(),
+                    )?;
+                    *w = LstmWeight::Quant(QMatMul::from_qtensor(copy)?);
+                    n += 1;
+                }
+            }
+        }
+        Ok(n)
     }
 
     /// The configuration the network was built with.

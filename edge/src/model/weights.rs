@@ -97,6 +97,19 @@ pub fn load(base: &Path, device: &Device) -> Result<(ModelMeta, RefNet), Weights
     Ok((meta, net))
 }
 
+/// Loads either kind of model file: `X.gguf` (quantised, see [`super::gguf`]) or `X` for
+/// `X.safetensors` + `X.json`.
+///
+/// # Errors
+/// As [`load`] and [`super::gguf::load`].
+pub fn load_any(path: &Path, device: &Device) -> Result<(ModelMeta, RefNet), WeightsError> {
+    if path.extension().is_some_and(|e| e == "gguf") {
+        super::gguf::load(path, device)
+    } else {
+        load(path, device)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -36,7 +36,7 @@ use crate::world::camera::View;
 /// What to evaluate.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
-    /// Model base path (`X` for `X.safetensors` + `X.json`).
+    /// Model: `X` for `X.safetensors` + `X.json`, or a quantised `X.gguf`.
     #[arg(long)]
     pub weights: PathBuf,
     /// Directory holding `ITOP_{view}_{split}_{depth_map,labels}.h5`.
@@ -161,7 +161,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalReport> {
         bail!("--batch must be at least 1");
     }
     let dev = Device::Cpu;
-    let (meta, net) = weights::load(&args.weights, &dev)
+    let (meta, net) = weights::load_any(&args.weights, &dev)
         .with_context(|| format!("loading model {}", args.weights.display()))?;
     let reader = ItopReader::open_dir(&args.data, view, split)
         .with_context(|| format!("opening the ITOP set in {}", args.data.display()))?;

@@ -31,7 +31,7 @@
 
 mod faults;
 mod firmware;
-mod stream;
+pub(crate) mod stream;
 mod world;
 
 use std::collections::VecDeque;
