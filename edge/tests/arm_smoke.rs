@@ -1,0 +1,156 @@
+//! Inference smoke test that CI also runs on ARM under `qemu-aarch64` (Cortex-A72 = ARMv8.0,
+//! where candle 0.11.1's quantised kernels died on `sdot`, and Cortex-A76): a deterministic
+//! model (weights from a formula, no RNG) refines a fixed synthetic frame in f32, Q8_0 and Q4K,
+//! and the joints must match the golden values computed on x86 (`tests/golden/arm_smoke.txt`,
+//! rewritten with `UPDATE_GOLDEN=1`) within 0.5 mm for f32 and 2 mm for the quantised models
+//! (the NEON and AVX kernels add in different orders).
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use edge::model::config::{Config, JOINTS};
+use edge::model::glimpse::{Camera, DepthFrame};
+use edge::model::input::Pose;
+use edge::model::ref_net::RefNet;
+use edge::model::refine::refine;
+use edge::model::weights::{self, ModelMeta};
+use edge::model::{gguf, gguf::Quant};
+
+const GOLDEN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/arm_smoke.txt");
+
+/// Every parameter from a formula of its name and index, scaled like a He initialisation.
+fn deterministic_model(dir: &Path) -> std::path::PathBuf {
+    let cfg = Config::edge();
+    let vars = VarMap::new();
+    RefNet::new(
+        &cfg,
+        VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu),
+    )
+    .unwrap();
+    let mut tensors: HashMap<String, Tensor> = HashMap::new();
+    for (name, var) in vars.data().lock().unwrap().iter() {
+        let shape = var.shape().clone();
+        let n = shape.elem_count();
+        let fan_in = if shape.rank() > 1 {
+            n / shape.dims()[0]
+        } else {
+            n
+        };
+        let seed = name
+            .bytes()
+            .fold(7u32, |h, b| h.wrapping_mul(31).wrapping_add(u32::from(b)));
+        let scale = (2.0 / fan_in.max(1) as f32).sqrt();
+        let v: Vec<f32> = (0..n)
+            .map(|i| {
+                let x = (i as f32 * 0.618_034 + seed as f32 * 1e-4).sin();
+                x * scale * if name.starts_with("delta") { 0.5 } else { 1.0 }
+            })
+            .collect();
+        tensors.insert(
+            name.clone(),
+            Tensor::from_vec(v, shape, &Device::Cpu).unwrap(),
+        );
+    }
+    let base = dir.join("smoke");
+    candle_core::safetensors::save(&tensors, base.with_extension("safetensors")).unwrap();
+    let meta = ModelMeta {
+        config: cfg,
+        mean_pose: standing(),
+        view: "top".into(),
+        command: "edge/tests/arm_smoke.rs".into(),
+    };
+    std::fs::write(
+        base.with_extension("json"),
+        serde_json::to_string(&meta).unwrap(),
+    )
+    .unwrap();
+    base
+}
+
+fn standing() -> Pose {
+    let mut p = [[0f32; 3]; JOINTS];
+    for (j, q) in p.iter_mut().enumerate() {
+        *q = [
+            0.03 * (j % 3) as f32 - 0.03,
+            0.1 * (j as f32 / 3.0).sin(),
+            -0.2 + 0.07 * j as f32,
+        ];
+    }
+    p
+}
+
+/// A person-like blob 1.5 m below a ceiling sensor over a floor at 3 m.
+fn frame() -> DepthFrame {
+    let (w, h) = (320, 240);
+    let mut d = vec![3.0f32; w * h];
+    for v in 0..h {
+        for u in 0..w {
+            let (x, y) = (u as f32 - 165.0, v as f32 - 118.0);
+            let r2 = x * x / 900.0 + y * y / 2500.0;
+            if r2 < 1.0 {
+                d[v * w + u] = 1.45 + 0.3 * r2;
+            }
+            if (u * 7 + v * 13) % 97 == 0 {
+                d[v * w + u] = 0.0; // no-reading pixels
+            }
+        }
+    }
+    DepthFrame::new(&d, w, h, Camera::ITOP).unwrap()
+}
+
+fn run(path: &Path) -> Pose {
+    let (meta, net) = weights::load_any(path, &Device::Cpu).unwrap();
+    let f = frame();
+    let mut init = meta.mean_pose;
+    for j in &mut init {
+        j[2] += 1.6;
+    }
+    let r = refine(&net, &[&f], &[init], &Device::Cpu).unwrap();
+    let v: Vec<Vec<Vec<f32>>> = r.poses[r.poses.len() - 1].to_vec3().unwrap();
+    let mut p = [[0f32; 3]; JOINTS];
+    for (o, j) in p.iter_mut().zip(&v[0]) {
+        o.copy_from_slice(j);
+    }
+    p
+}
+
+#[test]
+fn inference_matches_the_x86_golden_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = deterministic_model(dir.path());
+    let mut results = vec![("f32", run(&base), 5e-4f32)];
+    for (name, q) in [("q8_0", Quant::Q8_0), ("q4k", Quant::Q4K)] {
+        let out = dir.path().join(format!("smoke-{name}.gguf"));
+        gguf::quantize(&base, &out, q).unwrap();
+        results.push((name, run(&out), 2e-3));
+    }
+    let text: String = results
+        .iter()
+        .map(|(name, p, _)| {
+            let vals: Vec<String> = p.iter().flatten().map(|v| format!("{v:.6}")).collect();
+            format!("{name} {}\n", vals.join(" "))
+        })
+        .collect();
+    if std::env::var_os("UPDATE_GOLDEN").is_some() {
+        std::fs::write(GOLDEN, &text).unwrap();
+        return;
+    }
+    let golden = std::fs::read_to_string(GOLDEN).expect("golden file (UPDATE_GOLDEN=1 writes it)");
+    let moved: f32 = (0..JOINTS)
+        .map(|j| (results[0].1[j][2] - standing()[j][2] - 1.6).abs())
+        .sum();
+    assert!(
+        moved > 1e-3,
+        "the refinement must move the joints for the test to mean anything"
+    );
+    for ((name, pose, tol), line) in results.iter().zip(golden.lines()) {
+        let mut it = line.split_whitespace();
+        assert_eq!(it.next(), Some(*name));
+        let want: Vec<f32> = it.map(|v| v.parse().unwrap()).collect();
+        for (got, want) in pose.iter().flatten().zip(&want) {
+            assert!((got - want).abs() <= *tol, "{name}: {got} vs golden {want}");
+        }
+    }
+}
