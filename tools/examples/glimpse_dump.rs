@@ -1,5 +1,6 @@
-//! Debug aid (`cargo run --release -p tools --example glimpse_dump [INDEX]`): writes the 15 glimpses (relative depth) and U maps of one training sample at its
-//! placed mean pose and at the ground truth, as one PNG grid.
+//! Debug aid (`cargo run --release -p tools --example glimpse_dump [INDEX]`): writes the 15
+//! glimpses (relative depth) and U maps of one training sample at its placed mean pose and at
+//! the ground truth, as one PNG grid (`/tmp/glimpses.png`).
 use candle_core::Device;
 use candle_nn::VarMap;
 use edge::model::config::{Config, JOINTS};
