@@ -1,0 +1,825 @@
+//! Multi-view fusion and tracking: every view's skeletons in the world frame, associated to
+//! tracks, filtered joint by joint, with a lifecycle and stable ids.
+//!
+//! This module owns the tracks. Its input is one [`ViewFrame`] at a time, in arrival order,
+//! with capture times already on the host clock (the ingest's job); its output is a
+//! [`FusedUpdate`] per frame for consumers (logging today; events, dashboard, recording later).
+//!
+//! Per frame:
+//! 1. Each person's joints go from millimetres in the camera frame to metres in the world,
+//!    each with a measurement variance from its visibility, the model's confidence and its
+//!    range from the camera (depth noise grows with the square of the range).
+//! 2. Association is global (Hungarian) on the Mahalanobis distance between each person's and
+//!    each track's ground-plane centroid, predicted to the frame's capture time, gated by a
+//!    chi-square bound and a hard distance.
+//! 3. Matched tracks run one constant-velocity Kalman update per joint. Views are not
+//!    synchronised: each frame updates the tracks at its own capture time, and a frame older
+//!    than a track's state is moved forward along the track's velocity instead of rewinding.
+//! 4. Bone lengths are learnt per track and enforced softly after each update, moving each end
+//!    of a bone in proportion to its uncertainty.
+//! 5. Lifecycle: tentative until enough hits, confirmed, lost when unseen, deleted later. Two
+//!    tracks that sit on one spot without ever being seen apart by one view are one person
+//!    seen twice (the duplicate-at-the-camera-boundary failure of earlier systems) and are
+//!    merged into the older id.
+
+pub mod hungarian;
+pub mod kalman;
+
+use std::collections::HashMap;
+
+use nalgebra::{Isometry3, Point3};
+use protocol::{Joint, UnitId, VisibilityMask, BONES, JOINT_COUNT};
+
+use crate::ingest::ViewFrame;
+use crate::site::Site;
+use kalman::JointFilter;
+
+/// A track's id: unique for the life of the host process, never reused.
+pub type TrackId = u64;
+
+/// Where a track is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum TrackState {
+    /// Seen too few times to be trusted as a person.
+    Tentative,
+    /// A person, being seen.
+    Confirmed,
+    /// A confirmed person not seen for a while; still predicted and matched.
+    Lost,
+    /// Gone; the id will not come back.
+    Deleted,
+}
+
+impl TrackState {
+    /// Lower-case name for logs.
+    pub const fn name(self) -> &'static str {
+        match self {
+            TrackState::Tentative => "tentative",
+            TrackState::Confirmed => "confirmed",
+            TrackState::Lost => "lost",
+            TrackState::Deleted => "deleted",
+        }
+    }
+}
+
+/// A change of a track's life, reported in the update where it happened.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lifecycle {
+    /// A new tentative track.
+    Created(TrackId),
+    /// Tentative to confirmed.
+    Confirmed(TrackId),
+    /// Confirmed to lost.
+    Lost(TrackId),
+    /// Lost to confirmed again.
+    Recovered(TrackId),
+    /// Deleted (timed out).
+    Deleted(TrackId),
+    /// `from` was a duplicate of `into` and is gone.
+    Merged {
+        /// The removed duplicate.
+        from: TrackId,
+        /// The surviving track.
+        into: TrackId,
+    },
+}
+
+/// Fusion tuning. The defaults follow OpenPTrack's published parameters where it has one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FusionConfig {
+    /// Hard gate: a person further than this (ground plane) from a track never matches it, m.
+    pub gate_m: f64,
+    /// Chi-square gate on the squared Mahalanobis distance (2 degrees of freedom, p = 0.999).
+    pub gate_chi2: f64,
+    /// Standard deviation added to every association distance: how far apart two views'
+    /// centroids of one person can be (calibration, model bias), m.
+    pub assoc_floor_m: f64,
+    /// A person with a lower score does not start a track (but may update one).
+    pub new_track_min_score: u8,
+    /// Usable joints a person needs to take part at all.
+    pub min_joints: u32,
+    /// Updates after which a tentative track is confirmed.
+    pub confirm_hits: u32,
+    /// A tentative track not confirmed within this long is deleted, us.
+    pub tentative_timeout_us: i64,
+    /// A confirmed track not updated for this long is lost, us.
+    pub lost_after_us: i64,
+    /// A track not updated for this long is deleted, us.
+    pub delete_after_us: i64,
+    /// Two tracks closer than this (ground plane) are merge candidates, m.
+    pub merge_m: f64,
+    /// ... and are merged after staying that close for this long, us.
+    pub merge_hold_us: i64,
+    /// Two tracks matched by one view frame within this long are known to be two people, us.
+    pub apart_memory_us: i64,
+    /// Noise of a visible joint at full confidence, m.
+    pub sigma_visible_m: f64,
+    /// Noise of a joint the model judged occluded, m.
+    pub sigma_occluded_m: f64,
+    /// Range term: sigma grows by this times range² (m per m²; OpenPTrack: 0.005 / 1.96).
+    pub range_coeff: f64,
+    /// Acceleration spectral density of body-core joints (head, neck, shoulders, torso, hips), m²/s³.
+    pub q_core: f64,
+    /// ... of elbows and knees.
+    pub q_mid: f64,
+    /// ... of hands and feet.
+    pub q_end: f64,
+    /// A joint no view saw within this long is reported as predicted, us.
+    pub seen_within_us: i64,
+    /// Bone lengths are enforced once learnt from this many frames.
+    pub bone_min_samples: u32,
+    /// Frames older than the newest capture time by more than this are dropped, us.
+    pub max_lateness_us: i64,
+}
+
+impl Default for FusionConfig {
+    fn default() -> Self {
+        FusionConfig {
+            gate_m: 1.0,
+            gate_chi2: 13.816,
+            assoc_floor_m: 0.15,
+            new_track_min_score: 64,
+            min_joints: 4,
+            confirm_hits: 3,
+            tentative_timeout_us: 1_200_000,
+            lost_after_us: 600_000,
+            delete_after_us: 8_000_000,
+            merge_m: 0.3,
+            merge_hold_us: 300_000,
+            apart_memory_us: 2_000_000,
+            sigma_visible_m: 0.03,
+            sigma_occluded_m: 0.12,
+            range_coeff: 0.005 / 1.96,
+            q_core: 1.0,
+            q_mid: 8.0,
+            q_end: 20.0,
+            seen_within_us: 150_000,
+            bone_min_samples: 15,
+            max_lateness_us: 500_000,
+        }
+    }
+}
+
+/// What fusion did with its input, counted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FusionStats {
+    /// View frames fused.
+    pub frames: u64,
+    /// People in those frames.
+    pub people: u64,
+    /// People matched to an existing track.
+    pub matched: u64,
+    /// Frames from units the site file does not place (dropped).
+    pub unplaced: u64,
+    /// Frames later than [`FusionConfig::max_lateness_us`] (dropped).
+    pub late: u64,
+    /// People with too few usable joints (ignored).
+    pub too_few_joints: u64,
+    /// Tracks started.
+    pub created: u64,
+    /// Duplicate tracks merged away.
+    pub merged: u64,
+}
+
+/// One track as reported to consumers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackSnapshot {
+    /// Stable id.
+    pub id: TrackId,
+    /// Life state.
+    pub state: TrackState,
+    /// Host time of this state, us.
+    pub time_us: i64,
+    /// Joint positions, world metres, ITOP order.
+    pub joints: [[f64; 3]; JOINT_COUNT],
+    /// Per-joint position standard deviation, m.
+    pub sigma_m: [f64; JOINT_COUNT],
+    /// Joints some view saw recently; the others are predicted.
+    pub observed: VisibilityMask,
+    /// Velocity of the torso, m/s.
+    pub velocity: [f64; 3],
+    /// Units that updated the track in the last second.
+    pub units: Vec<UnitId>,
+    /// Updates so far.
+    pub hits: u32,
+}
+
+impl TrackSnapshot {
+    /// Whether joint `j` is a prediction only (no view saw it recently).
+    pub fn is_predicted(&self, j: Joint) -> bool {
+        !self.observed.is_visible(j)
+    }
+
+    /// Ground-plane position (mean of the body-core joints), m.
+    pub fn floor_position(&self) -> [f64; 2] {
+        let mut s = [0.0; 2];
+        for j in CORE {
+            s[0] += self.joints[j.index()][0];
+            s[1] += self.joints[j.index()][1];
+        }
+        [s[0] / CORE.len() as f64, s[1] / CORE.len() as f64]
+    }
+}
+
+/// What one view frame changed.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FusedUpdate {
+    /// Capture time of the frame on the host clock, us.
+    pub time_us: i64,
+    /// The unit whose frame this was.
+    pub unit: Option<UnitId>,
+    /// The tracks this frame updated or created, after the update.
+    pub tracks: Vec<TrackSnapshot>,
+    /// Lifecycle changes, in order.
+    pub changes: Vec<Lifecycle>,
+}
+
+/// The joints whose mean is a person's ground-plane position.
+const CORE: [Joint; 6] = [
+    Joint::Neck,
+    Joint::RShoulder,
+    Joint::LShoulder,
+    Joint::Torso,
+    Joint::RHip,
+    Joint::LHip,
+];
+
+#[derive(Debug, Clone, Copy)]
+struct UnitView {
+    pose: Isometry3<f64>,
+    max_range_m: f64,
+    noise_var_scale: f64,
+}
+
+/// One person in one view, in the world frame.
+#[derive(Debug, Clone, Copy)]
+struct Observation {
+    pos: [[f64; 3]; JOINT_COUNT],
+    /// Measurement variance per joint; `None` for joints not usable.
+    var: [Option<f64>; JOINT_COUNT],
+    visible: VisibilityMask,
+    /// Core joints present (bit per joint index).
+    core_mask: u16,
+    centroid: [f64; 2],
+    centroid_var: f64,
+    score: u8,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct BoneStat {
+    mean: f64,
+    n: u32,
+}
+
+#[derive(Debug, Clone)]
+struct Track {
+    id: TrackId,
+    state: TrackState,
+    created_us: i64,
+    /// Time of the filter state.
+    t_us: i64,
+    last_update_us: i64,
+    hits: u32,
+    joints: [JointFilter; JOINT_COUNT],
+    last_seen_us: [i64; JOINT_COUNT],
+    bones: [BoneStat; JOINT_COUNT - 1],
+    units: Vec<(UnitId, i64)>,
+    /// Other tracks one view frame matched together with this one, and when.
+    apart: Vec<(TrackId, i64)>,
+    /// A track sitting on this one, and since when.
+    merge_with: Option<(TrackId, i64)>,
+}
+
+fn q_of(cfg: &FusionConfig, j: usize) -> f64 {
+    match Joint::from_index(j) {
+        Some(Joint::RElbow | Joint::LElbow | Joint::RKnee | Joint::LKnee) => cfg.q_mid,
+        Some(Joint::RHand | Joint::LHand | Joint::RFoot | Joint::LFoot) => cfg.q_end,
+        _ => cfg.q_core,
+    }
+}
+
+impl Track {
+    fn centroid_over(&self, mask: u16, dt: f64) -> [f64; 2] {
+        let (mut s, mut n) = ([0.0; 2], 0.0);
+        for j in CORE {
+            if mask & (1 << j.index()) != 0 {
+                let f = &self.joints[j.index()];
+                s[0] += f.pos[0] + f.vel[0] * dt;
+                s[1] += f.pos[1] + f.vel[1] * dt;
+                n += 1.0;
+            }
+        }
+        if n == 0.0 {
+            return [f64::NAN; 2];
+        }
+        [s[0] / n, s[1] / n]
+    }
+
+    fn snapshot(&self, cfg: &FusionConfig) -> TrackSnapshot {
+        let mut joints = [[0.0; 3]; JOINT_COUNT];
+        let mut sigma = [0.0; JOINT_COUNT];
+        let mut seen = [false; JOINT_COUNT];
+        for j in 0..JOINT_COUNT {
+            joints[j] = self.joints[j].pos;
+            sigma[j] = self.joints[j].pos_var().max(0.0).sqrt();
+            seen[j] = self.t_us - self.last_seen_us[j] <= cfg.seen_within_us;
+        }
+        let mut units: Vec<UnitId> = self
+            .units
+            .iter()
+            .filter(|(_, t)| self.t_us - t <= 1_000_000)
+            .map(|(u, _)| *u)
+            .collect();
+        units.sort_unstable();
+        TrackSnapshot {
+            id: self.id,
+            state: self.state,
+            time_us: self.t_us,
+            joints,
+            sigma_m: sigma,
+            observed: VisibilityMask::from_flags(&seen),
+            velocity: self.joints[Joint::Torso.index()].vel,
+            units,
+            hits: self.hits,
+        }
+    }
+}
+
+/// The tracker: all tracks of a site.
+#[derive(Debug)]
+pub struct Fusion {
+    cfg: FusionConfig,
+    units: HashMap<UnitId, UnitView>,
+    tracks: Vec<Track>,
+    next_id: TrackId,
+    /// Newest capture time fused so far.
+    now_us: i64,
+    stats: FusionStats,
+    // Scratch space kept between frames so the hot path does not allocate for it.
+    obs: Vec<Observation>,
+    costs: Vec<f64>,
+}
+
+impl Fusion {
+    /// A tracker for the units `site` places.
+    pub fn new(site: &Site, cfg: FusionConfig) -> Self {
+        let units = site
+            .units
+            .iter()
+            .map(|u| {
+                (
+                    u.id,
+                    UnitView {
+                        pose: u.camera_to_world,
+                        max_range_m: u.max_range_m,
+                        noise_var_scale: u.noise_scale * u.noise_scale,
+                    },
+                )
+            })
+            .collect();
+        Fusion {
+            cfg,
+            units,
+            tracks: Vec::new(),
+            next_id: 1,
+            now_us: i64::MIN,
+            stats: FusionStats::default(),
+            obs: Vec::new(),
+            costs: Vec::new(),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &FusionConfig {
+        &self.cfg
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> FusionStats {
+        self.stats
+    }
+
+    /// Every live track, in id order.
+    pub fn tracks(&self) -> Vec<TrackSnapshot> {
+        let mut v: Vec<TrackSnapshot> = self.tracks.iter().map(|t| t.snapshot(&self.cfg)).collect();
+        v.sort_by_key(|t| t.id);
+        v
+    }
+
+    /// Advances lifecycles to host time `now_us` without a frame (called periodically, so
+    /// tracks age out when no unit sends anything).
+    pub fn tick(&mut self, now_us: i64) -> Vec<Lifecycle> {
+        let mut changes = Vec::new();
+        if now_us > self.now_us {
+            self.now_us = now_us;
+        }
+        self.maintain(&mut changes);
+        changes
+    }
+
+    /// Fuses one view frame.
+    pub fn update(&mut self, frame: &ViewFrame) -> FusedUpdate {
+        let mut out = FusedUpdate {
+            time_us: frame.capture_us,
+            unit: Some(frame.unit),
+            ..FusedUpdate::default()
+        };
+        let Some(view) = self.units.get(&frame.unit).copied() else {
+            self.stats.unplaced += 1;
+            return out;
+        };
+        let t = frame.capture_us;
+        if self.now_us != i64::MIN && t < self.now_us - self.cfg.max_lateness_us {
+            self.stats.late += 1;
+            return out;
+        }
+        self.stats.frames += 1;
+        self.now_us = self.now_us.max(t);
+        self.maintain(&mut out.changes);
+
+        self.observe(frame, &view);
+        let n = self.obs.len();
+        let m = self.tracks.len();
+
+        // Association cost: squared Mahalanobis distance of the ground-plane centroids.
+        self.costs.clear();
+        self.costs.resize(n * m, hungarian::FORBIDDEN);
+        let floor2 = self.cfg.assoc_floor_m * self.cfg.assoc_floor_m;
+        let gate2 = self.cfg.gate_m * self.cfg.gate_m;
+        for (i, o) in self.obs.iter().enumerate() {
+            for (k, tr) in self.tracks.iter().enumerate() {
+                let dt = ((t - tr.t_us) as f64 / 1e6).max(0.0);
+                let c = tr.centroid_over(o.core_mask, dt);
+                let d2 = (c[0] - o.centroid[0]).powi(2) + (c[1] - o.centroid[1]).powi(2);
+                if d2.is_nan() || d2 > gate2 {
+                    continue;
+                }
+                let torso = &tr.joints[Joint::Torso.index()];
+                let var = torso.predicted_var(dt, self.cfg.q_core) + o.centroid_var + floor2;
+                self.costs[i * m + k] = d2 / var;
+            }
+        }
+        let assignment = hungarian::assign(&self.costs, n, m, self.cfg.gate_chi2);
+
+        let mut touched: Vec<usize> = Vec::with_capacity(n);
+        for (i, a) in assignment.iter().enumerate() {
+            let o = self.obs[i];
+            match a {
+                Some(k) => {
+                    self.stats.matched += 1;
+                    let cfg = &self.cfg;
+                    let tr = &mut self.tracks[*k];
+                    update_track(cfg, tr, &o, t, frame.unit, &mut out.changes);
+                    touched.push(*k);
+                }
+                None if o.score >= self.cfg.new_track_min_score => {
+                    let id = self.next_id;
+                    self.next_id += 1;
+                    self.stats.created += 1;
+                    self.tracks
+                        .push(new_track(&self.cfg, id, &o, t, frame.unit));
+                    out.changes.push(Lifecycle::Created(id));
+                    touched.push(self.tracks.len() - 1);
+                }
+                None => {}
+            }
+        }
+        // One view frame saw these people side by side: they are distinct.
+        if touched.len() > 1 {
+            let ids: Vec<TrackId> = touched.iter().map(|&k| self.tracks[k].id).collect();
+            for &k in &touched {
+                let me = self.tracks[k].id;
+                for &other in &ids {
+                    if other != me {
+                        note_apart(&mut self.tracks[k].apart, other, t);
+                    }
+                }
+            }
+        }
+        self.merge_duplicates(&touched, t, &mut out.changes);
+        for &k in &touched {
+            if let Some(tr) = self.tracks.get(k) {
+                if tr.state != TrackState::Deleted {
+                    out.tracks.push(tr.snapshot(&self.cfg));
+                }
+            }
+        }
+        self.tracks.retain(|t| t.state != TrackState::Deleted);
+        out
+    }
+
+    /// Converts a frame's people into world-frame observations in `self.obs`.
+    fn observe(&mut self, frame: &ViewFrame, view: &UnitView) {
+        self.obs.clear();
+        let cfg = &self.cfg;
+        for p in &frame.skeletons.people {
+            self.stats.people += 1;
+            let mut o = Observation {
+                pos: [[0.0; 3]; JOINT_COUNT],
+                var: [None; JOINT_COUNT],
+                visible: p.visible,
+                core_mask: 0,
+                centroid: [0.0; 2],
+                centroid_var: 0.0,
+                score: p.score,
+            };
+            let mut usable = 0u32;
+            for j in 0..JOINT_COUNT {
+                let mm = p.joints.0[j];
+                let cam = Point3::new(
+                    f64::from(mm[0]) / 1000.0,
+                    f64::from(mm[1]) / 1000.0,
+                    f64::from(mm[2]) / 1000.0,
+                );
+                let range = cam.coords.norm();
+                let visible = p.visible.bits() & (1 << j) != 0;
+                let conf = f64::from(p.confidence[j]) / 255.0;
+                if (!visible && p.confidence[j] == 0) || range > view.max_range_m || range < 0.05 {
+                    continue;
+                }
+                let w = view.pose * cam;
+                o.pos[j] = [w.x, w.y, w.z];
+                let base = if visible {
+                    cfg.sigma_visible_m
+                } else {
+                    cfg.sigma_occluded_m
+                };
+                let depth = cfg.range_coeff * range * range;
+                let var = (base * base / conf.max(0.05) + depth * depth) * view.noise_var_scale;
+                o.var[j] = Some(var);
+                usable += 1;
+            }
+            if usable < cfg.min_joints {
+                self.stats.too_few_joints += 1;
+                continue;
+            }
+            let (mut s, mut n, mut v) = ([0.0; 2], 0.0, 0.0);
+            for j in CORE {
+                if let Some(var) = o.var[j.index()] {
+                    o.core_mask |= 1 << j.index();
+                    s[0] += o.pos[j.index()][0];
+                    s[1] += o.pos[j.index()][1];
+                    v += var;
+                    n += 1.0;
+                }
+            }
+            if n == 0.0 {
+                self.stats.too_few_joints += 1;
+                continue;
+            }
+            o.centroid = [s[0] / n, s[1] / n];
+            o.centroid_var = v / (n * n);
+            self.obs.push(o);
+        }
+    }
+
+    /// Time-driven lifecycle changes at `self.now_us`.
+    fn maintain(&mut self, changes: &mut Vec<Lifecycle>) {
+        let now = self.now_us;
+        for tr in &mut self.tracks {
+            let idle = now - tr.last_update_us;
+            match tr.state {
+                TrackState::Tentative
+                    if now - tr.created_us > self.cfg.tentative_timeout_us
+                        || idle > self.cfg.lost_after_us =>
+                {
+                    tr.state = TrackState::Deleted;
+                    changes.push(Lifecycle::Deleted(tr.id));
+                }
+                TrackState::Confirmed if idle > self.cfg.lost_after_us => {
+                    tr.state = TrackState::Lost;
+                    changes.push(Lifecycle::Lost(tr.id));
+                }
+                TrackState::Lost if idle > self.cfg.delete_after_us => {
+                    tr.state = TrackState::Deleted;
+                    changes.push(Lifecycle::Deleted(tr.id));
+                }
+                _ => {}
+            }
+        }
+        self.tracks.retain(|t| t.state != TrackState::Deleted);
+    }
+
+    /// Merges tracks updated in this frame with any track sitting on them that no view has
+    /// ever seen apart from them.
+    fn merge_duplicates(&mut self, touched: &[usize], t: i64, changes: &mut Vec<Lifecycle>) {
+        let merge2 = self.cfg.merge_m * self.cfg.merge_m;
+        for &k in touched {
+            if self.tracks[k].state == TrackState::Deleted {
+                continue;
+            }
+            let mine = self.tracks[k].centroid_over(CORE_MASK, 0.0);
+            let mut close: Option<usize> = None;
+            for (o, other) in self.tracks.iter().enumerate() {
+                if o == k || other.state == TrackState::Deleted {
+                    continue;
+                }
+                let dt = ((t - other.t_us) as f64 / 1e6).max(0.0);
+                let c = other.centroid_over(CORE_MASK, dt);
+                let d2 = (c[0] - mine[0]).powi(2) + (c[1] - mine[1]).powi(2);
+                let apart = self.tracks[k]
+                    .apart
+                    .iter()
+                    .any(|(id, at)| *id == other.id && t - at <= self.cfg.apart_memory_us);
+                if d2 <= merge2 && !apart {
+                    close = Some(o);
+                    break;
+                }
+            }
+            let Some(o) = close else {
+                self.tracks[k].merge_with = None;
+                continue;
+            };
+            let other = self.tracks[o].id;
+            match self.tracks[k].merge_with {
+                Some((id, since)) if id == other => {
+                    if t - since >= self.cfg.merge_hold_us {
+                        // Keep the more established track: confirmed over tentative, then older.
+                        let rank = |tr: &Track| (tr.state == TrackState::Tentative, tr.id);
+                        let (keep, drop) = if rank(&self.tracks[k]) <= rank(&self.tracks[o]) {
+                            (k, o)
+                        } else {
+                            (o, k)
+                        };
+                        let (from, into) = (self.tracks[drop].id, self.tracks[keep].id);
+                        let hits = self.tracks[drop].hits;
+                        let units = self.tracks[drop].units.clone();
+                        self.tracks[drop].state = TrackState::Deleted;
+                        let survivor = &mut self.tracks[keep];
+                        survivor.hits += hits;
+                        for (u, at) in units {
+                            note_unit(&mut survivor.units, u, at);
+                        }
+                        survivor.merge_with = None;
+                        if survivor.state == TrackState::Tentative
+                            && survivor.hits >= self.cfg.confirm_hits
+                        {
+                            survivor.state = TrackState::Confirmed;
+                            changes.push(Lifecycle::Confirmed(into));
+                        }
+                        self.stats.merged += 1;
+                        changes.push(Lifecycle::Merged { from, into });
+                    }
+                }
+                _ => self.tracks[k].merge_with = Some((other, t)),
+            }
+        }
+    }
+}
+
+const CORE_MASK: u16 = {
+    let mut m = 0u16;
+    let mut i = 0;
+    while i < CORE.len() {
+        m |= 1 << CORE[i] as u16;
+        i += 1;
+    }
+    m
+};
+
+fn note_apart(list: &mut Vec<(TrackId, i64)>, other: TrackId, t: i64) {
+    match list.iter_mut().find(|(id, _)| *id == other) {
+        Some(e) => e.1 = e.1.max(t),
+        None => list.push((other, t)),
+    }
+}
+
+fn note_unit(list: &mut Vec<(UnitId, i64)>, unit: UnitId, t: i64) {
+    match list.iter_mut().find(|(u, _)| *u == unit) {
+        Some(e) => e.1 = e.1.max(t),
+        None => list.push((unit, t)),
+    }
+}
+
+fn new_track(cfg: &FusionConfig, id: TrackId, o: &Observation, t: i64, unit: UnitId) -> Track {
+    // Joints the first view could not give start at the centroid with a large variance, so
+    // the first view that sees them takes them over completely.
+    let fallback = {
+        let c = o.centroid;
+        let z = o.var[Joint::Torso.index()].map_or(1.0, |_| o.pos[Joint::Torso.index()][2]);
+        [c[0], c[1], z]
+    };
+    let joints = std::array::from_fn(|j| match o.var[j] {
+        Some(v) => JointFilter::new(o.pos[j], v, 1.5),
+        None => JointFilter::new(fallback, 1.0, 1.5),
+    });
+    let mut last_seen = [i64::MIN / 2; JOINT_COUNT];
+    for (j, s) in last_seen.iter_mut().enumerate() {
+        if o.var[j].is_some() && o.visible.bits() & (1 << j) != 0 {
+            *s = t;
+        }
+    }
+    let mut tr = Track {
+        id,
+        state: TrackState::Tentative,
+        created_us: t,
+        t_us: t,
+        last_update_us: t,
+        hits: 1,
+        joints,
+        last_seen_us: last_seen,
+        bones: [BoneStat::default(); JOINT_COUNT - 1],
+        units: vec![(unit, t)],
+        apart: Vec::new(),
+        merge_with: None,
+    };
+    if tr.hits >= cfg.confirm_hits {
+        tr.state = TrackState::Confirmed;
+    }
+    tr
+}
+
+fn update_track(
+    cfg: &FusionConfig,
+    tr: &mut Track,
+    o: &Observation,
+    t: i64,
+    unit: UnitId,
+    changes: &mut Vec<Lifecycle>,
+) {
+    // A frame captured before the track's state (another unit's newer frame was fused first):
+    // move the measurement forward along the track's velocity instead of rewinding the filter.
+    let behind = ((tr.t_us - t) as f64 / 1e6).max(0.0);
+    let dt = ((t - tr.t_us) as f64 / 1e6).max(0.0);
+    let torso_vel = tr.joints[Joint::Torso.index()].vel;
+    for j in 0..JOINT_COUNT {
+        let f = &mut tr.joints[j];
+        f.predict(dt, q_of(cfg, j));
+        // A joint nobody has seen for a while moves with the body, not on its own momentum.
+        if t - tr.last_seen_us[j] > 2 * cfg.seen_within_us {
+            f.vel = torso_vel;
+        }
+        if let Some(var) = o.var[j] {
+            let mut z = o.pos[j];
+            for (a, za) in z.iter_mut().enumerate() {
+                *za += f.vel[a] * behind;
+            }
+            f.update(z, var);
+            if o.visible.bits() & (1 << j) != 0 {
+                tr.last_seen_us[j] = tr.last_seen_us[j].max(t);
+            }
+        }
+    }
+    tr.t_us = tr.t_us.max(t);
+    tr.last_update_us = tr.last_update_us.max(t);
+    tr.hits = tr.hits.saturating_add(1);
+    note_unit(&mut tr.units, unit, t);
+    enforce_bones(cfg, tr, o);
+    match tr.state {
+        TrackState::Tentative if tr.hits >= cfg.confirm_hits => {
+            tr.state = TrackState::Confirmed;
+            changes.push(Lifecycle::Confirmed(tr.id));
+        }
+        TrackState::Lost => {
+            tr.state = TrackState::Confirmed;
+            changes.push(Lifecycle::Recovered(tr.id));
+        }
+        _ => {}
+    }
+}
+
+/// Learns bone lengths from the fused joints of bones this view saw, then pulls every bone
+/// towards its learnt length, moving each end by its share of the uncertainty.
+fn enforce_bones(cfg: &FusionConfig, tr: &mut Track, o: &Observation) {
+    for (b, (pa, ch)) in BONES.iter().enumerate() {
+        let (a, c) = (pa.index(), ch.index());
+        let seen = o.visible.bits() & (1 << a) != 0 && o.visible.bits() & (1 << c) != 0;
+        if seen && o.var[a].is_some() && o.var[c].is_some() {
+            let l = dist(&tr.joints[a].pos, &tr.joints[c].pos);
+            let st = &mut tr.bones[b];
+            // A running mean that keeps adapting slowly (a person bending changes nothing,
+            // but a wrong first guess must not stick).
+            st.n = (st.n + 1).min(200);
+            st.mean += (l - st.mean) / f64::from(st.n);
+        }
+    }
+    for (b, (pa, ch)) in BONES.iter().enumerate() {
+        let st = tr.bones[b];
+        if st.n < cfg.bone_min_samples {
+            continue;
+        }
+        let (a, c) = (pa.index(), ch.index());
+        let (fa, fc) = (tr.joints[a], tr.joints[c]);
+        let d = [
+            fc.pos[0] - fa.pos[0],
+            fc.pos[1] - fa.pos[1],
+            fc.pos[2] - fa.pos[2],
+        ];
+        let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        if l < 1e-6 {
+            continue;
+        }
+        let (va, vc) = (fa.pos_var(), fc.pos_var());
+        let share = if va + vc > 0.0 { vc / (va + vc) } else { 0.5 };
+        let err = l - st.mean;
+        for (ax, dx) in d.iter().enumerate() {
+            let u = dx / l;
+            tr.joints[a].pos[ax] += err * u * (1.0 - share);
+            tr.joints[c].pos[ax] -= err * u * share;
+        }
+    }
+}
+
+fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}

@@ -1,0 +1,265 @@
+//! The running host: the UDP socket loop around [`Ingest`], the fusion task, and the
+//! broadcast of fused updates that every consumer subscribes to.
+//!
+//! ```text
+//! UdpSocket -> ingest task (open, count, clock) --mpsc--> fusion task --broadcast--> consumers
+//!                 |  clock / hello requests back to units          (log today; events,
+//!                 '-> watch: unit health and drop counts            dashboard, MCAP, MQTT)
+//! ```
+//!
+//! Each task owns its state and ends when told to: the ingest task on the shutdown future,
+//! the fusion task when the ingest task's channel closes, after fusing what was queued.
+//! [`run`] returns the final state of both for the caller to report. A consumer that falls
+//! behind loses old updates (broadcast semantics), never slows ingest.
+
+use std::future::Future;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use tokio::net::UdpSocket;
+use tokio::sync::{broadcast, mpsc, watch};
+
+use crate::fusion::{FusedUpdate, Fusion, FusionStats, Lifecycle, TrackSnapshot};
+use crate::ingest::{DropCounts, Ingest, Outcome, UnitHealth, ViewFrame};
+
+/// The host's monotonic clock, microseconds since the service started.
+#[derive(Debug, Clone, Copy)]
+pub struct HostClock(Instant);
+
+impl HostClock {
+    /// A clock reading zero now.
+    pub fn start() -> Self {
+        HostClock(Instant::now())
+    }
+
+    /// Microseconds since start.
+    pub fn now_us(&self) -> u64 {
+        u64::try_from(self.0.elapsed().as_micros()).unwrap_or(u64::MAX)
+    }
+}
+
+/// What the ingest side publishes for health views.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct IngestReport {
+    /// Host time of the report, us.
+    pub time_us: u64,
+    /// Frames accepted.
+    pub accepted: u64,
+    /// Drops by reason.
+    pub drops: DropCounts,
+    /// Per-unit health.
+    pub units: Vec<UnitHealth>,
+    /// View frames fusion could not keep up with (dropped at the queue).
+    pub fusion_backlog_drops: u64,
+    /// Send errors on downlink datagrams.
+    pub send_errors: u64,
+}
+
+/// Channels consumers attach to.
+#[derive(Debug, Clone)]
+pub struct Outputs {
+    /// Every fused update.
+    pub updates: broadcast::Sender<Arc<FusedUpdate>>,
+    /// The latest ingest report (about once a second).
+    pub health: watch::Sender<IngestReport>,
+}
+
+impl Outputs {
+    /// Fresh channels; `capacity` updates are kept for slow consumers.
+    pub fn new(capacity: usize) -> Self {
+        Outputs {
+            updates: broadcast::channel(capacity.max(1)).0,
+            health: watch::channel(IngestReport::default()).0,
+        }
+    }
+}
+
+/// Service timing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServiceConfig {
+    /// Interval of clock-request polling and fusion lifecycle ticks.
+    pub tick: Duration,
+    /// Interval of health reports.
+    pub report_every: Duration,
+    /// View frames queued between ingest and fusion before new ones are dropped.
+    pub queue: usize,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        ServiceConfig {
+            tick: Duration::from_millis(20),
+            report_every: Duration::from_secs(1),
+            queue: 4096,
+        }
+    }
+}
+
+/// The state the service ends with.
+#[derive(Debug)]
+pub struct Summary {
+    /// The last ingest report.
+    pub ingest: IngestReport,
+    /// Fusion counters.
+    pub fusion: FusionStats,
+    /// Tracks alive at the end.
+    pub tracks: Vec<TrackSnapshot>,
+}
+
+/// Runs ingest and fusion on `socket` until `shutdown` completes.
+///
+/// # Errors
+/// Only if a task panicked; socket errors are logged and survived.
+pub async fn run(
+    socket: UdpSocket,
+    mut ingest: Ingest,
+    mut fusion: Fusion,
+    outputs: Outputs,
+    cfg: ServiceConfig,
+    clock: HostClock,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<Summary> {
+    let (tx, mut rx) = mpsc::channel::<ViewFrame>(cfg.queue.max(1));
+    let updates = outputs.updates.clone();
+    let fusion_task = tokio::spawn(async move {
+        let mut tick = tokio::time::interval(cfg.tick);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            tokio::select! {
+                v = rx.recv() => match v {
+                    Some(view) => {
+                        let u = fusion.update(&view);
+                        if !u.tracks.is_empty() || !u.changes.is_empty() {
+                            // No subscriber is not an error.
+                            let _ = updates.send(Arc::new(u));
+                        }
+                    }
+                    None => break,
+                },
+                _ = tick.tick() => {
+                    let changes = fusion.tick(i64::try_from(clock.now_us()).unwrap_or(i64::MAX));
+                    if !changes.is_empty() {
+                        let _ = updates.send(Arc::new(FusedUpdate { changes, ..FusedUpdate::default() }));
+                    }
+                }
+            }
+        }
+        fusion
+    });
+
+    let health = outputs.health.clone();
+    let ingest_task = tokio::spawn(async move {
+        let mut buf = vec![0u8; 2048];
+        let mut out = Vec::new();
+        let mut tick = tokio::time::interval(cfg.tick);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut last_report = Instant::now();
+        let mut backlog_drops = 0u64;
+        let mut send_errors = 0u64;
+        let mut recv_errors = 0u64;
+        tokio::pin!(shutdown);
+        let report = |ing: &Ingest, backlog: u64, send: u64| IngestReport {
+            time_us: clock.now_us(),
+            accepted: ing.accepted(),
+            drops: ing.drops(),
+            units: ing.health(),
+            fusion_backlog_drops: backlog,
+            send_errors: send,
+        };
+        loop {
+            tokio::select! {
+                biased;
+                () = &mut shutdown => break,
+                r = socket.recv_from(&mut buf) => match r {
+                    Ok((n, from)) => {
+                        let now = clock.now_us();
+                        if let Outcome::View(v) = ingest.handle(&buf[..n], from, now, &mut out) {
+                            if tx.try_send(v).is_err() {
+                                backlog_drops += 1;
+                            }
+                        }
+                    }
+                    Err(e) => {
+                        // ICMP errors from earlier sends surface here on Linux; nothing a
+                        // peer sends may stop the loop. Back off briefly on anything else.
+                        if e.kind() != std::io::ErrorKind::ConnectionRefused {
+                            recv_errors += 1;
+                            if recv_errors % 100 == 1 {
+                                tracing::warn!(cause = %e, "UDP receive failed");
+                            }
+                            tokio::time::sleep(Duration::from_millis(5)).await;
+                        }
+                    }
+                },
+                _ = tick.tick() => ingest.poll(clock.now_us(), &mut out),
+            }
+            for o in out.drain(..) {
+                if let Err(e) = socket.send_to(&o.bytes, o.to).await {
+                    send_errors += 1;
+                    tracing::debug!(to = %o.to, cause = %e, "downlink send failed");
+                }
+            }
+            if last_report.elapsed() >= cfg.report_every {
+                last_report = Instant::now();
+                health.send_replace(report(&ingest, backlog_drops, send_errors));
+            }
+        }
+        let r = report(&ingest, backlog_drops, send_errors);
+        health.send_replace(r.clone());
+        // Dropping the sender lets the fusion task finish the queue and end.
+        drop(tx);
+        r
+    });
+
+    let ingest_report = ingest_task.await?;
+    let fusion = fusion_task.await?;
+    Ok(Summary {
+        ingest: ingest_report,
+        fusion: fusion.stats(),
+        tracks: fusion.tracks(),
+    })
+}
+
+/// A consumer that logs lifecycle changes and, about once a second, every confirmed track.
+/// The template for later consumers (events, dashboard, recorder, MQTT): subscribe, skip on
+/// lag, end when the sender is gone.
+pub async fn log_tracks(mut rx: broadcast::Receiver<Arc<FusedUpdate>>) {
+    let mut last: std::collections::HashMap<u64, Instant> = std::collections::HashMap::new();
+    loop {
+        match rx.recv().await {
+            Ok(u) => {
+                for c in &u.changes {
+                    match c {
+                        Lifecycle::Merged { from, into } => {
+                            tracing::info!(track = into, merged = from, "duplicate track merged")
+                        }
+                        other => tracing::info!(change = ?other, "track"),
+                    }
+                }
+                for t in &u.tracks {
+                    let due = last
+                        .get(&t.id)
+                        .is_none_or(|at| at.elapsed() >= Duration::from_secs(1));
+                    if due && t.state == crate::fusion::TrackState::Confirmed {
+                        last.insert(t.id, Instant::now());
+                        let [x, y] = t.floor_position();
+                        let head = t.joints[protocol::Joint::Head.index()][2];
+                        tracing::info!(
+                            track = t.id,
+                            x = format_args!("{x:.2}"),
+                            y = format_args!("{y:.2}"),
+                            head_z = format_args!("{head:.2}"),
+                            units = ?t.units.iter().map(|u| u.0).collect::<Vec<_>>(),
+                            "person"
+                        );
+                    }
+                }
+                last.retain(|_, at| at.elapsed() < Duration::from_secs(30));
+            }
+            Err(broadcast::error::RecvError::Lagged(n)) => {
+                tracing::warn!(skipped = n, "track log fell behind");
+            }
+            Err(broadcast::error::RecvError::Closed) => break,
+        }
+    }
+}

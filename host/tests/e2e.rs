@@ -1,0 +1,200 @@
+//! End to end on loopback: the real tokio service (UDP socket, ingest task, fusion task,
+//! broadcast) receives protocol-sealed frames from three simulated units whose clocks are
+//! ±200 ms off, answers their clock requests, and refuses an attacker's datagrams.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::time::Duration;
+
+use host::fusion::{Fusion, FusionConfig, TrackState};
+use host::ingest::{DropReason, Ingest, IngestConfig};
+use host::service::{self, HostClock, Outputs, ServiceConfig};
+use host::sim::{SimUnit, SimUnitConfig, Walker};
+use host::site::{Room, Site, UnitPlacement};
+use nalgebra::Point2;
+use protocol::{Sealer, UnitId, UnitKey, Uplink, JOINT_COUNT};
+use tokio::net::UdpSocket;
+
+/// One simulated unit on a real socket: hello, 30 Hz skeletons of one standing person, and
+/// answers to the host's requests on its own (offset) clock.
+async fn unit_task(
+    mut unit: SimUnit,
+    host: std::net::SocketAddr,
+    clock: HostClock,
+    person: [[f64; 3]; JOINT_COUNT],
+    stop: Arc<tokio::sync::Notify>,
+) {
+    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let hello = unit.hello();
+    sock.send_to(&unit.seal(&hello), host).await.unwrap();
+    let mut frame = tokio::time::interval(Duration::from_millis(33));
+    let mut buf = [0u8; 1024];
+    loop {
+        tokio::select! {
+            () = stop.notified() => break,
+            _ = frame.tick() => {
+                if let Some(sk) = unit.capture(clock.now_us(), &[person]) {
+                    let bytes = unit.seal(&Uplink::Skeletons(sk));
+                    let _ = sock.send_to(&bytes, host).await;
+                }
+            }
+            r = sock.recv_from(&mut buf) => {
+                if let Ok((n, _)) = r {
+                    if let Some(reply) = unit.answer(&buf[..n], clock.now_us()) {
+                        let _ = sock.send_to(&reply, host).await;
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_units_and_an_attacker_over_loopback() {
+    let mut cfgs = vec![
+        SimUnitConfig::new(1, [1.5, 2.0, 2.8]),
+        SimUnitConfig::new(2, [3.0, 2.0, 2.8]),
+        SimUnitConfig::new(3, [2.2, 3.0, 2.8]),
+    ];
+    let offsets = [200_000i64, -200_000, 120_000];
+    for (c, o) in cfgs.iter_mut().zip(offsets) {
+        // Units booted long before the host; their clocks are then ±200 ms off it.
+        c.clock_offset_us = 50_000_000 + o;
+        c.drop_frame = 0.0;
+        c.miss_person = 0.0;
+    }
+    let site = Site {
+        name: "e2e".into(),
+        room: Room {
+            outline: vec![
+                Point2::new(0.0, 0.0),
+                Point2::new(5.0, 0.0),
+                Point2::new(5.0, 5.0),
+                Point2::new(0.0, 5.0),
+            ],
+            ceiling_m: 2.8,
+        },
+        units: cfgs
+            .iter()
+            .map(|c| UnitPlacement {
+                id: c.id,
+                name: format!("u{}", c.id.0),
+                camera_to_world: c.pose,
+                max_range_m: 6.0,
+                noise_scale: 1.0,
+            })
+            .collect(),
+        zones: Vec::new(),
+    };
+    let keys: BTreeMap<UnitId, UnitKey> = cfgs.iter().map(|c| (c.id, c.key.clone())).collect();
+    let socket = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let host_addr = socket.local_addr().unwrap();
+    let clock = HostClock::start();
+    let outputs = Outputs::new(4096);
+    let mut updates = outputs.updates.subscribe();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let service = tokio::spawn(service::run(
+        socket,
+        Ingest::new(&keys, 5, IngestConfig::default()),
+        Fusion::new(&site, FusionConfig::default()),
+        outputs.clone(),
+        ServiceConfig::default(),
+        clock,
+        async move {
+            let _ = stop_rx.await;
+        },
+    ));
+
+    let person = Walker {
+        start: [2.2, 2.2],
+        velocity: [0.0, 0.0],
+        scale: 1.0,
+        phase: 0.0,
+    }
+    .joints_at(0.0);
+    let stop = Arc::new(tokio::sync::Notify::new());
+    let mut units = Vec::new();
+    for c in cfgs.clone() {
+        units.push(tokio::spawn(unit_task(
+            SimUnit::new(c, 9),
+            host_addr,
+            clock,
+            person,
+            stop.clone(),
+        )));
+    }
+
+    // The attacker: garbage, a frame under a wrong key, an unknown unit, and a replay.
+    let evil = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    evil.send_to(b"not a frame at all, just bytes", host_addr)
+        .await
+        .unwrap();
+    let mut forger = Sealer::<Uplink>::new(UnitKey::from_bytes([7; 32]), UnitId(1), 9_999);
+    let hello = SimUnit::new(cfgs[0].clone(), 1).hello();
+    evil.send_to(&forger.seal_to_vec(&hello).unwrap(), host_addr)
+        .await
+        .unwrap();
+    let mut stranger = Sealer::<Uplink>::new(UnitKey::from_bytes([8; 32]), UnitId(77), 1);
+    evil.send_to(&stranger.seal_to_vec(&hello).unwrap(), host_addr)
+        .await
+        .unwrap();
+    let mut real = SimUnit::new(
+        {
+            let mut c = cfgs[0].clone();
+            c.epoch = 1;
+            c
+        },
+        2,
+    );
+    let frame = real.seal(&hello);
+    evil.send_to(&frame, host_addr).await.unwrap();
+    evil.send_to(&frame, host_addr).await.unwrap();
+
+    tokio::time::sleep(Duration::from_millis(1700)).await;
+    stop.notify_waiters();
+    for u in units {
+        u.await.unwrap();
+    }
+    stop_tx.send(()).unwrap();
+    let summary = service.await.unwrap().unwrap();
+
+    let d = summary.ingest.drops;
+    assert!(
+        d.get(DropReason::Truncated) + d.get(DropReason::BadMagic) >= 1,
+        "{:?}",
+        d.nonzero()
+    );
+    assert_eq!(d.get(DropReason::BadTag), 1, "{:?}", d.nonzero());
+    assert_eq!(d.get(DropReason::UnknownUnit), 1, "{:?}", d.nonzero());
+    assert!(d.get(DropReason::Replay) >= 1, "{:?}", d.nonzero());
+    for (h, c) in summary.ingest.units.iter().zip(&cfgs) {
+        let off = h.clock_offset_us.expect("clock synchronised");
+        // Loopback: the exchange takes tens of microseconds, the offset is pinned to well
+        // under a millisecond.
+        assert!(
+            (off - c.clock_offset_us as f64).abs() < 2_000.0,
+            "unit {}: {off}",
+            c.id.0
+        );
+        assert!(h.hello.is_some());
+        assert!(h.received > 30, "{h:?}");
+    }
+    assert!(summary.fusion.frames > 90, "{:?}", summary.fusion);
+    // One person under three overlapping units: one confirmed track fed by all three.
+    let confirmed: Vec<_> = summary
+        .tracks
+        .iter()
+        .filter(|t| t.state == TrackState::Confirmed)
+        .collect();
+    assert_eq!(confirmed.len(), 1, "{:?}", summary.tracks);
+    assert_eq!(confirmed[0].units.len(), 3);
+    let [x, y] = confirmed[0].floor_position();
+    assert!((x - 2.2).abs() < 0.05 && (y - 2.2).abs() < 0.05, "{x} {y}");
+    // The broadcast carried the fused updates.
+    let mut got = 0;
+    while let Ok(u) = updates.try_recv() {
+        got += u.tracks.len();
+    }
+    assert!(got > 50, "{got} track updates broadcast");
+}

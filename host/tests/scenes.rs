@@ -1,0 +1,471 @@
+//! Fusion and tracking against ground truth: simulated people walking under three
+//! overlapping ceiling units whose clocks are off by up to ±200 ms, with noise, occlusions and
+//! dropouts, run through the real ingest (sealed frames, clock exchange) and fusion.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::net::SocketAddr;
+
+use host::fusion::{Fusion, FusionConfig, Lifecycle, TrackState};
+use host::ingest::{Ingest, IngestConfig, Outcome, Outgoing, ViewFrame};
+use host::sim::{SimHost, SimUnit, SimUnitConfig, Walker, World};
+use host::site::{Room, Site, UnitPlacement};
+use nalgebra::{Point2, Point3};
+use protocol::{Joint, Joints, Person, Skeletons, UnitId, VisibilityMask, JOINT_COUNT};
+
+// The world starts at host time 1 s (a unit clock 200 ms behind the host must not be
+// negative), so this is 1.5 s into the run.
+const WARMUP_US: i64 = 2_500_000;
+
+fn site_of(units: &[SimUnitConfig]) -> Site {
+    Site {
+        name: "test".into(),
+        room: Room {
+            outline: vec![
+                Point2::new(0.0, 0.0),
+                Point2::new(9.0, 0.0),
+                Point2::new(9.0, 4.0),
+                Point2::new(0.0, 4.0),
+            ],
+            ceiling_m: 2.8,
+        },
+        units: units
+            .iter()
+            .map(|u| UnitPlacement {
+                id: u.id,
+                name: format!("u{}", u.id.0),
+                camera_to_world: u.pose,
+                max_range_m: 6.0,
+                noise_scale: 1.0,
+            })
+            .collect(),
+        zones: Vec::new(),
+    }
+}
+
+fn mpjpe(a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| {
+            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+        })
+        .sum::<f64>()
+        / JOINT_COUNT as f64
+}
+
+#[derive(Default)]
+struct Mean {
+    sum: f64,
+    n: u64,
+}
+
+impl Mean {
+    fn add(&mut self, x: f64) {
+        self.sum += x;
+        self.n += 1;
+    }
+    fn get(&self) -> f64 {
+        self.sum / self.n.max(1) as f64
+    }
+}
+
+struct Harness {
+    ingest: Ingest,
+    fusion: Fusion,
+    site: Site,
+    /// Raw single-view error per unit.
+    raw: BTreeMap<UnitId, Mean>,
+    fused: Mean,
+    /// Track ids seen on each walker (confirmed, after warm-up).
+    ids_of_walker: BTreeMap<usize, BTreeSet<u64>>,
+    /// Walkers each track id was seen on.
+    walkers_of_id: BTreeMap<u64, BTreeSet<usize>>,
+    /// Most units updating one track at once.
+    max_units_on_a_track: usize,
+    changes: Vec<Lifecycle>,
+    forearm: Vec<f64>,
+    raw_forearm: Vec<f64>,
+}
+
+impl Harness {
+    fn new(units: &[SimUnitConfig]) -> Self {
+        let keys = units.iter().map(|u| (u.id, u.key.clone())).collect();
+        let site = site_of(units);
+        Harness {
+            ingest: Ingest::new(&keys, 7, IngestConfig::default()),
+            fusion: Fusion::new(&site, FusionConfig::default()),
+            site,
+            raw: BTreeMap::new(),
+            fused: Mean::default(),
+            ids_of_walker: BTreeMap::new(),
+            walkers_of_id: BTreeMap::new(),
+            max_units_on_a_track: 0,
+            changes: Vec::new(),
+            forearm: Vec::new(),
+            raw_forearm: Vec::new(),
+        }
+    }
+}
+
+fn bone(j: &[[f64; 3]; JOINT_COUNT], a: Joint, b: Joint) -> f64 {
+    let (p, q) = (j[a.index()], j[b.index()]);
+    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+}
+
+impl SimHost for Harness {
+    fn datagram(
+        &mut self,
+        bytes: &[u8],
+        from: SocketAddr,
+        now_us: u64,
+        out: &mut Vec<Outgoing>,
+        truth: Option<(i64, &[[[f64; 3]; JOINT_COUNT]])>,
+    ) {
+        let Outcome::View(v) = self.ingest.handle(bytes, from, now_us, out) else {
+            return;
+        };
+        let Some((t_true, truth)) = truth else {
+            return;
+        };
+        let after_warmup = t_true > WARMUP_US;
+        // The clock model's job, checked on every frame: capture times land on the host clock.
+        assert!(
+            (v.capture_us - t_true).abs() < 2_000,
+            "unit {} frame off by {} us",
+            v.unit.0,
+            v.capture_us - t_true
+        );
+        let pose = self.site.unit(v.unit).unwrap().camera_to_world;
+        if after_warmup {
+            for p in &v.skeletons.people {
+                let world = p.joints.to_metres().map(|c| {
+                    let w = pose * Point3::new(f64::from(c[0]), f64::from(c[1]), f64::from(c[2]));
+                    [w.x, w.y, w.z]
+                });
+                self.raw
+                    .entry(v.unit)
+                    .or_default()
+                    .add(mpjpe(&world, &truth[usize::from(p.index)]));
+                if p.index == 0 {
+                    self.raw_forearm
+                        .push(bone(&world, Joint::RElbow, Joint::RHand));
+                }
+            }
+        }
+        let u = self.fusion.update(&v);
+        self.changes.extend(u.changes.iter().copied());
+        for t in &u.tracks {
+            if t.state != TrackState::Confirmed || !after_warmup {
+                continue;
+            }
+            self.max_units_on_a_track = self.max_units_on_a_track.max(t.units.len());
+            let (w, err) = truth
+                .iter()
+                .enumerate()
+                .map(|(i, tj)| (i, mpjpe(&t.joints, tj)))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap();
+            self.fused.add(err);
+            self.ids_of_walker.entry(w).or_default().insert(t.id);
+            self.walkers_of_id.entry(t.id).or_default().insert(w);
+            if w == 0 {
+                self.forearm
+                    .push(bone(&t.joints, Joint::RElbow, Joint::RHand));
+            }
+        }
+    }
+
+    fn poll(&mut self, now_us: u64, out: &mut Vec<Outgoing>) {
+        self.ingest.poll(now_us, out);
+        self.changes.extend(self.fusion.tick(now_us as i64));
+    }
+}
+
+fn std_dev(v: &[f64]) -> f64 {
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+/// Three units in a row, 3 m apart, views overlapping by about 1.4 m; their clocks are
+/// +200 ms, -200 ms and +150 ms off, drifting; their noise differs.
+fn three_units() -> Vec<SimUnitConfig> {
+    let mut u = vec![
+        SimUnitConfig::new(1, [1.5, 2.0, 2.8]),
+        SimUnitConfig::new(2, [4.5, 2.0, 2.8]),
+        SimUnitConfig::new(3, [7.5, 2.0, 2.8]),
+    ];
+    let offsets = [200_000, -200_000, 150_000];
+    let drifts = [30.0, -20.0, 5.0];
+    let noise = [0.03, 0.035, 0.04];
+    for (i, c) in u.iter_mut().enumerate() {
+        c.clock_offset_us = offsets[i];
+        c.drift_ppm = drifts[i];
+
+        c.noise_m = noise[i];
+        c.drop_frame = 0.05;
+        c.miss_person = 0.03;
+        c.occlude_joint = 0.1;
+    }
+    u
+}
+
+/// Two people walking towards each other along the row of units, passing 0.6 m apart under
+/// the middle unit at t = 5 s: each walks through all three fields of view and both overlaps.
+fn crossing() -> Vec<Walker> {
+    vec![
+        Walker {
+            start: [-0.75, 1.7],
+            velocity: [1.05, 0.0],
+            scale: 1.0,
+            phase: 0.0,
+        },
+        Walker {
+            start: [9.75, 2.3],
+            velocity: [-1.05, 0.0],
+            scale: 0.95,
+            phase: 1.3,
+        },
+    ]
+}
+
+fn run_crossing(seed: u64) -> Harness {
+    let cfgs = three_units();
+    let mut h = Harness::new(&cfgs);
+    let units = cfgs.into_iter().map(|c| SimUnit::new(c, seed)).collect();
+    let mut world = World::new(units, crossing(), seed);
+    world.jitter_us = 3_000;
+    world.run(&mut h, 1_000_000, 9_000_000);
+    h
+}
+
+#[test]
+fn clock_offsets_of_200_ms_are_estimated_and_corrected() {
+    let h = run_crossing(11);
+    for c in three_units() {
+        let health = h.ingest.unit_health(c.id).unwrap();
+        let at = health.last_seen_us.unwrap() as f64;
+        let truth = c.clock_offset_us as f64 + c.drift_ppm * 1e-6 * at;
+        let est = health.clock_offset_us.unwrap();
+        // Network jitter is 3 ms one way; the fastest exchanges pin the offset far better.
+        assert!(
+            (est - truth).abs() < 1_000.0,
+            "unit {}: {est} vs {truth}",
+            c.id.0
+        );
+        assert!(
+            health.frame_rate_hz > 25.0 && health.frame_rate_hz < 31.0,
+            "{health:?}"
+        );
+        assert!(health.loss_network == 0.0, "{health:?}");
+        // 5 % of frames are lost on the unit, as its Status counters say.
+        assert!(
+            health.loss_unit > 0.0 && health.loss_unit < 0.12,
+            "{health:?}"
+        );
+        assert!(health.hello.is_some());
+        let lat = health.latency_us.unwrap();
+        assert!((15_000.0..22_000.0).contains(&lat), "latency {lat}");
+    }
+    let d = h.ingest.drops();
+    // Only frames captured before the first clock exchange completed are refused.
+    assert_eq!(
+        d.total(),
+        d.get(host::ingest::DropReason::Unsynced),
+        "{:?}",
+        d.nonzero()
+    );
+    assert!(d.total() < 10, "{:?}", d.nonzero());
+}
+
+#[test]
+fn fused_error_is_lower_than_the_best_single_view() {
+    let h = run_crossing(12);
+    let best_raw = h.raw.values().map(Mean::get).fold(f64::INFINITY, f64::min);
+    let fused = h.fused.get();
+    eprintln!(
+        "raw MPJPE per unit (m): {:?}; fused: {fused:.4}",
+        h.raw
+            .iter()
+            .map(|(u, m)| (u.0, (m.get() * 1e4).round() / 1e4))
+            .collect::<Vec<_>>()
+    );
+    assert!(h.fused.n > 400, "{} fused samples", h.fused.n);
+    assert!(
+        fused < 0.8 * best_raw,
+        "fused {fused} vs best single view {best_raw}"
+    );
+    // Bone lengths are held: the fused forearm varies far less than a single view's.
+    let (f, r) = (std_dev(&h.forearm), std_dev(&h.raw_forearm));
+    eprintln!("forearm length std: fused {f:.4} m, raw {r:.4} m");
+    assert!(f < 0.5 * r, "fused forearm std {f} vs raw {r}");
+}
+
+#[test]
+fn no_id_swap_and_one_id_per_person_through_overlaps_and_handoffs() {
+    for seed in [21, 22, 23] {
+        let h = run_crossing(seed);
+        assert_eq!(
+            h.ids_of_walker.len(),
+            2,
+            "seed {seed}: {:?}",
+            h.ids_of_walker
+        );
+        for (w, ids) in &h.ids_of_walker {
+            assert_eq!(ids.len(), 1, "seed {seed}: walker {w} had ids {ids:?}");
+        }
+        for (id, ws) in &h.walkers_of_id {
+            assert_eq!(ws.len(), 1, "seed {seed}: track {id} was on walkers {ws:?}");
+        }
+        // In the overlaps one track was updated by two units: one person, one id.
+        assert!(h.max_units_on_a_track >= 2, "seed {seed}");
+        let confirmed = h
+            .changes
+            .iter()
+            .filter(|c| matches!(c, Lifecycle::Confirmed(_)))
+            .count();
+        assert_eq!(confirmed, 2, "seed {seed}: {:?}", h.changes);
+    }
+}
+
+#[test]
+fn fused_error_is_far_below_what_an_uncorrected_clock_would_cost() {
+    // At 1.05 m/s a 200 ms clock error is 21 cm of misplacement; the fused error of the
+    // corrected scene is a few centimetres.
+    let h = run_crossing(13);
+    assert!(h.fused.get() < 0.05, "fused error {}", h.fused.get());
+}
+
+fn person(index: u8, joints_m: &[[f32; 3]; JOINT_COUNT], hidden: &[Joint]) -> Person {
+    let mut visible = [true; JOINT_COUNT];
+    let mut confidence = [230u8; JOINT_COUNT];
+    for j in hidden {
+        visible[j.index()] = false;
+        confidence[j.index()] = 0;
+    }
+    Person {
+        index,
+        joints: Joints::from_metres(joints_m),
+        visible: VisibilityMask::from_flags(&visible),
+        confidence,
+        score: 200,
+    }
+}
+
+fn standing_camera_joints(unit: &SimUnitConfig, at: [f64; 2], t: f64) -> [[f32; 3]; JOINT_COUNT] {
+    let w = Walker {
+        start: at,
+        velocity: [0.0, 0.0],
+        scale: 1.0,
+        phase: 0.0,
+    };
+    let inv = unit.pose.inverse();
+    w.joints_at(t).map(|p| {
+        let c = inv * Point3::from(p);
+        [c.x as f32, c.y as f32, c.z as f32]
+    })
+}
+
+#[test]
+fn unseen_joints_are_predicted_and_flagged_and_lifecycle_runs() {
+    let unit = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
+    let site = site_of(std::slice::from_ref(&unit));
+    let mut f = Fusion::new(&site, FusionConfig::default());
+    let mut created = Vec::new();
+    for k in 0..20i64 {
+        let t = 1_000_000 + k * 33_333;
+        let mut people = heapless::Vec::new();
+        let j = standing_camera_joints(&unit, [2.0, 2.5], 0.0);
+        people.push(person(0, &j, &[Joint::LHand])).unwrap();
+        let u = f.update(&ViewFrame {
+            unit: unit.id,
+            epoch: 1,
+            seq: k as u32,
+            capture_us: t,
+            arrival_us: t + 5_000,
+            skeletons: Skeletons {
+                capture_us: 0,
+                latency_us: 0,
+                people,
+            },
+        });
+        created.extend(u.changes);
+        let s = &u.tracks[0];
+        assert!(s.is_predicted(Joint::LHand));
+        assert!(!s.is_predicted(Joint::RHand));
+    }
+    assert_eq!(
+        created,
+        vec![Lifecycle::Created(1), Lifecycle::Confirmed(1)]
+    );
+    let tracks = f.tracks();
+    assert_eq!(tracks.len(), 1);
+    let [x, y] = tracks[0].floor_position();
+    assert!((x - 2.0).abs() < 0.02 && (y - 2.5).abs() < 0.02, "{x} {y}");
+    // Not seen any more: lost after 0.6 s, deleted after 8 s.
+    let last = 1_000_000 + 19 * 33_333;
+    assert_eq!(f.tick(last + 500_000), vec![]);
+    assert_eq!(f.tick(last + 700_000), vec![Lifecycle::Lost(1)]);
+    assert_eq!(f.tick(last + 8_100_000), vec![Lifecycle::Deleted(1)]);
+    assert!(f.tracks().is_empty());
+    // A frame from a unit the site does not place is counted, not fused.
+    let u = f.update(&ViewFrame {
+        unit: UnitId(99),
+        epoch: 1,
+        seq: 0,
+        capture_us: last + 8_200_000,
+        arrival_us: last + 8_200_000,
+        skeletons: Skeletons {
+            capture_us: 0,
+            latency_us: 0,
+            people: heapless::Vec::new(),
+        },
+    });
+    assert!(u.tracks.is_empty());
+    assert_eq!(f.stats().unplaced, 1);
+}
+
+#[test]
+fn two_tracks_of_one_person_are_merged_into_the_older_id() {
+    // One person under two units. For its first five frames unit 2 reports them 0.25 m off
+    // (e.g. a model glitch), beyond a deliberately tight gate, so a second track starts; once
+    // both views agree, the duplicate sits on the first track without any view ever seeing the
+    // two apart, and the merge rule folds it into the older id.
+    let a = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
+    let b = SimUnitConfig::new(2, [3.0, 2.0, 2.8]);
+    let site = site_of(&[a.clone(), b.clone()]);
+    let cfg = FusionConfig {
+        gate_m: 0.2,
+        ..FusionConfig::default()
+    };
+    let mut f = Fusion::new(&site, cfg);
+    let mut changes = Vec::new();
+    for k in 0..30i64 {
+        let t = 1_000_000 + k * 33_333;
+        let glitch = if k < 5 { 0.25 } else { 0.0 };
+        for (unit, shift) in [(&a, 0.0), (&b, glitch)] {
+            let mut people = heapless::Vec::new();
+            let j = standing_camera_joints(unit, [2.5 + shift, 2.2], 0.0);
+            people.push(person(0, &j, &[])).unwrap();
+            let u = f.update(&ViewFrame {
+                unit: unit.id,
+                epoch: 1,
+                seq: k as u32,
+                capture_us: t + i64::from(unit.id.0) * 5_000,
+                arrival_us: t,
+                skeletons: Skeletons {
+                    capture_us: 0,
+                    latency_us: 0,
+                    people,
+                },
+            });
+            changes.extend(u.changes);
+        }
+    }
+    assert!(
+        changes.contains(&Lifecycle::Merged { from: 2, into: 1 }),
+        "{changes:?}"
+    );
+    let live = f.tracks();
+    assert_eq!(live.len(), 1, "{live:?}");
+    assert_eq!(live[0].id, 1);
+    assert_eq!(f.stats().merged, 1);
+}
