@@ -6,6 +6,7 @@
 //! tenth of a training step. Here the forward is one pass, and the backward masks the gradient
 //! with the output in one pass and sums it per channel along contiguous rows.
 
+use super::cpu::contiguous;
 use candle_core::{backend::BackendStorage, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use num_traits::Float;
 use rayon::prelude::*;
@@ -26,13 +27,6 @@ pub fn bias_relu(x: &Tensor, bias: &Tensor) -> Result<Tensor> {
 }
 
 struct BiasRelu;
-
-fn slice<'a, F: candle_core::WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [F]> {
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&s.as_slice::<F>()?[a..b]),
-        None => candle_core::bail!("bias_relu: inputs must be contiguous"),
-    }
-}
 
 fn forward<F: Float + Send + Sync>(x: &[F], bias: &[F], plane: usize) -> Vec<F> {
     let c = bias.len();
@@ -71,12 +65,16 @@ impl CustomOp2 for BiasRelu {
     ) -> Result<(CpuStorage, Shape)> {
         let (_, _, h, w) = l1.shape().dims4()?;
         let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(forward(slice::<f32>(s1, l1)?, slice(s2, l2)?, h * w))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(forward(slice::<f64>(s1, l1)?, slice(s2, l2)?, h * w))
-            }
+            (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(forward(
+                contiguous::<f32>(s1, l1, "bias_relu")?,
+                contiguous(s2, l2, "bias_relu")?,
+                h * w,
+            )),
+            (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(forward(
+                contiguous::<f64>(s1, l1, "bias_relu")?,
+                contiguous(s2, l2, "bias_relu")?,
+                h * w,
+            )),
             _ => candle_core::bail!(
                 "bias_relu: only f32 / f64 of one dtype, got {:?}",
                 s1.dtype()
@@ -115,12 +113,14 @@ impl CustomOp2 for ReluMask {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(mask(slice::<f32>(s1, l1)?, slice(s2, l2)?))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(mask(slice::<f64>(s1, l1)?, slice(s2, l2)?))
-            }
+            (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(mask(
+                contiguous::<f32>(s1, l1, "bias_relu")?,
+                contiguous(s2, l2, "bias_relu")?,
+            )),
+            (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(mask(
+                contiguous::<f64>(s1, l1, "bias_relu")?,
+                contiguous(s2, l2, "bias_relu")?,
+            )),
             _ => candle_core::bail!("bias_relu backward: mismatched or unsupported dtypes"),
         };
         Ok((out, l1.shape().clone()))

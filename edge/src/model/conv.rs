@@ -6,9 +6,8 @@
 //! that copies whole shifted rows (its backward, col2im, adds them back), and the product with the
 //! weights is a plain candle matmul, so autograd does the rest.
 
-use candle_core::{
-    backend::BackendStorage, CpuStorage, CustomOp1, Layout, Result, Shape, Tensor, WithDType,
-};
+use super::cpu::contiguous;
+use candle_core::{backend::BackendStorage, CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 use num_traits::Float;
 use rayon::prelude::*;
 
@@ -104,13 +103,6 @@ fn col2im<F: Float + Send + Sync>(cols: &[F], h: usize, w: usize) -> Vec<F> {
     out
 }
 
-fn slice<'a, F: WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [F]> {
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&s.as_slice::<F>()?[a..b]),
-        None => candle_core::bail!("im2col3: input must be contiguous"),
-    }
-}
-
 impl CustomOp1 for Im2Col3 {
     fn name(&self) -> &'static str {
         "im2col-3x3"
@@ -119,8 +111,12 @@ impl CustomOp1 for Im2Col3 {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (b, c, h, w) = l.shape().dims4()?;
         let out = match s {
-            CpuStorage::F32(_) => CpuStorage::F32(im2col(slice::<f32>(s, l)?, h, w)),
-            CpuStorage::F64(_) => CpuStorage::F64(im2col(slice::<f64>(s, l)?, h, w)),
+            CpuStorage::F32(_) => {
+                CpuStorage::F32(im2col(contiguous::<f32>(s, l, "im2col3")?, h, w))
+            }
+            CpuStorage::F64(_) => {
+                CpuStorage::F64(im2col(contiguous::<f64>(s, l, "im2col3")?, h, w))
+            }
             _ => candle_core::bail!("im2col3: only f32 and f64, got {:?}", s.dtype()),
         };
         Ok((out, Shape::from((b, c * 9, h * w))))
@@ -152,8 +148,12 @@ impl CustomOp1 for Col2Im3 {
         let (b, c9, _) = l.shape().dims3()?;
         let (h, w) = (self.h, self.w);
         let out = match s {
-            CpuStorage::F32(_) => CpuStorage::F32(col2im(slice::<f32>(s, l)?, h, w)),
-            CpuStorage::F64(_) => CpuStorage::F64(col2im(slice::<f64>(s, l)?, h, w)),
+            CpuStorage::F32(_) => {
+                CpuStorage::F32(col2im(contiguous::<f32>(s, l, "im2col3")?, h, w))
+            }
+            CpuStorage::F64(_) => {
+                CpuStorage::F64(col2im(contiguous::<f64>(s, l, "im2col3")?, h, w))
+            }
             _ => candle_core::bail!("col2im3: only f32 and f64, got {:?}", s.dtype()),
         };
         Ok((out, Shape::from((b, c9 / 9, h, w))))

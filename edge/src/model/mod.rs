@@ -22,6 +22,7 @@
 pub mod bias_relu;
 pub mod config;
 pub mod conv;
+mod cpu;
 pub mod dense;
 pub mod estimator;
 pub mod gguf;

@@ -6,6 +6,7 @@
 //! keeps the window maximum, the backward sends each output gradient to the window's first
 //! maximal element (ties split nothing, as in PyTorch).
 
+use super::cpu::contiguous;
 use candle_core::{
     backend::BackendStorage, CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor,
 };
@@ -68,13 +69,6 @@ fn backward<F: Float + Send + Sync>(x: &[F], g: &[F], h: usize, w: usize) -> Vec
     dx
 }
 
-fn slice<'a, F: candle_core::WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [F]> {
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&s.as_slice::<F>()?[a..b]),
-        None => candle_core::bail!("max_pool2: input must be contiguous"),
-    }
-}
-
 impl CustomOp1 for MaxPool2 {
     fn name(&self) -> &'static str {
         "max-pool-2x2"
@@ -84,8 +78,12 @@ impl CustomOp1 for MaxPool2 {
         let (b, c, h, w) = l.shape().dims4()?;
         let shape = Shape::from((b, c, h / 2, w / 2));
         let out = match s {
-            CpuStorage::F32(_) => CpuStorage::F32(forward(slice::<f32>(s, l)?, h, w)),
-            CpuStorage::F64(_) => CpuStorage::F64(forward(slice::<f64>(s, l)?, h, w)),
+            CpuStorage::F32(_) => {
+                CpuStorage::F32(forward(contiguous::<f32>(s, l, "max_pool2")?, h, w))
+            }
+            CpuStorage::F64(_) => {
+                CpuStorage::F64(forward(contiguous::<f64>(s, l, "max_pool2")?, h, w))
+            }
             _ => candle_core::bail!("max_pool2: only f32 and f64, got {:?}", s.dtype()),
         };
         Ok((out, shape))
@@ -115,12 +113,18 @@ impl CustomOp2 for MaxPool2Grad {
     ) -> Result<(CpuStorage, Shape)> {
         let (_, _, h, w) = l1.shape().dims4()?;
         let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(backward(slice::<f32>(s1, l1)?, slice(s2, l2)?, h, w))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(backward(slice::<f64>(s1, l1)?, slice(s2, l2)?, h, w))
-            }
+            (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(backward(
+                contiguous::<f32>(s1, l1, "max_pool2")?,
+                contiguous(s2, l2, "max_pool2")?,
+                h,
+                w,
+            )),
+            (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(backward(
+                contiguous::<f64>(s1, l1, "max_pool2")?,
+                contiguous(s2, l2, "max_pool2")?,
+                h,
+                w,
+            )),
             _ => candle_core::bail!("max_pool2 backward: mismatched or unsupported dtypes"),
         };
         Ok((out, l1.shape().clone()))

@@ -18,6 +18,7 @@
 //! parallel over the batch, for f32 and f64. Gradients are checked against finite differences in
 //! the tests.
 
+use super::cpu::contiguous;
 use candle_core::{
     backend::BackendStorage, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor,
 };
@@ -353,16 +354,6 @@ fn backward<F: Float + Send + Sync>(
     out
 }
 
-/// A contiguous slice of a CPU storage, checked against its layout.
-fn slice<'a, F: candle_core::WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [F]> {
-    let Some((start, end)) = l.contiguous_offsets() else {
-        candle_core::bail!("sampler: inputs must be contiguous");
-    };
-    let all = s.as_slice::<F>()?;
-    all.get(start..end)
-        .ok_or_else(|| candle_core::Error::Msg("sampler: layout out of bounds".into()))
-}
-
 impl CustomOp2 for ProjectedSampler {
     fn name(&self) -> &'static str {
         "projected-trilinear-sampler"
@@ -378,8 +369,18 @@ impl CustomOp2 for ProjectedSampler {
         let (b, g) = Geometry::from_layout(l1)?;
         let shape = Shape::from((b, g.h, g.w));
         let out = match s1.dtype() {
-            DType::F32 => CpuStorage::F32(forward(slice(s1, l1)?, slice(s2, l2)?, b, g)),
-            DType::F64 => CpuStorage::F64(forward(slice(s1, l1)?, slice(s2, l2)?, b, g)),
+            DType::F32 => CpuStorage::F32(forward(
+                contiguous(s1, l1, "sampler")?,
+                contiguous(s2, l2, "sampler")?,
+                b,
+                g,
+            )),
+            DType::F64 => CpuStorage::F64(forward(
+                contiguous(s1, l1, "sampler")?,
+                contiguous(s2, l2, "sampler")?,
+                b,
+                g,
+            )),
             dt => candle_core::bail!("sampler: unsupported dtype {dt:?}"),
         };
         Ok((out, shape))
@@ -435,17 +436,17 @@ impl CustomOp3 for SamplerGrad {
         let shape = Shape::from((b, per));
         let out = match s1.dtype() {
             DType::F32 => CpuStorage::F32(backward(
-                slice(s1, l1)?,
-                slice(s2, l2)?,
-                slice(s3, l3)?,
+                contiguous(s1, l1, "sampler")?,
+                contiguous(s2, l2, "sampler")?,
+                contiguous(s3, l3, "sampler")?,
                 b,
                 g,
                 self.with_volume,
             )),
             DType::F64 => CpuStorage::F64(backward(
-                slice(s1, l1)?,
-                slice(s2, l2)?,
-                slice(s3, l3)?,
+                contiguous(s1, l1, "sampler")?,
+                contiguous(s2, l2, "sampler")?,
+                contiguous(s3, l3, "sampler")?,
                 b,
                 g,
                 self.with_volume,
