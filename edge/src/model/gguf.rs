@@ -172,7 +172,7 @@ pub fn load(path: &Path, device: &Device) -> Result<(ModelMeta, RefNet), Weights
     }
     let vb = VarBuilder::from_tensors(f32s, DType::F32, device);
     let mut net = RefNet::new(&meta.config, vb).map_err(tensors_err(path))?;
-    net.quantize_from(&quant).map_err(tensors_err(path))?;
+    net.quantize_from(quant).map_err(tensors_err(path))?;
     Ok((meta, net))
 }
 

@@ -292,44 +292,34 @@ impl RefNet {
     ///
     /// # Errors
     /// A tensor whose shape does not fit its layer (named).
-    pub fn quantize_from(&mut self, q: &HashMap<String, QTensor>) -> Result<usize> {
+    pub fn quantize_from(&mut self, mut q: HashMap<String, QTensor>) -> Result<usize> {
         use candle_core::quantized::GgmlDType;
-        let take = |name: &str| -> Option<&QTensor> {
-            q.get(name)
+        let mut take = |name: &str| {
+            q.remove(name)
                 .filter(|t| !matches!(t.dtype(), GgmlDType::F32 | GgmlDType::F16))
         };
+        let mut dense: Vec<(&mut Dense, String)> = Vec::new();
+        if let Some(loc) = &mut self.loc {
+            dense.push((&mut loc.fc, "loc.fc.weight".into()));
+        }
+        for (i, d) in self.trunk.dense.iter_mut().enumerate() {
+            dense.push((d, format!("trunk.fc{i}.weight")));
+        }
+        dense.push((&mut self.vis, "vis.weight".into()));
+        dense.push((&mut self.delta, "delta.weight".into()));
         let mut n = 0;
-        let mut swap = |layer: &mut Dense, name: &str| -> Result<()> {
-            if let Some(t) = take(name) {
-                let bytes = t.data()?;
-                let copy = QTensor::new(
-                    candle_core::quantized::QStorage::from_data(bytes, &t.device(), t.dtype())?,
-                    t.shape().clone(),
-                )?;
+        for (layer, name) in dense {
+            if let Some(t) = take(&name) {
                 *layer = layer
-                    .with_quantized(copy)
+                    .with_quantized(t)
                     .map_err(|e| candle_core::Error::Msg(format!("{name}: {e}")))?;
                 n += 1;
             }
-            Ok(())
-        };
-        if let Some(loc) = &mut self.loc {
-            swap(&mut loc.fc, "loc.fc.weight")?;
         }
-        for (i, d) in self.trunk.dense.iter_mut().enumerate() {
-            swap(d, &format!("trunk.fc{i}.weight"))?;
-        }
-        swap(&mut self.vis, "vis.weight")?;
-        swap(&mut self.delta, "delta.weight")?;
         if let Some(l) = &mut self.lstm {
             for (w, name) in [(&mut l.w_ih, "lstm.w_ih"), (&mut l.w_hh, "lstm.w_hh")] {
                 if let Some(t) = take(name) {
-                    let bytes = t.data()?;
-                    let copy = QTensor::new(
-                        candle_core::quantized::QStorage::from_data(bytes, &t.device(), t.dtype())?,
-                        t.shape().clone(),
-                    )?;
-                    *w = LstmWeight::Quant(QMatMul::from_qtensor(copy)?);
+                    *w = LstmWeight::Quant(QMatMul::from_qtensor(t)?);
                     n += 1;
                 }
             }
