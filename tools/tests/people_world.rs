@@ -2,7 +2,6 @@
 //! sensor frames of the empty room, then every person the renderer shows (subject and
 //! bystanders, instance masks) must be found as one region, and nothing else.
 
-use edge::model::glimpse::Camera;
 use edge::people::background::BackgroundLearner;
 use edge::people::{FinderConfig, PeopleFinder};
 use rand::SeedableRng;
@@ -35,12 +34,7 @@ fn run(view: View, config: FinderConfig, frames: u64) -> Tally {
         let scene = spec.scene_at(0.0);
         let cam = spec.camera;
         let k = cam.intrinsics;
-        let camera = Camera {
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-        };
+        let camera = k.model_camera();
         // The empty room, seen 10 times through independent sensor noise.
         let mut empty = scene.clone();
         empty.people.clear();

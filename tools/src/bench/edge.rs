@@ -11,7 +11,7 @@ use candle_core::Device;
 use candle_nn::VarMap;
 use edge::model::config::Config;
 use edge::model::gguf::{self, Quant};
-use edge::model::glimpse::{Camera, DepthFrame};
+use edge::model::glimpse::DepthFrame;
 use edge::model::ref_net::RefNet;
 use edge::model::refine::{place_mean_pose, refine};
 use edge::model::weights::ModelMeta;
@@ -74,12 +74,7 @@ pub fn run(reps: usize) -> Result<()> {
     let frames: Vec<Vec<f32>> = (0..reps as u64)
         .map(|i| sensor.apply(&k, &clean, i))
         .collect::<Result<_, _>>()?;
-    let camera = Camera {
-        fx: k.fx,
-        fy: k.fy,
-        cx: k.cx,
-        cy: k.cy,
-    };
+    let camera = k.model_camera();
 
     // USB decode: the simulator's packets of each frame, parsed and converted to millimetres.
     let sim = SimConfig::fast();

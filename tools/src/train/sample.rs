@@ -67,12 +67,7 @@ pub fn from_world(s: &Sample) -> Option<TrainSample> {
         return None;
     }
     let k = s.camera.intrinsics;
-    let camera = Camera {
-        fx: k.fx,
-        fy: k.fy,
-        cx: k.cx,
-        cy: k.cy,
-    };
+    let camera = k.model_camera();
     let subject = s.scene.people.first()?.instance;
     let centroid = foreground_centroid(&s.depth, k.width, &camera, |i| {
         s.render.instance.get(i) == Some(&subject)

@@ -37,6 +37,16 @@ pub const ITOP_FOCAL: f32 = 1.0 / 0.0035;
 pub const PS1080_FOCAL_VGA: f32 = 570.342_2;
 
 impl Intrinsics {
+    /// The same pinhole as the pose model's camera type (which carries no image size).
+    pub fn model_camera(&self) -> edge::model::glimpse::Camera {
+        edge::model::glimpse::Camera {
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+        }
+    }
+
     /// The ITOP convention: 320x240, f = 285.714, principal point (160, 120).
     pub fn itop() -> Self {
         Self {
