@@ -47,7 +47,6 @@ fn model(dir: &std::path::Path) -> Estimator {
     let vars = VarMap::new();
     let _net = RefNet::new(&cfg, seeded_var_builder(&vars, 9, &Device::Cpu)).unwrap();
     let base = dir.join("model");
-    vars.save(base.with_extension("safetensors")).unwrap();
     let mut s = WorldStream::new(
         SceneConfig::new(View::Top),
         Sensor::new(SensorParams::default()),
@@ -60,11 +59,7 @@ fn model(dir: &std::path::Path) -> Estimator {
         view: "top".into(),
         command: "tests/edge_pipeline.rs".into(),
     };
-    std::fs::write(
-        base.with_extension("json"),
-        serde_json::to_string(&meta).unwrap(),
-    )
-    .unwrap();
+    edge::model::weights::save(&base, &vars, &meta).unwrap();
     Estimator::load(&base).unwrap()
 }
 

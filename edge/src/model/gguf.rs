@@ -187,15 +187,13 @@ mod tests {
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu);
         RefNet::new(&Config::edge(), vb).unwrap();
         let base = dir.join("m");
-        let (st, json) = model_paths(&base);
-        vars.save(&st).unwrap();
         let meta = ModelMeta {
             config: Config::edge(),
             mean_pose: [[0.0; 3]; JOINTS],
             view: "top".into(),
             command: "test".into(),
         };
-        std::fs::write(json, serde_json::to_string(&meta).unwrap()).unwrap();
+        super::super::weights::save(&base, &vars, &meta).unwrap();
         base
     }
 

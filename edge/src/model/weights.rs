@@ -97,6 +97,23 @@ pub fn load(base: &Path, device: &Device) -> Result<(ModelMeta, RefNet), Weights
     Ok((meta, net))
 }
 
+/// Writes a model: the variables of `vars` to `base.safetensors` and `meta` to `base.json`.
+///
+/// # Errors
+/// A file that cannot be written (named).
+pub fn save(base: &Path, vars: &candle_nn::VarMap, meta: &ModelMeta) -> Result<(), WeightsError> {
+    let (st, json) = model_paths(base);
+    vars.save(&st).map_err(|source| WeightsError::Tensors {
+        path: st.clone(),
+        source,
+    })?;
+    let text = serde_json::to_string_pretty(meta).map_err(|source| WeightsError::Meta {
+        path: json.clone(),
+        source,
+    })?;
+    std::fs::write(&json, text).map_err(|source| WeightsError::Io { path: json, source })
+}
+
 /// Loads either kind of model file: `X.gguf` (quantised, see [`super::gguf`]) or `X` for
 /// `X.safetensors` + `X.json`.
 ///
@@ -121,15 +138,13 @@ mod tests {
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu);
         RefNet::new(cfg, vb).unwrap();
         let base = dir.join("m");
-        let (st, json) = model_paths(&base);
-        vars.save(&st).unwrap();
         let meta = ModelMeta {
             config: cfg.clone(),
             mean_pose: [[0.0; 3]; JOINTS],
             view: "top".into(),
             command: "test".into(),
         };
-        std::fs::write(json, serde_json::to_string(&meta).unwrap()).unwrap();
+        super::save(&base, &vars, &meta).unwrap();
         base
     }
 

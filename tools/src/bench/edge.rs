@@ -127,14 +127,13 @@ pub fn run(reps: usize) -> Result<()> {
     // The same weights quantised: saved, converted to GGUF and loaded as the unit does.
     let dir = tempfile::tempdir()?;
     let base = dir.path().join("m");
-    vars.save(base.with_extension("safetensors"))?;
     let meta = ModelMeta {
         config: Config::edge(),
         mean_pose: mean,
         view: "top".into(),
         command: "tools bench edge".into(),
     };
-    std::fs::write(base.with_extension("json"), serde_json::to_string(&meta)?)?;
+    edge::model::weights::save(&base, &vars, &meta)?;
     let mut nets = vec![("f32", net)];
     for (name, q) in [("Q8_0", Quant::Q8_0), ("Q4K", Quant::Q4K)] {
         let out = dir.path().join(format!("m-{name}.gguf"));
