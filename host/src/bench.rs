@@ -144,6 +144,7 @@ pub fn grid_site(units: usize) -> (Site, Vec<SimUnitConfig>) {
         },
         units: placements,
         zones: Vec::new(),
+        events: Default::default(),
     };
     (site, cfgs)
 }

@@ -3,8 +3,9 @@
 //!
 //! ```text
 //! UDP ingest (open, check, count) -> clock mapping -> world frame (site calibration)
-//!     -> association + per-joint filters -> tracks -> broadcast of fused updates
-//!                                                  -> (later) events, recording, dashboard, MQTT
+//!     -> association + per-joint filters -> tracks -> events
+//!     -> broadcasts of inputs, updates and events -> MCAP recorder, JSON stream, (later)
+//!        dashboard, MQTT
 //! ```
 //!
 //! Data flows one way through one module per concept:
@@ -15,17 +16,30 @@
 //! - [`clock`]: per-unit clock offset and drift from the time exchange;
 //! - [`fusion`]: views to tracks (Hungarian association, per-joint Kalman filters, bone
 //!   lengths, lifecycle);
+//! - [`events`]: zones, count lines, falls and bed exits from the tracks;
+//! - [`pipeline`]: fusion then events, one input at a time (live and in replay);
+//! - [`record`]: MCAP recording of inputs, tracks and events, and reading it back;
+//! - [`replay`]: `host replay`, rerunning a recording through the pipeline;
+//! - [`output`]: the JSON message types and the UDP JSON stream;
 //! - [`service`]: the tokio tasks and channels that run it all;
 //! - [`sim`]: synthetic units and people for the tests and the benchmark;
+//! - [`script`]: scripted people (standing, sitting, lying, falling, getting out of bed) for
+//!   the event tests;
 //! - [`bench`]: the throughput and latency measurement behind `host bench`.
 //!
 //! The host depends only on `protocol` for the wire format.
 
 pub mod bench;
 pub mod clock;
+pub mod events;
 pub mod fusion;
 pub mod ingest;
 pub mod keys;
+pub mod output;
+pub mod pipeline;
+pub mod record;
+pub mod replay;
+pub mod script;
 pub mod service;
 pub mod sim;
 pub mod site;

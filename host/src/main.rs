@@ -1,7 +1,8 @@
-//! `host`: run the site host, or measure it.
+//! `host`: run the site host, replay a recording, or measure it.
 //!
 //! ```sh
-//! host run --site site.toml --keys keys/ --listen 0.0.0.0:7700
+//! host run --site site.toml --keys keys/ --listen 0.0.0.0:7700 --record rec/ --json-udp 127.0.0.1:21234
+//! host replay rec/ward-3-east-1700000000-0000.mcap     # or a directory of them
 //! host bench --units 64 --fps 30 --seconds 10
 //! ```
 
@@ -12,8 +13,11 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
 
-use host::fusion::{Fusion, FusionConfig};
+use host::fusion::FusionConfig;
 use host::ingest::{Ingest, IngestConfig};
+use host::output::json::{Message, UpdateMessage};
+use host::pipeline::Pipeline;
+use host::record::{RecordConfig, Recorder};
 use host::service::{self, HostClock, Outputs, ServiceConfig};
 use host::site::Site;
 
@@ -37,6 +41,41 @@ enum Cmd {
         /// UDP address to receive on.
         #[arg(long, default_value = "0.0.0.0:7700")]
         listen: SocketAddr,
+        /// Record every frame, track and event to MCAP files in this directory.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Start a new recording file once one is this big, MiB.
+        #[arg(long, default_value_t = 512)]
+        record_max_mb: u64,
+        /// ... or this old, minutes.
+        #[arg(long, default_value_t = 60)]
+        record_max_minutes: u64,
+        /// Delete the oldest recordings once all together exceed this, GiB (0: keep all).
+        #[arg(long, default_value_t = 0)]
+        record_keep_gb: u64,
+        /// Send the JSON stream of tracks and events to this UDP address (unicast, broadcast
+        /// or multicast).
+        #[arg(long)]
+        json_udp: Option<SocketAddr>,
+        /// Tracks messages per second on the JSON stream.
+        #[arg(long, default_value_t = 10.0)]
+        json_rate_hz: f64,
+    },
+    /// Rerun fusion and events on a recording and compare with what was recorded.
+    Replay {
+        /// Recording files in order, or directories of them (all their .mcap files, in name
+        /// order).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Use this site file instead of the one recorded (new calibration or zones).
+        #[arg(long)]
+        site: Option<PathBuf>,
+        /// Write the replayed updates and events here, one JSON message a line.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Exit with status 1 if the replay differs from the recording.
+        #[arg(long)]
+        expect_same: bool,
     },
     /// Measure fused frames per second on one core and the latency the host adds.
     Bench {
@@ -62,7 +101,33 @@ fn main() -> anyhow::Result<()> {
         )
         .init();
     match Args::parse().cmd {
-        Cmd::Run { site, keys, listen } => run(site, keys, listen),
+        Cmd::Run {
+            site,
+            keys,
+            listen,
+            record,
+            record_max_mb,
+            record_max_minutes,
+            record_keep_gb,
+            json_udp,
+            json_rate_hz,
+        } => run(RunArgs {
+            site,
+            keys,
+            listen,
+            record,
+            record_max_mb,
+            record_max_minutes,
+            record_keep_gb,
+            json_udp,
+            json_rate_hz,
+        }),
+        Cmd::Replay {
+            files,
+            site,
+            out,
+            expect_same,
+        } => replay(files, site, out, expect_same),
         Cmd::Bench {
             units,
             people,
@@ -98,8 +163,122 @@ fn main() -> anyhow::Result<()> {
     }
 }
 
-fn run(site: PathBuf, keys: PathBuf, listen: SocketAddr) -> anyhow::Result<()> {
-    let site = Site::load(&site)?;
+struct RunArgs {
+    site: PathBuf,
+    keys: PathBuf,
+    listen: SocketAddr,
+    record: Option<PathBuf>,
+    record_max_mb: u64,
+    record_max_minutes: u64,
+    record_keep_gb: u64,
+    json_udp: Option<SocketAddr>,
+    json_rate_hz: f64,
+}
+
+fn replay(
+    inputs: Vec<PathBuf>,
+    site: Option<PathBuf>,
+    out: Option<PathBuf>,
+    expect_same: bool,
+) -> anyhow::Result<()> {
+    let mut files = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            let found = host::record::files_in(&p)
+                .with_context(|| format!("listing recordings in {}", p.display()))?;
+            anyhow::ensure!(!found.is_empty(), "no .mcap files in {}", p.display());
+            files.extend(found);
+        } else {
+            files.push(p);
+        }
+    }
+    let site = site.map(|p| Site::load(&p)).transpose()?;
+    let mut writer = match &out {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let mut write_err: Option<std::io::Error> = None;
+    let report = host::replay::replay(&files, site.as_ref(), |step| {
+        use std::io::Write;
+        let Some(w) = writer.as_mut() else { return };
+        let mut line = |m: Message| {
+            let r = w.write_all(&m.to_json()).and_then(|()| w.write_all(b"\n"));
+            if let Err(e) = r {
+                write_err.get_or_insert(e);
+            }
+        };
+        if step.has_update() {
+            line(Message::Update(UpdateMessage::from(&step.update)));
+        }
+        for e in &step.events {
+            line(Message::Event(e.clone()));
+        }
+    })?;
+    if let Some(mut w) = writer {
+        use std::io::Write;
+        if let Some(e) = write_err.take() {
+            anyhow::bail!("writing {}: {e}", out.unwrap_or_default().display());
+        }
+        w.flush().context("writing the replay output")?;
+    }
+    println!(
+        "replayed {} file(s), {} host session(s): {} frames, {} ticks",
+        files.len(),
+        report.sessions,
+        report.frames,
+        report.ticks
+    );
+    println!(
+        "  updates: {} recorded, {} replayed, {} compared, {} differ",
+        report.updates.0, report.updates.1, report.updates_compared, report.updates_differing
+    );
+    println!(
+        "  events:  {} recorded, {} replayed, {} compared, {} differ",
+        report.events.0, report.events.1, report.events_compared, report.events_differing
+    );
+    println!(
+        "  tracks:  {} ids, {} alive at the end",
+        report.track_ids.len(),
+        report.final_tracks.len()
+    );
+    for e in &report.replayed_events {
+        println!(
+            "  event {:>4} at {:>12} us: {:<18} track {:<4} {}",
+            e.id,
+            e.time_us,
+            e.kind.name(),
+            e.track,
+            e.zone.as_deref().unwrap_or("")
+        );
+    }
+    for n in &report.notes {
+        println!("  note: {n}");
+    }
+    match &report.first_difference {
+        Some(d) => println!("  first difference: {d}"),
+        None => println!("  the replay gives the same tracks and events as the recording"),
+    }
+    if expect_same && !report.same() {
+        anyhow::bail!("the replay differs from the recording");
+    }
+    Ok(())
+}
+
+fn run(args: RunArgs) -> anyhow::Result<()> {
+    let RunArgs {
+        site: site_path,
+        keys,
+        listen,
+        record,
+        record_max_mb,
+        record_max_minutes,
+        record_keep_gb,
+        json_udp,
+        json_rate_hz,
+    } = args;
+    let site = Site::load(&site_path)?;
     let keys = host::keys::load_dir(&keys)?;
     for u in &site.units {
         if !keys.contains_key(&u.id) {
@@ -114,6 +293,26 @@ fn run(site: PathBuf, keys: PathBuf, listen: SocketAddr) -> anyhow::Result<()> {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs() as u32)
         .unwrap_or(1);
+    let clock = HostClock::start();
+    let started_unix_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    let recorder = match &record {
+        Some(dir) => {
+            // Recorded as loaded, so a recording replays with the site it was made with.
+            let text = std::fs::read_to_string(&site_path)
+                .with_context(|| format!("reading {}", site_path.display()))?;
+            let mut cfg = RecordConfig::new(dir, &site.name);
+            cfg.max_file_bytes = record_max_mb.max(1).saturating_mul(1 << 20);
+            cfg.max_file_age =
+                std::time::Duration::from_secs(record_max_minutes.max(1).saturating_mul(60));
+            cfg.max_total_bytes =
+                (record_keep_gb > 0).then_some(record_keep_gb.saturating_mul(1 << 30));
+            let rec = Recorder::create(cfg, &site.name, &text, started_unix_ns)?;
+            Some(host::record::spawn(rec))
+        }
+        None => None,
+    };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -125,6 +324,43 @@ fn run(site: PathBuf, keys: PathBuf, listen: SocketAddr) -> anyhow::Result<()> {
         tracing::info!(%listen, site = %site.name, units = keys.len(), "host listening");
         let outputs = Outputs::new(1024);
         let logger = tokio::spawn(service::log_tracks(outputs.updates.subscribe()));
+        let event_log = tokio::spawn(service::log_events(outputs.events.subscribe()));
+        let feeder = recorder.map(|handle| {
+            let (i, u, e) = (
+                outputs.inputs.subscribe(),
+                outputs.updates.subscribe(),
+                outputs.events.subscribe(),
+            );
+            tokio::spawn(async move {
+                host::record::feed(&handle, i, u, e).await;
+                // The writer's file I/O and final close run off the runtime.
+                tokio::task::spawn_blocking(move || handle.finish())
+                    .await
+                    .unwrap_or_default()
+            })
+        });
+        let json = match json_udp {
+            Some(target) => {
+                let sock = tokio::net::UdpSocket::bind(if target.is_ipv4() {
+                    "0.0.0.0:0"
+                } else {
+                    "[::]:0"
+                })
+                .await
+                .context("binding the JSON output socket")?;
+                let mut cfg = host::output::udp::UdpConfig::new(target, &site.name);
+                cfg.rate_hz = json_rate_hz;
+                tracing::info!(%target, "JSON output");
+                Some(tokio::spawn(host::output::udp::run(
+                    cfg,
+                    sock,
+                    outputs.updates.subscribe(),
+                    outputs.events.subscribe(),
+                    clock,
+                )))
+            }
+            None => None,
+        };
         let mut health = outputs.health.subscribe();
         let health_log = tokio::spawn(async move {
             let mut last = std::time::Instant::now();
@@ -154,28 +390,60 @@ fn run(site: PathBuf, keys: PathBuf, listen: SocketAddr) -> anyhow::Result<()> {
             }
         });
         let ingest = Ingest::new(&keys, epoch, IngestConfig::default());
-        let fusion = Fusion::new(&site, FusionConfig::default());
+        let pipeline = Pipeline::new(&site, FusionConfig::default());
+        // Ctrl-C, or SIGTERM from systemd: stop cleanly, closing the recording.
         let shutdown = async {
+            #[cfg(unix)]
+            {
+                use tokio::signal::unix::{signal, SignalKind};
+                match signal(SignalKind::terminate()) {
+                    Ok(mut term) => {
+                        tokio::select! {
+                            _ = tokio::signal::ctrl_c() => {}
+                            _ = term.recv() => {}
+                        }
+                    }
+                    Err(_) => {
+                        let _ = tokio::signal::ctrl_c().await;
+                    }
+                }
+            }
+            #[cfg(not(unix))]
             let _ = tokio::signal::ctrl_c().await;
             tracing::info!("shutting down");
         };
         let summary = service::run(
             socket,
             ingest,
-            fusion,
+            pipeline,
             outputs.clone(),
             ServiceConfig::default(),
-            HostClock::start(),
+            clock,
             shutdown,
         )
         .await?;
         drop(outputs);
         let _ = logger.await;
+        let _ = event_log.await;
+        if let Some(j) = json {
+            let _ = j.await;
+        }
+        if let Some(f) = feeder {
+            if let Ok(stats) = f.await {
+                tracing::info!(
+                    messages = stats.messages,
+                    failed = stats.failed,
+                    files = stats.files.len(),
+                    "recording closed"
+                );
+            }
+        }
         health_log.abort();
         tracing::info!(
             accepted = summary.ingest.accepted,
             dropped = summary.ingest.drops.total(),
             frames = summary.fusion.frames,
+            events = summary.events,
             tracks = summary.tracks.len(),
             "host stopped"
         );

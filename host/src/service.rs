@@ -1,14 +1,15 @@
-//! The running host: the UDP socket loop around [`Ingest`], the fusion task, and the
-//! broadcast of fused updates that every consumer subscribes to.
+//! The running host: the UDP socket loop around [`Ingest`], the pipeline task (fusion, then
+//! events), and the broadcasts that every consumer subscribes to.
 //!
 //! ```text
-//! UdpSocket -> ingest task (open, count, clock) --mpsc--> fusion task --broadcast--> consumers
-//!                 |  clock / hello requests back to units          (log today; events,
-//!                 '-> watch: unit health and drop counts            dashboard, MCAP, MQTT)
+//! UdpSocket -> ingest task (open, count, clock) --mpsc--> pipeline task --broadcast--> consumers
+//!                 |  clock / hello requests back to units   | inputs, updates, events  (log,
+//!                 '-> watch: unit health and drop counts    '  MCAP recorder, JSON output,
+//!                                                              dashboard, MQTT)
 //! ```
 //!
 //! Each task owns its state and ends when told to: the ingest task on the shutdown future,
-//! the fusion task when the ingest task's channel closes, after fusing what was queued.
+//! the pipeline task when the ingest task's channel closes, after fusing what was queued.
 //! [`run`] returns the final state of both for the caller to report. A consumer that falls
 //! behind loses old updates (broadcast semantics), never slows ingest.
 
@@ -19,8 +20,10 @@ use std::time::{Duration, Instant};
 use tokio::net::UdpSocket;
 use tokio::sync::{broadcast, mpsc, watch};
 
-use crate::fusion::{FusedUpdate, Fusion, FusionStats, Lifecycle, TrackSnapshot};
+use crate::events::{Event, EventKind};
+use crate::fusion::{FusedUpdate, FusionStats, Lifecycle, TrackSnapshot};
 use crate::ingest::{DropCounts, Ingest, Outcome, UnitHealth, ViewFrame};
+use crate::pipeline::{Input, Pipeline};
 
 /// The host's monotonic clock, microseconds since the service started.
 #[derive(Debug, Clone, Copy)]
@@ -58,8 +61,12 @@ pub struct IngestReport {
 /// Channels consumers attach to.
 #[derive(Debug, Clone)]
 pub struct Outputs {
-    /// Every fused update.
+    /// Every fusion input (view frames and ticks), in fusion's order: the recorder's feed.
+    pub inputs: broadcast::Sender<Arc<Input>>,
+    /// Every fused update that changed a track (for a tick: `time_us` is the tick's time).
     pub updates: broadcast::Sender<Arc<FusedUpdate>>,
+    /// Every event, as raised.
+    pub events: broadcast::Sender<Arc<Event>>,
     /// The latest ingest report (about once a second).
     pub health: watch::Sender<IngestReport>,
 }
@@ -68,7 +75,10 @@ impl Outputs {
     /// Fresh channels; `capacity` updates are kept for slow consumers.
     pub fn new(capacity: usize) -> Self {
         Outputs {
+            // Inputs arrive at the sum of all units' frame rates: more room for the recorder.
+            inputs: broadcast::channel(capacity.max(1) * 4).0,
             updates: broadcast::channel(capacity.max(1)).0,
+            events: broadcast::channel(capacity.max(1)).0,
             health: watch::channel(IngestReport::default()).0,
         }
     }
@@ -102,49 +112,56 @@ pub struct Summary {
     pub ingest: IngestReport,
     /// Fusion counters.
     pub fusion: FusionStats,
+    /// Events raised.
+    pub events: u64,
     /// Tracks alive at the end.
     pub tracks: Vec<TrackSnapshot>,
 }
 
-/// Runs ingest and fusion on `socket` until `shutdown` completes.
+/// Runs ingest and the pipeline (fusion and events; a bare [`crate::fusion::Fusion`] gets
+/// default event thresholds and no zones) on `socket` until `shutdown` completes.
 ///
 /// # Errors
 /// Only if a task panicked; socket errors are logged and survived.
 pub async fn run(
     socket: UdpSocket,
     mut ingest: Ingest,
-    mut fusion: Fusion,
+    pipeline: impl Into<Pipeline>,
     outputs: Outputs,
     cfg: ServiceConfig,
     clock: HostClock,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Summary> {
     let (tx, mut rx) = mpsc::channel::<ViewFrame>(cfg.queue.max(1));
-    let updates = outputs.updates.clone();
+    let mut pipeline: Pipeline = pipeline.into();
+    let out = outputs.clone();
     let fusion_task = tokio::spawn(async move {
         let mut tick = tokio::time::interval(cfg.tick);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut raised = 0u64;
         loop {
-            tokio::select! {
+            let input = tokio::select! {
                 v = rx.recv() => match v {
-                    Some(view) => {
-                        let u = fusion.update(&view);
-                        if !u.tracks.is_empty() || !u.changes.is_empty() {
-                            // No subscriber is not an error.
-                            let _ = updates.send(Arc::new(u));
-                        }
-                    }
+                    Some(view) => Input::Frame(view),
                     None => break,
                 },
-                _ = tick.tick() => {
-                    let changes = fusion.tick(i64::try_from(clock.now_us()).unwrap_or(i64::MAX));
-                    if !changes.is_empty() {
-                        let _ = updates.send(Arc::new(FusedUpdate { changes, ..FusedUpdate::default() }));
-                    }
-                }
+                _ = tick.tick() => Input::Tick(i64::try_from(clock.now_us()).unwrap_or(i64::MAX)),
+            };
+            // Published before it is fused, so the recorder has every input in fusion's order.
+            let input = Arc::new(input);
+            // No subscriber is not an error, on any channel.
+            let _ = out.inputs.send(input.clone());
+            let step = pipeline.step(&input);
+            let publish = step.has_update();
+            if publish {
+                let _ = out.updates.send(Arc::new(step.update));
+            }
+            for e in step.events {
+                raised += 1;
+                let _ = out.events.send(Arc::new(e));
             }
         }
-        fusion
+        (pipeline, raised)
     });
 
     let health = outputs.health.clone();
@@ -212,11 +229,12 @@ pub async fn run(
     });
 
     let ingest_report = ingest_task.await?;
-    let fusion = fusion_task.await?;
+    let (pipeline, events) = fusion_task.await?;
     Ok(Summary {
         ingest: ingest_report,
-        fusion: fusion.stats(),
-        tracks: fusion.tracks(),
+        fusion: pipeline.fusion().stats(),
+        events,
+        tracks: pipeline.tracks(),
     })
 }
 
@@ -258,6 +276,34 @@ pub async fn log_tracks(mut rx: broadcast::Receiver<Arc<FusedUpdate>>) {
             }
             Err(broadcast::error::RecvError::Lagged(n)) => {
                 tracing::warn!(skipped = n, "track log fell behind");
+            }
+            Err(broadcast::error::RecvError::Closed) => break,
+        }
+    }
+}
+
+/// A consumer that logs every event (falls and bed exits as warnings: someone must go).
+pub async fn log_events(mut rx: broadcast::Receiver<Arc<Event>>) {
+    loop {
+        match rx.recv().await {
+            Ok(e) => {
+                let zone = e.zone.as_deref().unwrap_or("-");
+                match &e.kind {
+                    EventKind::Fall { position, .. } => tracing::warn!(
+                        track = e.track,
+                        zone,
+                        x = format_args!("{:.2}", position[0]),
+                        y = format_args!("{:.2}", position[1]),
+                        "FALL"
+                    ),
+                    EventKind::BedExit { stage, .. } => {
+                        tracing::warn!(track = e.track, zone, stage = ?stage, "BED EXIT")
+                    }
+                    other => tracing::info!(track = e.track, zone, event = other.name(), "event"),
+                }
+            }
+            Err(broadcast::error::RecvError::Lagged(n)) => {
+                tracing::warn!(skipped = n, "event log fell behind");
             }
             Err(broadcast::error::RecvError::Closed) => break,
         }

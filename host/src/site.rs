@@ -80,6 +80,109 @@ pub struct Site {
     pub units: Vec<UnitPlacement>,
     /// The zones, in file order.
     pub zones: Vec<Zone>,
+    /// Site-wide event thresholds (`[events]`); zones may override some.
+    pub events: EventSettings,
+}
+
+/// Site-wide event thresholds: the `[events]` table and its `[events.fall]` and
+/// `[events.bed_exit]` sub-tables. Every key is optional; the defaults are what
+/// `host/examples/site.toml` spells out.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EventSettings {
+    /// A person must stay inside (or outside) a zone this long before an entry (exit)
+    /// counts, seconds: one step over a boundary and back is not an event.
+    pub zone_debounce_s: f64,
+    /// A count line only counts a person once they are this far past it, metres: someone
+    /// standing on the line does not count over and over.
+    pub line_hysteresis_m: f64,
+    /// Fall detection.
+    pub fall: FallSettings,
+    /// Bed exit detection.
+    pub bed_exit: BedExitSettings,
+}
+
+impl Default for EventSettings {
+    fn default() -> Self {
+        EventSettings {
+            zone_debounce_s: 0.5,
+            line_hysteresis_m: 0.15,
+            fall: FallSettings::default(),
+            bed_exit: BedExitSettings::default(),
+        }
+    }
+}
+
+/// Fall detection thresholds (`[events.fall]`): a rapid drop of the head and torso to the
+/// floor, then lying still.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FallSettings {
+    /// The head below this height counts as down, metres (a zone's `fall_head_below_m`
+    /// overrides it there).
+    pub head_below_m: f64,
+    /// ... and the torso below this one, metres.
+    pub torso_below_m: f64,
+    /// The head must have dropped at least this far ...
+    pub min_drop_m: f64,
+    /// ... within this long before it was down, seconds ...
+    pub drop_window_s: f64,
+    /// ... at a peak downward speed of at least this, m/s (sitting or lying down is slower).
+    pub min_speed_m_s: f64,
+    /// Lying still this long after the drop raises the event, seconds (a zone's
+    /// `fall_still_s` overrides it there).
+    pub still_s: f64,
+    /// "Still": the head moves less than this up and down over `still_s`, metres ...
+    pub still_m: f64,
+    /// ... and the body less than this over the floor, metres.
+    pub still_floor_m: f64,
+    /// The fall is over (a `fall_cleared` event) once the head is back above this, metres.
+    pub recover_head_above_m: f64,
+}
+
+impl Default for FallSettings {
+    fn default() -> Self {
+        FallSettings {
+            head_below_m: 0.5,
+            torso_below_m: 0.6,
+            min_drop_m: 0.4,
+            drop_window_s: 1.5,
+            min_speed_m_s: 1.0,
+            still_s: 1.0,
+            still_m: 0.2,
+            still_floor_m: 0.4,
+            recover_head_above_m: 1.0,
+        }
+    }
+}
+
+/// Bed exit thresholds (`[events.bed_exit]`); which stage raises the alert is each bed
+/// zone's `bed_exit` level.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BedExitSettings {
+    /// Head below this height (inside the bed) is lying, metres.
+    pub lying_head_below_m: f64,
+    /// Head above this height is standing, metres.
+    pub standing_head_above_m: f64,
+    /// Hips within this distance of the bed's outline are at its edge, metres.
+    pub edge_m: f64,
+    /// A person counts as in bed once seen lying in it this long, seconds.
+    pub in_bed_s: f64,
+    /// A stage (movement, sitting at the edge, standing) must hold this long, seconds.
+    pub hold_s: f64,
+}
+
+impl Default for BedExitSettings {
+    fn default() -> Self {
+        BedExitSettings {
+            lying_head_below_m: 1.0,
+            standing_head_above_m: 1.4,
+            edge_m: 0.35,
+            in_bed_s: 2.0,
+            hold_s: 0.3,
+        }
+    }
 }
 
 /// The room the units watch.
@@ -107,7 +210,7 @@ pub struct UnitPlacement {
 }
 
 /// What a zone is, which decides the rules that make sense for it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 #[allow(missing_docs)]
 pub enum ZoneKind {
@@ -122,7 +225,9 @@ pub enum ZoneKind {
 }
 
 /// How early a bed exit is reported (the vendors' per-patient sensitivity levels).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Deserialize, serde::Serialize,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum BedExitLevel {
     /// Any movement of the body past the bed edge.
@@ -133,8 +238,7 @@ pub enum BedExitLevel {
     OutOfBed,
 }
 
-/// Per-zone rules, read for the events stage (which is not built yet): parsed and checked now
-/// so that a site file written today stays valid.
+/// Per-zone rules for the events stage ([`crate::events`]).
 #[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ZoneRules {
@@ -144,9 +248,12 @@ pub struct ZoneRules {
     pub dwell_alert_s: Option<f64>,
     /// Bed exit reporting level (bed zones only).
     pub bed_exit: Option<BedExitLevel>,
-    /// Fall detection: the head below this height counts as down, metres.
+    /// Fall detection: the head below this height counts as down here, metres (overrides
+    /// `events.fall.head_below_m`). A bed zone detects no falls unless it sets this: lying
+    /// in bed is not a fall, a head below the mattress is.
     pub fall_head_below_m: Option<f64>,
-    /// Fall detection: lying still for this long after the drop raises the event, seconds.
+    /// Fall detection: lying still for this long after the drop raises the event here,
+    /// seconds (overrides `events.fall.still_s`).
     pub fall_still_s: Option<f64>,
     /// A count line across the zone, two floor points (door zones); crossings left to right
     /// of the line's direction count as entries.
@@ -224,6 +331,8 @@ struct RawSite {
     unit: Vec<RawUnit>,
     #[serde(default)]
     zone: Vec<RawZone>,
+    #[serde(default)]
+    events: EventSettings,
 }
 
 #[derive(Deserialize)]
@@ -313,6 +422,7 @@ impl RawSite {
                 format!("must be > 0, got {}", self.room.ceiling_m),
             );
         }
+        let events = check_events(self.events, self.room.ceiling_m)?;
         let mut ids = BTreeSet::new();
         let mut units = Vec::with_capacity(self.unit.len());
         for (i, u) in self.unit.into_iter().enumerate() {
@@ -398,6 +508,17 @@ impl RawSite {
             }
             positive(k("rules.dwell_alert_s"), r.dwell_alert_s)?;
             positive(k("rules.fall_head_below_m"), r.fall_head_below_m)?;
+            if let Some(h) = r.fall_head_below_m {
+                let up = events.fall.recover_head_above_m;
+                if h >= up {
+                    return bad(
+                        k("rules.fall_head_below_m"),
+                        format!(
+                            "must be below events.fall.recover_head_above_m ({up} m), got {h} m"
+                        ),
+                    );
+                }
+            }
             positive(k("rules.fall_still_s"), r.fall_still_s)?;
             if let Some(line) = r.count_line {
                 finite(&k("rules.count_line"), &line.concat())?;
@@ -413,6 +534,7 @@ impl RawSite {
             });
         }
         Ok(Site {
+            events,
             name: self.name,
             room: Room {
                 outline,
@@ -422,6 +544,70 @@ impl RawSite {
             zones,
         })
     }
+}
+
+/// Checks `[events]`: every threshold a positive number, and the pairs that bound one
+/// posture from another in the right order.
+fn check_events(e: EventSettings, ceiling_m: f64) -> Check<EventSettings> {
+    let f = &e.fall;
+    let b = &e.bed_exit;
+    for (key, v) in [
+        ("events.zone_debounce_s", e.zone_debounce_s),
+        ("events.line_hysteresis_m", e.line_hysteresis_m),
+        ("events.fall.head_below_m", f.head_below_m),
+        ("events.fall.torso_below_m", f.torso_below_m),
+        ("events.fall.min_drop_m", f.min_drop_m),
+        ("events.fall.drop_window_s", f.drop_window_s),
+        ("events.fall.min_speed_m_s", f.min_speed_m_s),
+        ("events.fall.still_s", f.still_s),
+        ("events.fall.still_m", f.still_m),
+        ("events.fall.still_floor_m", f.still_floor_m),
+        ("events.fall.recover_head_above_m", f.recover_head_above_m),
+        ("events.bed_exit.lying_head_below_m", b.lying_head_below_m),
+        (
+            "events.bed_exit.standing_head_above_m",
+            b.standing_head_above_m,
+        ),
+        ("events.bed_exit.edge_m", b.edge_m),
+        ("events.bed_exit.in_bed_s", b.in_bed_s),
+        ("events.bed_exit.hold_s", b.hold_s),
+    ] {
+        positive(key.to_string(), Some(v))?;
+    }
+    for (key, v) in [
+        ("events.fall.head_below_m", f.head_below_m),
+        ("events.fall.recover_head_above_m", f.recover_head_above_m),
+        (
+            "events.bed_exit.standing_head_above_m",
+            b.standing_head_above_m,
+        ),
+    ] {
+        if v >= ceiling_m {
+            return bad(
+                key,
+                format!("{v} m is not below the ceiling (room.ceiling_m = {ceiling_m})"),
+            );
+        }
+    }
+    if f.recover_head_above_m <= f.head_below_m {
+        return bad(
+            "events.fall.recover_head_above_m",
+            format!(
+                "must be above events.fall.head_below_m ({} m), got {} m",
+                f.head_below_m, f.recover_head_above_m
+            ),
+        );
+    }
+    if b.standing_head_above_m <= b.lying_head_below_m {
+        return bad(
+            "events.bed_exit.standing_head_above_m",
+            format!(
+                "must be above events.bed_exit.lying_head_below_m ({} m), got {} m",
+                b.lying_head_below_m, b.standing_head_above_m
+            ),
+        );
+    }
+    Ok(e)
 }
 
 fn signed_area(p: &[Point2<f64>]) -> f64 {
@@ -627,6 +813,97 @@ mod tests {
             msg.contains("rpy_deg") && msg.contains("quaternion"),
             "{msg}"
         );
+    }
+
+    #[test]
+    fn event_thresholds_are_read_and_bad_ones_name_their_key() {
+        let s = parse(EXAMPLE).unwrap();
+        assert_eq!(s.events, EventSettings::default());
+        let bed = &s.zones[0];
+        assert_eq!(bed.rules.fall_head_below_m, Some(0.35));
+        // Without an [events] table: the defaults.
+        let start = EXAMPLE.find("[events]").unwrap();
+        let end = EXAMPLE.find("[[zone]]").unwrap();
+        let bare = format!("{}{}", &EXAMPLE[..start], &EXAMPLE[end..]);
+        assert_eq!(parse(&bare).unwrap().events, EventSettings::default());
+        let text = EXAMPLE.replacen("still_s = 1.0 ", "still_s = 3.5 ", 1);
+        assert_eq!(parse(&text).unwrap().events.fall.still_s, 3.5);
+
+        let swap = |from: &str, to: &str| {
+            assert!(EXAMPLE.contains(from), "{from}");
+            EXAMPLE.replacen(from, to, 1)
+        };
+        let cases = [
+            (
+                swap("head_below_m = 0.5 ", "head_below_m = \"low\" "),
+                "events.fall.head_below_m",
+                "invalid type",
+            ),
+            (
+                swap("still_s = 1.0 ", "stil_s = 1.0 "),
+                "events.fall.stil_s",
+                "unknown field",
+            ),
+            (
+                swap("edge_m = 0.35 ", "edge_m = -0.35 "),
+                "events.bed_exit.edge_m",
+                "must be > 0",
+            ),
+            (
+                swap("zone_debounce_s = 0.5 ", "zone_debounce_s = 0.0 "),
+                "events.zone_debounce_s",
+                "must be > 0",
+            ),
+            (
+                swap("recover_head_above_m = 1.0 ", "recover_head_above_m = 0.4 "),
+                "events.fall.recover_head_above_m",
+                "must be above events.fall.head_below_m",
+            ),
+            (
+                swap(
+                    "standing_head_above_m = 1.4 ",
+                    "standing_head_above_m = 0.9 ",
+                ),
+                "events.bed_exit.standing_head_above_m",
+                "must be above events.bed_exit.lying_head_below_m",
+            ),
+            (
+                swap(
+                    "standing_head_above_m = 1.4 ",
+                    "standing_head_above_m = 3.0 ",
+                ),
+                "events.bed_exit.standing_head_above_m",
+                "not below the ceiling",
+            ),
+            (
+                swap("fall_head_below_m = 0.35", "fall_head_below_m = 1.2"),
+                "zone[0].rules.fall_head_below_m",
+                "must be below events.fall.recover_head_above_m",
+            ),
+            (
+                swap("fall_still_s = 2.0", "fall_still_s = 0.0"),
+                "zone[0].rules.fall_still_s",
+                "must be > 0",
+            ),
+            (
+                swap(
+                    "count_line = [[8.0, 3.5], [9.0, 3.5]]",
+                    "count_line = [[8.0, 3.5]]",
+                ),
+                "zone[2].rules.count_line",
+                "",
+            ),
+            (
+                swap("[events.fall]", "[events.falls]"),
+                "events.falls",
+                "unknown field",
+            ),
+        ];
+        for (text, key, what) in cases {
+            let (k, msg) = err(&text);
+            assert_eq!(k, key, "{msg}");
+            assert!(msg.contains(what), "{msg}");
+        }
     }
 
     #[test]

@@ -39,6 +39,7 @@ fn site_of(units: &[SimUnitConfig]) -> Site {
             })
             .collect(),
         zones: Vec::new(),
+        events: Default::default(),
     }
 }
 

@@ -1,0 +1,275 @@
+//! Bed exit: for each bed zone with a `bed_exit` level, the person lying in it getting out.
+//!
+//! A bed is occupied once someone has lain in it (floor position inside the outline, head
+//! below `lying_head_below_m`) for `in_bed_s`; that track is the bed's occupant. From then on
+//! the occupant's posture is read against the bed every update:
+//!
+//! | stage | posture |
+//! |---|---|
+//! | `movement` | any joint more than 10 cm past the outline |
+//! | `rising` | head up (sitting), hips inside within `edge_m` of the outline, knees or feet past it |
+//! | `out_of_bed` | head above `standing_head_above_m` with the body at or past the edge, or the body more than `edge_m` outside |
+//!
+//! A stage counts once it (or a later one) has held for `hold_s`. The bed exit event is
+//! raised once per exit, when the stage of the zone's level is reached (`any-movement`,
+//! `rising`, `out-of-bed`; a person who goes straight to standing satisfies every level). It
+//! carries every stage reached so far. Lying back in the bed for `in_bed_s` re-arms it; the bed
+//! is free again once the occupant has gone from it. Visitors standing by the bed never lay in
+//! it and raise nothing.
+
+use nalgebra::Point2;
+use protocol::{Joint, JOINT_COUNT};
+
+use super::{us, BedStage, EventKind, Forget, History, Sink};
+use crate::fusion::{TrackId, TrackSnapshot};
+use crate::site::{BedExitLevel, BedExitSettings, Site, Zone, ZoneKind};
+
+/// A joint this far past the outline is "past the edge", m.
+const PAST_EDGE_M: f64 = 0.10;
+/// A bed exit's evidence starts this long before its first stage, us.
+const EVIDENCE_BEFORE_US: i64 = 3_000_000;
+
+const STAGES: [BedStage; 3] = [BedStage::Movement, BedStage::Rising, BedStage::OutOfBed];
+
+#[derive(Debug, Clone)]
+enum Phase {
+    /// Nobody in the bed; a track lying in it since then may become the occupant.
+    Empty { candidate: Option<(TrackId, i64)> },
+    /// `occupant` is in the bed.
+    Occupied {
+        occupant: TrackId,
+        /// Each stage's posture (or a later one) held since.
+        since: [Option<i64>; 3],
+        /// Each stage reached, and when.
+        reached: [Option<i64>; 3],
+        alerted: bool,
+        /// Lying back in the bed since (re-arms after an alert or a partial exit).
+        lying_since: Option<i64>,
+    },
+}
+
+#[derive(Debug)]
+struct Bed {
+    zone: Zone,
+    level: BedExitLevel,
+    phase: Phase,
+}
+
+/// The bed-exit detector of a site.
+#[derive(Debug)]
+pub struct Beds {
+    cfg: BedExitSettings,
+    beds: Vec<Bed>,
+}
+
+/// Where a person is relative to one bed.
+#[derive(Debug, Clone, Copy)]
+struct Posture {
+    lying_in_bed: bool,
+    /// The furthest stage the posture shows, if any.
+    stage: Option<BedStage>,
+}
+
+impl Beds {
+    /// Every bed zone of `site` with a `bed_exit` rule.
+    pub fn new(site: &Site) -> Self {
+        Beds {
+            cfg: site.events.bed_exit.clone(),
+            beds: site
+                .zones
+                .iter()
+                .filter(|z| z.kind == ZoneKind::Bed)
+                .filter_map(|z| {
+                    z.rules.bed_exit.map(|level| Bed {
+                        zone: z.clone(),
+                        level,
+                        phase: Phase::Empty { candidate: None },
+                    })
+                })
+                .collect(),
+        }
+    }
+
+    /// Takes one confirmed track update.
+    pub fn observe(&mut self, t: &TrackSnapshot, h: &History, sink: &mut Sink) {
+        let now = t.time_us;
+        let hold = us(self.cfg.hold_s);
+        let in_bed = us(self.cfg.in_bed_s);
+        for bed in &mut self.beds {
+            let p = posture(&bed.zone, t, &self.cfg);
+            match &mut bed.phase {
+                Phase::Empty { candidate } => {
+                    if !p.lying_in_bed {
+                        if candidate.is_some_and(|(id, _)| id == t.id) {
+                            *candidate = None;
+                        }
+                        continue;
+                    }
+                    match *candidate {
+                        Some((id, since)) if id == t.id => {
+                            if now - since >= in_bed {
+                                bed.phase = Phase::Occupied {
+                                    occupant: t.id,
+                                    since: [None; 3],
+                                    reached: [None; 3],
+                                    alerted: false,
+                                    lying_since: Some(since),
+                                };
+                            }
+                        }
+                        // Someone else is already becoming the occupant.
+                        Some(_) => {}
+                        None => *candidate = Some((t.id, now)),
+                    }
+                }
+                Phase::Occupied {
+                    occupant,
+                    since,
+                    reached,
+                    alerted,
+                    lying_since,
+                } => {
+                    if *occupant != t.id {
+                        continue;
+                    }
+                    for (k, s) in STAGES.iter().enumerate() {
+                        if p.stage.is_some_and(|ps| ps >= *s) {
+                            let from = *since[k].get_or_insert(now);
+                            if reached[k].is_none() && now - from >= hold {
+                                reached[k] = Some(from);
+                            }
+                        } else {
+                            since[k] = None;
+                        }
+                    }
+                    let want = BedStage::of_level(bed.level);
+                    let top = STAGES
+                        .iter()
+                        .enumerate()
+                        .rev()
+                        .find(|(k, _)| reached[*k].is_some())
+                        .map(|(_, s)| *s);
+                    if !*alerted && top.is_some_and(|s| s >= want) {
+                        *alerted = true;
+                        let stages: Vec<(BedStage, i64)> = STAGES
+                            .iter()
+                            .enumerate()
+                            .filter_map(|(k, s)| reached[k].map(|at| (*s, at)))
+                            .collect();
+                        let first = stages.first().map_or(now, |s| s.1);
+                        sink.emit(
+                            now,
+                            t.id,
+                            Some(&bed.zone.name),
+                            EventKind::BedExit {
+                                level: bed.level,
+                                stage: top.unwrap_or(want),
+                                stages,
+                            },
+                            h.evidence(first - EVIDENCE_BEFORE_US),
+                        );
+                    }
+                    // Lying back down for a while re-arms the bed.
+                    if p.lying_in_bed && p.stage.is_none() {
+                        let from = *lying_since.get_or_insert(now);
+                        if now - from >= in_bed {
+                            *reached = [None; 3];
+                            *alerted = false;
+                        }
+                    } else {
+                        *lying_since = None;
+                    }
+                    // Gone from the bed: it is free again.
+                    let [x, y] = t.floor_position();
+                    if outside_by(&bed.zone, [x, y]) > self.cfg.edge_m && reached[2].is_some() {
+                        bed.phase = Phase::Empty { candidate: None };
+                    }
+                }
+            }
+        }
+    }
+
+    /// A track has ended: a merged occupant lives on in the surviving track; a deleted one
+    /// leaves the bed free.
+    pub fn forget(&mut self, id: TrackId, why: Forget) {
+        for bed in &mut self.beds {
+            match &mut bed.phase {
+                Phase::Empty { candidate } => {
+                    if candidate.is_some_and(|(c, _)| c == id) {
+                        *candidate = None;
+                    }
+                }
+                Phase::Occupied { occupant, .. } if *occupant == id => match why {
+                    Forget::Merged { into, .. } => *occupant = into,
+                    Forget::Deleted { .. } => bed.phase = Phase::Empty { candidate: None },
+                },
+                Phase::Occupied { .. } => {}
+            }
+        }
+    }
+}
+
+fn floor_of(j: [f64; 3]) -> [f64; 2] {
+    [j[0], j[1]]
+}
+
+/// How far `p` lies outside the zone's outline, m (negative inside: the distance to the edge).
+fn outside_by(zone: &Zone, p: [f64; 2]) -> f64 {
+    let d = edge_distance(&zone.polygon, p);
+    if zone.contains(Point2::new(p[0], p[1])) {
+        -d
+    } else {
+        d
+    }
+}
+
+/// Distance from `p` to the nearest edge of `poly`.
+fn edge_distance(poly: &[Point2<f64>], p: [f64; 2]) -> f64 {
+    let p = Point2::new(p[0], p[1]);
+    let n = poly.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (poly[i], poly[(i + 1) % n]);
+            let ab = b - a;
+            let len2 = ab.norm_squared();
+            let t = if len2 > 0.0 {
+                ((p - a).dot(&ab) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (p - (a + ab * t)).norm()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+fn posture(zone: &Zone, t: &TrackSnapshot, cfg: &BedExitSettings) -> Posture {
+    let j = &t.joints;
+    let head = j[Joint::Head.index()][2];
+    let core = t.floor_position();
+    let core_out = outside_by(zone, core);
+    let hips = {
+        let (r, l) = (j[Joint::RHip.index()], j[Joint::LHip.index()]);
+        [(r[0] + l[0]) / 2.0, (r[1] + l[1]) / 2.0]
+    };
+    let hips_out = outside_by(zone, hips);
+    let past = |jt: Joint| outside_by(zone, floor_of(j[jt.index()])) > PAST_EDGE_M;
+    let any_past = (0..JOINT_COUNT).filter_map(Joint::from_index).any(&past);
+    let legs_over = [Joint::RKnee, Joint::LKnee, Joint::RFoot, Joint::LFoot]
+        .into_iter()
+        .any(past);
+    let lying = head < cfg.lying_head_below_m;
+    let standing = head > cfg.standing_head_above_m;
+    let stage = if core_out > cfg.edge_m || (standing && core_out > -cfg.edge_m) {
+        Some(BedStage::OutOfBed)
+    } else if !lying && hips_out < PAST_EDGE_M && hips_out > -cfg.edge_m && legs_over {
+        Some(BedStage::Rising)
+    } else if any_past {
+        Some(BedStage::Movement)
+    } else {
+        None
+    };
+    Posture {
+        lying_in_bed: lying && core_out < 0.0,
+        stage,
+    }
+}

@@ -1,0 +1,561 @@
+//! Events: what staff act on, derived from the fused tracks and nothing else.
+//!
+//! ```text
+//! FusedUpdate (tracks + lifecycle changes) -> Events::update -> [Event]
+//!                                               |- zones:    entry, exit, dwell, occupancy
+//!                                               |- lines:    count-line crossings, in / out
+//!                                               |- fall:     rapid drop to the floor, then still
+//!                                               '- bed_exit: lying in bed -> edge -> standing
+//! ```
+//!
+//! This module owns the per-track history the detectors share (head and torso height and
+//! floor position over the last seconds, which is also the evidence an event carries), the
+//! [`Event`] type and its id sequence. Each detector owns its own state in its own module. The
+//! engine is sans-I/O and deterministic: the same updates give the same events, so a replayed
+//! recording reproduces them.
+//!
+//! Only confirmed tracks raise events (a tentative track may be noise). Every event is
+//! debounced: a state must hold for a while (site-file thresholds) before it is reported, and
+//! each episode is reported once.
+
+pub mod bed_exit;
+pub mod fall;
+pub mod lines;
+pub mod zones;
+
+use std::collections::{BTreeMap, VecDeque};
+
+use protocol::Joint;
+use serde::{Deserialize, Serialize};
+
+use crate::fusion::{FusedUpdate, Lifecycle, TrackId, TrackSnapshot, TrackState};
+use crate::site::{BedExitLevel, Site};
+
+/// One event.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Event {
+    /// Sequence number, from 1, unique for the life of the engine.
+    pub id: u64,
+    /// Host time at which the event was decided, us (a capture time of the frame that
+    /// settled it, so it does not depend on when the host got round to it).
+    pub time_us: i64,
+    /// The person.
+    pub track: TrackId,
+    /// The zone concerned, if any.
+    pub zone: Option<String>,
+    /// What happened, with its own numbers.
+    #[serde(flatten)]
+    pub kind: EventKind,
+    /// The track's recent history that led to it (head height, torso height, floor
+    /// position), oldest first, about 10 samples a second.
+    pub evidence: Vec<TraceSample>,
+}
+
+/// What happened.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum EventKind {
+    /// The person entered the zone (stayed inside for the debounce time).
+    ZoneEntered {
+        /// When they first crossed into it, us.
+        entered_us: i64,
+        /// People in the zone after the entry.
+        occupancy: u32,
+    },
+    /// The person left the zone, or their track ended while in it.
+    ZoneExited {
+        /// When they entered, us.
+        entered_us: i64,
+        /// When they left (for a lost track: when it was last seen), us.
+        exited_us: i64,
+        /// Time spent inside, seconds.
+        dwell_s: f64,
+        /// People in the zone after the exit.
+        occupancy: u32,
+        /// Why.
+        reason: ExitReason,
+    },
+    /// The person has been in the zone longer than its `dwell_alert_s`.
+    DwellExceeded {
+        /// When they entered, us.
+        entered_us: i64,
+        /// Time inside so far, seconds.
+        dwell_s: f64,
+        /// The zone's limit, seconds.
+        limit_s: f64,
+    },
+    /// More people in the zone than its `max_occupancy` (the event's track is the one whose
+    /// entry made it so). Raised again only after the count has come back down.
+    OccupancyExceeded {
+        /// People in the zone.
+        occupancy: u32,
+        /// The zone's limit.
+        max: u32,
+        /// Everyone inside, in id order.
+        occupants: Vec<TrackId>,
+    },
+    /// The person crossed the zone's count line.
+    LineCrossed {
+        /// Which way.
+        direction: Direction,
+        /// When, interpolated between the two positions either side, us.
+        crossed_us: i64,
+        /// Where on the floor, m.
+        point: [f64; 2],
+        /// Crossings inwards so far on this line.
+        count_in: u64,
+        /// Crossings outwards so far on this line.
+        count_out: u64,
+    },
+    /// A fall: a rapid drop of head and torso to the floor, then lying still.
+    Fall {
+        /// When the head went below the "down" height, us.
+        impact_us: i64,
+        /// How far the head dropped, m.
+        drop_m: f64,
+        /// Peak downward speed of the head, m/s.
+        peak_speed_m_s: f64,
+        /// Head height now, m.
+        head_m: f64,
+        /// Where the person lies, floor m.
+        position: [f64; 2],
+    },
+    /// A person who fell is up again (head back above the recovery height).
+    FallCleared {
+        /// The fall event this ends.
+        fall_event: u64,
+        /// Time spent down, seconds.
+        down_s: f64,
+    },
+    /// A bed exit reached the bed zone's reporting level.
+    BedExit {
+        /// The zone's level.
+        level: BedExitLevel,
+        /// The furthest stage reached when it was raised.
+        stage: BedStage,
+        /// Every stage reached in this exit, with when, oldest first.
+        stages: Vec<(BedStage, i64)>,
+    },
+}
+
+impl EventKind {
+    /// Short snake-case name, as in the JSON.
+    pub const fn name(&self) -> &'static str {
+        match self {
+            EventKind::ZoneEntered { .. } => "zone_entered",
+            EventKind::ZoneExited { .. } => "zone_exited",
+            EventKind::DwellExceeded { .. } => "dwell_exceeded",
+            EventKind::OccupancyExceeded { .. } => "occupancy_exceeded",
+            EventKind::LineCrossed { .. } => "line_crossed",
+            EventKind::Fall { .. } => "fall",
+            EventKind::FallCleared { .. } => "fall_cleared",
+            EventKind::BedExit { .. } => "bed_exit",
+        }
+    }
+}
+
+/// Why a person left a zone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExitReason {
+    /// They walked out.
+    Left,
+    /// Their track was deleted (not seen for a long time).
+    TrackEnded,
+    /// Their track turned out to duplicate another one and was merged into it.
+    Merged,
+}
+
+/// Direction of a count-line crossing: from the left of the line (seen along its direction,
+/// from above) to its right is `In`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Direction {
+    /// Left to right.
+    In,
+    /// Right to left.
+    Out,
+}
+
+/// Stages of a bed exit, in the order they happen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BedStage {
+    /// Part of the body past the bed's outline.
+    Movement,
+    /// Sitting up at the edge, legs over it.
+    Rising,
+    /// Standing beside the bed, or gone from it.
+    OutOfBed,
+}
+
+impl BedStage {
+    /// The stage a bed zone's level reports at.
+    pub const fn of_level(level: BedExitLevel) -> BedStage {
+        match level {
+            BedExitLevel::AnyMovement => BedStage::Movement,
+            BedExitLevel::Rising => BedStage::Rising,
+            BedExitLevel::OutOfBed => BedStage::OutOfBed,
+        }
+    }
+}
+
+/// One point of a track's history.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TraceSample {
+    /// Host time, us.
+    pub t_us: i64,
+    /// Head height above the floor, m.
+    pub head_m: f64,
+    /// Torso height above the floor, m.
+    pub torso_m: f64,
+    /// Floor position (mean of the body-core joints), m.
+    pub floor: [f64; 2],
+}
+
+impl TraceSample {
+    fn of(t: &TrackSnapshot) -> TraceSample {
+        TraceSample {
+            t_us: t.time_us,
+            head_m: t.joints[Joint::Head.index()][2],
+            torso_m: t.joints[Joint::Torso.index()][2],
+            floor: t.floor_position(),
+        }
+    }
+}
+
+/// How much history is kept per track, us (the longest detector window plus evidence).
+const HISTORY_US: i64 = 15_000_000;
+
+/// One track's recent samples, oldest first, one per update.
+#[derive(Debug, Clone, Default)]
+pub struct History {
+    samples: VecDeque<TraceSample>,
+}
+
+impl History {
+    fn push(&mut self, s: TraceSample) {
+        // Updates from several views can carry the same or (after a late view) no newer time;
+        // keep the history in time order.
+        if self.samples.back().is_some_and(|b| b.t_us > s.t_us) {
+            return;
+        }
+        self.samples.push_back(s);
+        while self
+            .samples
+            .front()
+            .is_some_and(|f| s.t_us - f.t_us > HISTORY_US)
+        {
+            self.samples.pop_front();
+        }
+    }
+
+    /// The newest sample.
+    pub fn last(&self) -> Option<&TraceSample> {
+        self.samples.back()
+    }
+
+    /// Samples at or after `from_us`, oldest first.
+    pub fn since(&self, from_us: i64) -> impl DoubleEndedIterator<Item = &TraceSample> + '_ {
+        let start = self.samples.partition_point(|s| s.t_us < from_us);
+        self.samples.range(start..)
+    }
+
+    /// Whether the history reaches back to `from_us`.
+    pub fn covers(&self, from_us: i64) -> bool {
+        self.samples.front().is_some_and(|f| f.t_us <= from_us)
+    }
+
+    /// The history from `from_us` on, thinned to about one sample per 100 ms: the evidence
+    /// attached to an event.
+    pub fn evidence(&self, from_us: i64) -> Vec<TraceSample> {
+        let mut out: Vec<TraceSample> = Vec::new();
+        for s in self.since(from_us) {
+            if out.last().is_none_or(|l| s.t_us - l.t_us >= 90_000) {
+                out.push(*s);
+            }
+        }
+        if let (Some(l), Some(last)) = (out.last(), self.last()) {
+            if l.t_us != last.t_us {
+                out.push(*last);
+            }
+        }
+        out
+    }
+}
+
+/// Where detectors put the events they raise; hands out ids in order.
+#[derive(Debug)]
+pub struct Sink {
+    next_id: u64,
+    out: Vec<Event>,
+}
+
+impl Sink {
+    /// Raises an event; returns its id.
+    pub fn emit(
+        &mut self,
+        time_us: i64,
+        track: TrackId,
+        zone: Option<&str>,
+        kind: EventKind,
+        evidence: Vec<TraceSample>,
+    ) -> u64 {
+        let id = self.next_id;
+        self.next_id += 1;
+        self.out.push(Event {
+            id,
+            time_us,
+            track,
+            zone: zone.map(str::to_string),
+            kind,
+            evidence,
+        });
+        id
+    }
+}
+
+/// Why a track's state is being dropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Forget {
+    /// Deleted at host time `at_us`.
+    Deleted {
+        /// When.
+        at_us: i64,
+    },
+    /// Merged into `into` at host time `at_us`.
+    Merged {
+        /// The surviving track.
+        into: TrackId,
+        /// When.
+        at_us: i64,
+    },
+}
+
+/// The event engine of one site.
+#[derive(Debug)]
+pub struct Events {
+    histories: BTreeMap<TrackId, History>,
+    zones: zones::Zones,
+    lines: lines::Lines,
+    falls: fall::Falls,
+    beds: bed_exit::Beds,
+    sink: Sink,
+}
+
+impl Events {
+    /// An engine for the zones, rules and thresholds of `site`.
+    pub fn new(site: &Site) -> Self {
+        Events {
+            histories: BTreeMap::new(),
+            zones: zones::Zones::new(site),
+            lines: lines::Lines::new(site),
+            falls: fall::Falls::new(site),
+            beds: bed_exit::Beds::new(site),
+            sink: Sink {
+                next_id: 1,
+                out: Vec::new(),
+            },
+        }
+    }
+
+    /// The events one fused update raises, in order.
+    pub fn update(&mut self, u: &FusedUpdate) -> Vec<Event> {
+        for t in &u.tracks {
+            if t.state != TrackState::Confirmed {
+                continue;
+            }
+            let h = self.histories.entry(t.id).or_default();
+            h.push(TraceSample::of(t));
+            self.zones.observe(t, h, &mut self.sink);
+            self.lines.observe(t, h, &mut self.sink);
+            self.falls.observe(t, h, &mut self.sink);
+            self.beds.observe(t, h, &mut self.sink);
+        }
+        for c in &u.changes {
+            let (id, why) = match *c {
+                Lifecycle::Deleted(id) => (id, Forget::Deleted { at_us: u.time_us }),
+                Lifecycle::Merged { from, into } => (
+                    from,
+                    Forget::Merged {
+                        into,
+                        at_us: u.time_us,
+                    },
+                ),
+                _ => continue,
+            };
+            let h = self.histories.remove(&id).unwrap_or_default();
+            self.zones.forget(id, why, &h, &mut self.sink);
+            self.lines.forget(id);
+            self.falls.forget(id);
+            self.beds.forget(id, why);
+        }
+        std::mem::take(&mut self.sink.out)
+    }
+
+    /// Crossings so far of each count line: (zone name, in, out), in file order.
+    pub fn line_counts(&self) -> Vec<(String, u64, u64)> {
+        self.lines.counts()
+    }
+
+    /// People in each zone now: (zone name, track ids), in file order.
+    pub fn occupancy(&self) -> Vec<(String, Vec<TrackId>)> {
+        self.zones.occupancy()
+    }
+}
+
+/// Seconds between two host times in us.
+pub(crate) fn secs(from_us: i64, to_us: i64) -> f64 {
+    (to_us - from_us) as f64 / 1e6
+}
+
+/// Seconds to us.
+pub(crate) fn us(s: f64) -> i64 {
+    (s * 1e6).round() as i64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(t_us: i64, head_m: f64) -> TraceSample {
+        TraceSample {
+            t_us,
+            head_m,
+            torso_m: head_m / 2.0,
+            floor: [0.0, 0.0],
+        }
+    }
+
+    #[test]
+    fn history_is_time_ordered_bounded_and_thinned() {
+        let mut h = History::default();
+        let last = 599 * 33_333;
+        for i in 0..600 {
+            h.push(sample(i * 33_333, 1.6));
+        }
+        // An out-of-order (older) sample is ignored.
+        h.push(sample(0, 0.0));
+        assert_eq!(h.last().unwrap().t_us, last);
+        // 20 s pushed, the last 15 s kept.
+        assert!(h.covers(last - HISTORY_US + 33_333));
+        assert!(!h.covers(last - HISTORY_US - 33_333));
+        let e = h.evidence(last - 1_000_000);
+        // 30 samples a second thinned to 10 a second (every third), plus the newest.
+        assert!((10..=12).contains(&e.len()), "{}", e.len());
+        assert_eq!(e.last().unwrap().t_us, last);
+        assert!(e.windows(2).all(|w| w[1].t_us - w[0].t_us >= 33_333));
+    }
+
+    /// A confirmed track standing at floor point `p` at time `t_us`.
+    fn at(id: TrackId, t_us: i64, p: [f64; 2]) -> FusedUpdate {
+        let mut joints = [[p[0], p[1], 1.0]; protocol::JOINT_COUNT];
+        joints[Joint::Head.index()][2] = 1.62;
+        FusedUpdate {
+            time_us: t_us,
+            unit: None,
+            tracks: vec![TrackSnapshot {
+                id,
+                state: TrackState::Confirmed,
+                time_us: t_us,
+                joints,
+                sigma_m: [0.02; protocol::JOINT_COUNT],
+                observed: protocol::VisibilityMask::ALL,
+                velocity: [0.0; 3],
+                units: Vec::new(),
+                hits: 10,
+            }],
+            changes: Vec::new(),
+        }
+    }
+
+    fn test_site() -> Site {
+        let text = include_str!("../../examples/site.toml");
+        Site::parse(text, std::path::Path::new("site.toml")).unwrap()
+    }
+
+    #[test]
+    fn swaying_on_a_boundary_or_a_count_line_raises_nothing() {
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        // The example's door zone is x 8..9, y 3..4 with its count line along y = 3.5. A
+        // person stands right on the line, swaying 10 cm either side of it (inside the
+        // hysteresis), and steps over the zone's lower edge (y = 3.0) for 0.3 s at a time
+        // (inside the debounce).
+        for i in 0..300i64 {
+            let t = i * 33_333;
+            let sway = if i % 2 == 0 { 0.1 } else { -0.1 };
+            out.extend(ev.update(&at(1, t, [8.5, 3.5 + sway])));
+        }
+        let names: Vec<&str> = out.iter().map(|e| e.kind.name()).collect();
+        assert_eq!(names, ["zone_entered"], "{out:#?}");
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        for i in 0..300i64 {
+            let t = i * 33_333;
+            // 9 frames of every 30 below the edge.
+            let y = if i % 30 < 9 { 2.9 } else { 3.1 };
+            out.extend(ev.update(&at(1, t, [8.5, y])));
+        }
+        let names: Vec<&str> = out.iter().map(|e| e.kind.name()).collect();
+        assert_eq!(names, ["zone_entered"], "{out:#?}");
+        assert_eq!(ev.occupancy()[2], ("door".to_string(), vec![1]));
+        assert_eq!(ev.line_counts(), [("door".to_string(), 0, 0)]);
+    }
+
+    #[test]
+    fn a_deleted_track_leaves_its_zones_as_of_when_last_seen() {
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        for i in 0..60i64 {
+            out.extend(ev.update(&at(5, i * 33_333, [4.0, 2.0])));
+        }
+        let last_seen = 59 * 33_333;
+        out.extend(ev.update(&FusedUpdate {
+            time_us: last_seen + 8_000_000,
+            changes: vec![Lifecycle::Lost(5), Lifecycle::Deleted(5)],
+            ..FusedUpdate::default()
+        }));
+        let exit = out.last().unwrap();
+        let EventKind::ZoneExited {
+            exited_us,
+            reason,
+            occupancy,
+            ..
+        } = exit.kind
+        else {
+            panic!("{out:#?}");
+        };
+        assert_eq!(exit.zone.as_deref(), Some("aisle"));
+        assert_eq!(
+            (exited_us, reason, occupancy),
+            (last_seen, ExitReason::TrackEnded, 0)
+        );
+        assert!(ev.occupancy().iter().all(|(_, ids)| ids.is_empty()));
+    }
+
+    #[test]
+    fn events_serialise_flat_with_their_kind() {
+        let e = Event {
+            id: 3,
+            time_us: 5_000_000,
+            track: 7,
+            zone: Some("door".into()),
+            kind: EventKind::LineCrossed {
+                direction: Direction::In,
+                crossed_us: 4_900_000,
+                point: [8.5, 3.5],
+                count_in: 1,
+                count_out: 0,
+            },
+            evidence: vec![sample(4_800_000, 1.6)],
+        };
+        let j = serde_json::to_value(&e).unwrap();
+        assert_eq!(j["kind"], "line_crossed");
+        assert_eq!(j["direction"], "in");
+        assert_eq!(j["zone"], "door");
+        assert_eq!(j["evidence"][0]["head_m"], 1.6);
+        let back: Event = serde_json::from_value(j).unwrap();
+        assert_eq!(back, e);
+    }
+}

@@ -1,0 +1,112 @@
+//! The host's deterministic core after ingest: fusion, then events, one input at a time.
+//!
+//! ```text
+//! Input::Frame(ViewFrame) | Input::Tick(now) -> Fusion -> FusedUpdate -> Events -> [Event]
+//! ```
+//!
+//! The live service and `host replay` both drive this same type, and the recorder stores its
+//! inputs in order, so replaying a recording gives the same tracks and events. Nothing here
+//! reads a clock: ticks carry their time.
+
+use crate::events::{Event, Events};
+use crate::fusion::{FusedUpdate, Fusion, FusionConfig, TrackSnapshot};
+use crate::ingest::ViewFrame;
+use crate::site::Site;
+
+/// One input of the pipeline.
+#[derive(Debug, Clone, PartialEq)]
+#[allow(clippy::large_enum_variant)] // moved once per frame, never stored in bulk
+pub enum Input {
+    /// A view frame from ingest.
+    Frame(ViewFrame),
+    /// The periodic lifecycle tick at host time `now_us`.
+    Tick(i64),
+}
+
+/// What one input produced.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Step {
+    /// Fusion's update. For a tick, `time_us` is the tick's time and only `changes` is set.
+    pub update: FusedUpdate,
+    /// Events raised, in order.
+    pub events: Vec<Event>,
+}
+
+impl Step {
+    /// Whether the update is worth publishing (it changed a track).
+    pub fn has_update(&self) -> bool {
+        !self.update.tracks.is_empty() || !self.update.changes.is_empty()
+    }
+}
+
+/// Fusion and events of one site.
+#[derive(Debug)]
+pub struct Pipeline {
+    fusion: Fusion,
+    events: Events,
+}
+
+impl Pipeline {
+    /// A pipeline for `site`.
+    pub fn new(site: &Site, cfg: FusionConfig) -> Self {
+        Pipeline {
+            fusion: Fusion::new(site, cfg),
+            events: Events::new(site),
+        }
+    }
+
+    /// A pipeline from an existing tracker and event engine.
+    pub fn from_parts(fusion: Fusion, events: Events) -> Self {
+        Pipeline { fusion, events }
+    }
+
+    /// Runs one input.
+    pub fn step(&mut self, input: &Input) -> Step {
+        let update = match input {
+            Input::Frame(v) => self.fusion.update(v),
+            Input::Tick(now) => FusedUpdate {
+                time_us: *now,
+                changes: self.fusion.tick(*now),
+                ..FusedUpdate::default()
+            },
+        };
+        let events = self.events.update(&update);
+        Step { update, events }
+    }
+
+    /// The tracker.
+    pub fn fusion(&self) -> &Fusion {
+        &self.fusion
+    }
+
+    /// The event engine.
+    pub fn events(&self) -> &Events {
+        &self.events
+    }
+
+    /// Every live track.
+    pub fn tracks(&self) -> Vec<TrackSnapshot> {
+        self.fusion.tracks()
+    }
+}
+
+impl From<Fusion> for Pipeline {
+    /// Fusion with an event engine that knows no zones and uses the default thresholds
+    /// (falls are still detected everywhere).
+    fn from(fusion: Fusion) -> Self {
+        let site = Site {
+            name: String::new(),
+            room: crate::site::Room {
+                outline: Vec::new(),
+                ceiling_m: 2.8,
+            },
+            units: Vec::new(),
+            zones: Vec::new(),
+            events: Default::default(),
+        };
+        Pipeline {
+            fusion,
+            events: Events::new(&site),
+        }
+    }
+}

@@ -1,0 +1,132 @@
+//! Shared by the host's integration tests: a test ward and scripted people seen by simulated
+//! units, as pipeline inputs.
+
+#![allow(dead_code)] // each test crate uses its own part
+
+use std::path::Path;
+
+use host::events::Event;
+use host::ingest::ViewFrame;
+use host::pipeline::{Input, Pipeline};
+use host::script::Script;
+use host::sim::{SimUnit, SimUnitConfig};
+use host::site::Site;
+
+/// Host time of script time 0, us.
+pub const T0_US: i64 = 1_000_000;
+
+/// The site file of a 6 m x 4 m ward bay seen by two ceiling units, with a bed (its
+/// `bed_exit` level and `extra_rules` spliced into its rules), an aisle and a door.
+pub fn site_text(bed_level: &str, extra_rules: &str) -> String {
+    format!(
+        r#"
+name = "events-test"
+[room]
+outline = [[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]]
+ceiling_m = 2.8
+
+[[unit]]
+id = 1
+position_m = [1.5, 2.0, 2.8]
+rpy_deg = [180.0, 0.0, 0.0]
+
+[[unit]]
+id = 2
+position_m = [4.5, 2.0, 2.8]
+rpy_deg = [180.0, 0.0, 0.0]
+
+[[zone]]
+name = "bed-1"
+kind = "bed"
+polygon = [[0.2, 0.2], [2.2, 0.2], [2.2, 1.2], [0.2, 1.2]]
+[zone.rules]
+bed_exit = "{bed_level}"
+{extra_rules}
+
+[[zone]]
+name = "aisle"
+kind = "aisle"
+polygon = [[1.0, 1.5], [4.0, 1.5], [4.0, 2.5], [1.0, 2.5]]
+[zone.rules]
+dwell_alert_s = 2.0
+max_occupancy = 1
+
+[[zone]]
+name = "door"
+kind = "door"
+polygon = [[4.5, 3.0], [5.5, 3.0], [5.5, 4.0], [4.5, 4.0]]
+[zone.rules]
+count_line = [[4.5, 3.5], [5.5, 3.5]]
+"#
+    )
+}
+
+/// [`site_text`], parsed.
+pub fn site(bed_level: &str, extra_rules: &str) -> Site {
+    Site::parse(
+        &site_text(bed_level, extra_rules),
+        Path::new("events-test.toml"),
+    )
+    .unwrap()
+}
+
+/// The pipeline inputs of `people` acting for `seconds` of script time under the site's
+/// units (30 Hz, typical noise, occlusions and dropouts), in arrival order.
+pub fn inputs(site: &Site, people: &[Script], seconds: f64, seed: u64) -> Vec<Input> {
+    let mut units: Vec<SimUnit> = site
+        .units
+        .iter()
+        .map(|u| {
+            let mut c = SimUnitConfig::new(u.id.0, [0.0, 0.0, 0.0]);
+            c.pose = u.camera_to_world;
+            c.view_radius_m = 2.6;
+            SimUnit::new(c, seed)
+        })
+        .collect();
+    // Every capture of every unit, with its arrival time: 15 ms on the unit, 2-4 ms network.
+    let mut frames: Vec<ViewFrame> = Vec::new();
+    let end_us = T0_US + (seconds * 1e6) as i64;
+    for (i, u) in units.iter_mut().enumerate() {
+        let mut seq = 0u32;
+        let mut t = T0_US + 7_000 * i as i64;
+        while t < end_us {
+            let truth: Vec<_> = people
+                .iter()
+                .map(|s| s.joints_at((t - T0_US) as f64 / 1e6))
+                .collect();
+            if let Some(sk) = u.capture(t as u64, &truth) {
+                frames.push(ViewFrame {
+                    unit: u.cfg.id,
+                    epoch: u.cfg.epoch,
+                    seq,
+                    capture_us: t,
+                    arrival_us: t + 17_000 + 1_000 * i as i64,
+                    skeletons: sk,
+                });
+            }
+            seq += 1;
+            t += 33_333;
+        }
+    }
+    frames.sort_by_key(|f| (f.arrival_us, f.unit));
+    // Lifecycle ticks every 20 ms of host time, between the frames that arrived by then.
+    let mut inputs = Vec::with_capacity(frames.len() * 2);
+    let mut next_tick = T0_US;
+    for f in frames {
+        while next_tick <= f.arrival_us {
+            inputs.push(Input::Tick(next_tick));
+            next_tick += 20_000;
+        }
+        inputs.push(Input::Frame(f));
+    }
+    inputs
+}
+
+/// Runs [`inputs`] through a fresh pipeline; returns every event.
+pub fn run(site: &Site, people: &[Script], seconds: f64, seed: u64) -> Vec<Event> {
+    let mut p = Pipeline::new(site, Default::default());
+    inputs(site, people, seconds, seed)
+        .iter()
+        .flat_map(|i| p.step(i).events)
+        .collect()
+}

@@ -1,0 +1,323 @@
+//! Recording and replay: a recorded scene replays to the same tracks and events, across
+//! rotated files; and a real `host run --record --json-udp` killed with SIGKILL leaves a
+//! readable MCAP file holding the frames up to about a second before the kill, which
+//! `host replay` reruns to the same tracks, after streaming its tracks and events as JSON.
+
+mod common;
+
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use common::{inputs, site, site_text};
+use host::output::json::Message;
+use host::pipeline::{Input, Pipeline};
+use host::record::read::{read, Record};
+use host::record::{Item, RecordConfig, Recorder};
+use host::replay::replay;
+use host::script::{lying, standing, Ease, Script};
+use host::sim::{SimUnit, SimUnitConfig};
+use protocol::{UnitKey, Uplink};
+
+/// A fresh, empty directory for one test.
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ceiling-pose-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn a_recording_replays_to_the_same_tracks_and_events() {
+    let dir = scratch("replay");
+    let site = site("rising", "");
+    let people = [
+        Script::new(standing([0.5, 2.0], 0.0))
+            .walk_to([5.5, 2.0], 1.0)
+            .hold(2.0),
+        Script::new(standing([4.0, 2.8], 0.0))
+            .hold(2.0)
+            .move_to(lying([4.5, 2.8], 0.0, 0.0), 0.7, Ease::Fall)
+            .hold(4.0),
+    ];
+    let mut cfg = RecordConfig::new(&dir, "replay-test");
+    // Small files, so the recording spans several and replay must chain them.
+    cfg.max_file_bytes = 40_000;
+    let mut rec = Recorder::create(cfg, &site.name, &site_text("rising", ""), 1).unwrap();
+    // The live run, recorded in the order the service publishes.
+    let mut live = Pipeline::new(&site, Default::default());
+    let (mut updates, mut events, mut ids) = (0u64, Vec::new(), std::collections::BTreeSet::new());
+    for (n, input) in inputs(&site, &people, 8.0, 11).into_iter().enumerate() {
+        let input = Arc::new(input);
+        rec.write(&Item::Input(input.clone()));
+        let step = live.step(&input);
+        if step.has_update() {
+            updates += 1;
+            ids.extend(step.update.tracks.iter().map(|t| t.id));
+            rec.write(&Item::Update(Arc::new(step.update.clone())));
+        }
+        for e in &step.events {
+            rec.write(&Item::Event(Arc::new(e.clone())));
+        }
+        events.extend(step.events);
+        // The writer thread flushes once a second; here, every 100 inputs.
+        if n % 100 == 99 {
+            rec.flush();
+        }
+    }
+    let stats = rec.finish();
+    assert!(stats.files.len() >= 3, "{:?}", stats.files);
+    assert!(events.iter().any(|e| e.kind.name() == "fall"));
+    assert!(events.iter().any(|e| e.kind.name() == "zone_exited"));
+
+    let r = replay(&stats.files, None, |_| {}).unwrap();
+    assert_eq!(r.sessions, 1);
+    assert!(r.notes.is_empty(), "{:?}", r.notes);
+    assert_eq!(r.updates, (updates, updates));
+    assert_eq!(r.updates_compared, updates);
+    assert_eq!(
+        (r.updates_differing, r.events_differing),
+        (0, 0),
+        "{:?}",
+        r.first_difference
+    );
+    assert_eq!(r.events_compared, events.len() as u64);
+    assert_eq!(r.replayed_events, events);
+    assert_eq!(r.track_ids, ids);
+    assert_eq!(r.final_tracks, live.tracks());
+
+    // Another site file (no zones) replays the same tracks but other events, and says so.
+    let mut bare = site.clone();
+    bare.zones.clear();
+    let r = replay(&stats.files, Some(&bare), |_| {}).unwrap();
+    assert_eq!(r.updates_differing, 0);
+    assert!(r.events_differing > 0 || r.events.0 != r.events.1);
+    assert!(!r.same() || r.events.0 != r.events.1);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn reading_refuses_what_is_not_a_recording_naming_the_file() {
+    let dir = scratch("bad");
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"this is not an mcap file").unwrap();
+    let e = read(std::slice::from_ref(&junk))
+        .next()
+        .unwrap()
+        .unwrap_err();
+    assert!(e.to_string().contains("junk.mcap"), "{e}");
+    let missing = dir.join("missing.mcap");
+    let e = replay(&[missing], None, |_| {}).unwrap_err();
+    assert!(e.to_string().contains("missing.mcap"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The unit's key in the test's key directory.
+const KEY: [u8; 32] = [7; 32];
+
+fn write_site_and_keys(dir: &Path) -> (PathBuf, PathBuf) {
+    let site = dir.join("site.toml");
+    std::fs::write(
+        &site,
+        r#"
+name = "kill-test"
+[room]
+outline = [[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]]
+ceiling_m = 2.8
+[[unit]]
+id = 1
+position_m = [2.0, 2.0, 2.8]
+rpy_deg = [180.0, 0.0, 0.0]
+[[zone]]
+name = "middle"
+kind = "area"
+polygon = [[1.0, 1.0], [3.0, 1.0], [3.0, 3.0], [1.0, 3.0]]
+"#,
+    )
+    .unwrap();
+    let keys = dir.join("keys");
+    std::fs::create_dir_all(&keys).unwrap();
+    let hex: String = KEY.iter().map(|b| format!("{b:02x}")).collect();
+    std::fs::write(keys.join("unit-1.key"), hex).unwrap();
+    (site, keys)
+}
+
+fn free_udp_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn a_killed_host_leaves_a_readable_recording() {
+    let dir = scratch("kill");
+    let (site, keys) = write_site_and_keys(&dir);
+    let rec_dir = dir.join("rec");
+    let port = free_udp_port();
+    let host_addr: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let log = std::fs::File::create(dir.join("host.log")).unwrap();
+    let json = UdpSocket::bind("127.0.0.1:0").unwrap();
+    json.set_nonblocking(true).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_host"))
+        .args(["run", "--site"])
+        .arg(&site)
+        .arg("--keys")
+        .arg(&keys)
+        .args(["--listen", &host_addr.to_string(), "--record"])
+        .arg(&rec_dir)
+        .arg("--json-udp")
+        .arg(json.local_addr().unwrap().to_string())
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+
+    // One unit, on the test's own clock, answering the host's clock requests.
+    let mut cfg = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
+    cfg.key = UnitKey::from_bytes(KEY);
+    cfg.drop_frame = 0.0;
+    cfg.miss_person = 0.0;
+    cfg.clock_offset_us = 5_000_000;
+    let mut unit = SimUnit::new(cfg, 3);
+    let person = Script::new(standing([1.5, 2.0], 0.0))
+        .walk_to([2.5, 2.0], 0.5)
+        .walk_to([1.5, 2.0], 0.5)
+        .walk_to([2.5, 2.0], 0.5)
+        .walk_to([1.5, 2.0], 0.5);
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(2)))
+        .unwrap();
+    let start = Instant::now();
+    let now_us = || start.elapsed().as_micros() as u64;
+    let mut sent: Vec<(u32, Instant)> = Vec::new();
+    let mut seq = 0u32;
+    let mut next_frame = Instant::now();
+    let mut buf = [0u8; 1024];
+    let hello = unit.hello();
+    let _ = sock.send_to(&unit.seal(&hello), host_addr);
+    seq += 1;
+    // Run until the host has recorded for a while, then 3 s more.
+    let mut kill_at: Option<Instant> = None;
+    loop {
+        if kill_at.is_none() && start.elapsed() > Duration::from_secs(1) {
+            let recording = std::fs::read_dir(&rec_dir)
+                .map(|d| d.count() > 0)
+                .unwrap_or(false);
+            if recording {
+                kill_at = Some(Instant::now() + Duration::from_secs(4));
+            }
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the host never started recording; see {}",
+            dir.join("host.log").display()
+        );
+        if kill_at.is_some_and(|k| Instant::now() >= k) {
+            break;
+        }
+        if Instant::now() >= next_frame {
+            next_frame += Duration::from_millis(33);
+            let t = now_us();
+            let truth = [person.joints_at(t as f64 / 1e6)];
+            if let Some(sk) = unit.capture(t, &truth) {
+                let bytes = unit.seal(&Uplink::Skeletons(sk));
+                let _ = sock.send_to(&bytes, host_addr);
+                sent.push((seq, Instant::now()));
+                seq += 1;
+            }
+            if seq % 30 == 0 {
+                let s = unit.status(t);
+                let _ = sock.send_to(&unit.seal(&s), host_addr);
+                seq += 1;
+            }
+        }
+        if let Ok((n, _)) = sock.recv_from(&mut buf) {
+            if let Some(reply) = unit.answer(&buf[..n], now_us()) {
+                let _ = sock.send_to(&reply, host_addr);
+                seq += 1;
+            }
+        }
+    }
+    // SIGKILL: no shutdown, no footer, nothing flushed on the way out.
+    child.kill().unwrap();
+    let killed = Instant::now();
+    child.wait().unwrap();
+
+    // The JSON stream: periodic tracks messages with the person, and the zone entry.
+    let mut grams = Vec::new();
+    let mut jbuf = vec![0u8; 65_536];
+    while let Ok(n) = json.recv(&mut jbuf) {
+        grams.push(Message::from_json(&jbuf[..n]).unwrap());
+    }
+    let with_person = grams
+        .iter()
+        .filter(|m| matches!(m, Message::Tracks(t) if t.site == "kill-test" && t.tracks.len() == 1))
+        .count();
+    assert!(
+        with_person > 10,
+        "{with_person} tracks messages with the person"
+    );
+    assert!(
+        grams.iter().any(|m| matches!(m, Message::Event(e)
+            if e.kind.name() == "zone_entered" && e.zone.as_deref() == Some("middle"))),
+        "no zone entry on the JSON stream"
+    );
+
+    let files = host::record::files_in(&rec_dir).unwrap();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let mut seqs = Vec::new();
+    let mut reader = read(&files);
+    let mut session = None;
+    for r in &mut reader {
+        match r.unwrap() {
+            Record::Session(s) => session = Some(s),
+            Record::Input(Input::Frame(v)) => seqs.push(v.seq),
+            _ => {}
+        }
+    }
+    let session = session.expect("a session message");
+    assert_eq!(session.site_name, "kill-test");
+    assert!(session.site_toml.contains("kill-test"));
+    assert!(seqs.len() > 60, "only {} frames recorded", seqs.len());
+    // Every frame the host accepted is there, in order, up to the last flush.
+    let first = sent.iter().position(|(s, _)| *s == seqs[0]).unwrap();
+    let expected: Vec<u32> = sent[first..first + seqs.len()]
+        .iter()
+        .map(|(s, _)| *s)
+        .collect();
+    assert_eq!(seqs, expected);
+    // The last recorded frame left the unit at most about a second (the flush interval,
+    // plus slack for a busy machine) before the kill.
+    let last_sent = sent
+        .iter()
+        .find(|(s, _)| s == seqs.last().unwrap())
+        .unwrap()
+        .1;
+    let lost = killed.duration_since(last_sent);
+    assert!(
+        lost < Duration::from_millis(2_000),
+        "lost the last {lost:?}"
+    );
+
+    // `host replay` reads the cut-short file and gets the tracks the host had.
+    let out = Command::new(env!("CARGO_BIN_EXE_host"))
+        .arg("replay")
+        .arg(&files[0])
+        .arg("--expect-same")
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(text.contains("the replay gives the same tracks"), "{text}");
+    assert!(text.contains(" 0 differ"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
