@@ -18,6 +18,8 @@
 //! parallel over the batch, for f32 and f64. Gradients are checked against finite differences in
 //! the tests.
 
+mod fast;
+
 use super::cpu::contiguous;
 use candle_core::{
     backend::BackendStorage, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor,
@@ -258,6 +260,43 @@ fn forward<F: Float + Send + Sync>(vol: &[F], theta: &[F], b: usize, g: Geometry
     out
 }
 
+/// [`forward`] for f32 through the fast loops.
+fn forward_f32(vol: &[f32], theta: &[f32], b: usize, g: Geometry) -> Vec<f32> {
+    if !fast::applies(&g) {
+        return forward(vol, theta, b, g);
+    }
+    let hw = g.h * g.w;
+    let mut out = vec![0f32; b * hw];
+    out.par_chunks_mut(hw)
+        .zip(vol.par_chunks(g.voxels()))
+        .zip(theta.par_chunks(12))
+        .for_each(|((u, v), th)| fast::forward_item(v, th, &g, u));
+    out
+}
+
+/// [`backward`] for f32: the fast loops when only theta needs a gradient (training: the
+/// volume is data), the generic code otherwise.
+fn backward_f32(
+    vol: &[f32],
+    theta: &[f32],
+    grad_u: &[f32],
+    b: usize,
+    g: Geometry,
+    with_volume: bool,
+) -> Vec<f32> {
+    if with_volume || !fast::applies(&g) {
+        return backward(vol, theta, grad_u, b, g, with_volume);
+    }
+    let hw = g.h * g.w;
+    let mut out = vec![0f32; b * 12];
+    out.par_chunks_mut(12)
+        .zip(vol.par_chunks(g.voxels()))
+        .zip(theta.par_chunks(12))
+        .zip(grad_u.par_chunks(hw))
+        .for_each(|(((o, v), th), gu)| fast::theta_grad_item(v, th, gu, &g, o));
+    out
+}
+
 /// The general (slow) backward step of one sample near or outside the volume's edge.
 fn accumulate_edge<F: Float>(
     g: &Geometry,
@@ -369,7 +408,7 @@ impl CustomOp2 for ProjectedSampler {
         let (b, g) = Geometry::from_layout(l1)?;
         let shape = Shape::from((b, g.h, g.w));
         let out = match s1.dtype() {
-            DType::F32 => CpuStorage::F32(forward(
+            DType::F32 => CpuStorage::F32(forward_f32(
                 contiguous(s1, l1, "sampler")?,
                 contiguous(s2, l2, "sampler")?,
                 b,
@@ -435,7 +474,7 @@ impl CustomOp3 for SamplerGrad {
         };
         let shape = Shape::from((b, per));
         let out = match s1.dtype() {
-            DType::F32 => CpuStorage::F32(backward(
+            DType::F32 => CpuStorage::F32(backward_f32(
                 contiguous(s1, l1, "sampler")?,
                 contiguous(s2, l2, "sampler")?,
                 contiguous(s3, l3, "sampler")?,
@@ -607,6 +646,57 @@ mod tests {
                 (fd - g).abs() < 1e-5 * (1.0 + fd.abs()),
                 "theta[{idx}]: fd {fd} vs {g}"
             );
+        }
+    }
+
+    /// Random thetas around the identity, some reaching outside the volume.
+    fn thetas(b: usize, spread: f32) -> Vec<f32> {
+        let r: Vec<f32> = Tensor::rand(-spread, spread, (b, 12), &Device::Cpu)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let id = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        r.chunks(12)
+            .flat_map(|c| c.iter().zip(id).map(|(a, i)| a + i).collect::<Vec<_>>())
+            .collect()
+    }
+
+    #[test]
+    fn the_f32_fast_loops_agree_with_the_generic_code() {
+        let (b, d, h, w) = (6, 8, 12, 10);
+        let g = Geometry { d, h, w };
+        let vol: Vec<f32> = Tensor::rand(0f32, 1.0, (b, d, h, w), &Device::Cpu)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let gu: Vec<f32> = Tensor::rand(-1f32, 1.0, (b, h, w), &Device::Cpu)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        for spread in [0.001, 0.05, 0.4] {
+            let mut th = thetas(b, spread);
+            // One item exactly on the lattice: every sample on the fast path's upper edges.
+            th[..12].copy_from_slice(&[1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0.]);
+            let fast = forward_f32(&vol, &th, b, g);
+            let slow = forward(&vol, &th, b, g);
+            for (a, e) in fast.iter().zip(&slow) {
+                assert!(
+                    (a - e).abs() <= 1e-5 * (1.0 + e.abs()),
+                    "spread {spread}: {a} vs {e}"
+                );
+            }
+            let fast = backward_f32(&vol, &th, &gu, b, g, false);
+            let slow = backward(&vol, &th, &gu, b, g, false);
+            let scale = slow.iter().fold(0f32, |m, v| m.max(v.abs()));
+            for (a, e) in fast.iter().zip(&slow) {
+                assert!((a - e).abs() <= 1e-4 * scale, "spread {spread}: {a} vs {e}");
+            }
         }
     }
 
