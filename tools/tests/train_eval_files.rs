@@ -44,6 +44,8 @@ fn settings(dir: &Path, steps: u64) -> TrainSettings {
         command: "test".into(),
         data: Some(dir.to_path_buf()),
         augment: Augment::default(),
+        loc_lr_scale: 1.0,
+        init: None,
     }
 }
 

@@ -39,6 +39,8 @@ impl Default for AdamParams {
 
 struct Slot {
     name: String,
+    /// Multiplier of the learning rate for this variable.
+    lr_scale: f64,
     var: Var,
     m: Tensor,
     v: Tensor,
@@ -57,6 +59,19 @@ impl Adam {
     /// # Errors
     /// Tensor allocation errors.
     pub fn new(vars: &VarMap, params: AdamParams) -> Result<Self> {
+        Adam::with_scales(vars, params, &[])
+    }
+
+    /// An optimiser whose variables named with one of the `prefixes` learn at
+    /// `scale * lr` (the first matching prefix wins); the rest at `lr`.
+    ///
+    /// # Errors
+    /// Tensor allocation errors.
+    pub fn with_scales(
+        vars: &VarMap,
+        params: AdamParams,
+        prefixes: &[(&str, f64)],
+    ) -> Result<Self> {
         let data = vars
             .data()
             .lock()
@@ -68,7 +83,17 @@ impl Adam {
             let var = data[&name].clone();
             let m = var.zeros_like()?;
             let v = var.zeros_like()?;
-            slots.push(Slot { name, var, m, v });
+            let lr_scale = prefixes
+                .iter()
+                .find(|(p, _)| name.starts_with(p))
+                .map_or(1.0, |(_, s)| *s);
+            slots.push(Slot {
+                name,
+                lr_scale,
+                var,
+                m,
+                v,
+            });
         }
         Ok(Adam {
             params,
@@ -145,7 +170,8 @@ impl Adam {
             s.m = ((&s.m * beta1)? + (&g * (1.0 - beta1))?)?.detach();
             s.v = ((&s.v * beta2)? + (g.sqr()? * (1.0 - beta2))?)?.detach();
             let update = ((&s.m * scale_m)? / ((&s.v * scale_v)?.sqrt()? + eps)?)?;
-            s.var.set(&(s.var.as_tensor() - (update * lr)?)?)?;
+            s.var
+                .set(&(s.var.as_tensor() - (update * (lr * s.lr_scale))?)?)?;
         }
         Ok(norm)
     }

@@ -68,6 +68,12 @@ pub struct TrainArgs {
     /// optical axis, scale +-8 % along the rays).
     #[arg(long)]
     pub no_augment: bool,
+    /// Learning-rate multiplier of the spatial transformer's localisation network.
+    #[arg(long, default_value_t = 1.0)]
+    pub loc_lr_scale: f64,
+    /// Initialise from another run's `model.safetensors` (tensors of the same name and shape).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     /// Output directory (resumed if it holds a checkpoint of the same settings).
     #[arg(long)]
     pub out: PathBuf,
@@ -121,6 +127,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
         } else {
             Augment::default()
         },
+        loc_lr_scale: args.loc_lr_scale,
+        init: args.init.clone(),
     };
     let model = train(settings, &args.out)?;
     println!("weights: {}.safetensors / .json", model.display());

@@ -69,6 +69,21 @@ pub struct TrainSettings {
     /// Augmentation (runs from before augmentation existed resume with none).
     #[serde(default = "Augment::none")]
     pub augment: Augment,
+    /// Learning-rate multiplier of the localisation network (`loc.*`). Adam's normalised
+    /// steps move every weight of theta's dense layer by about `lr` per step, which at the
+    /// trunk's rate scrambles the transform before the trunk has learnt anything; spatial
+    /// transformers are usually trained with a smaller rate for this part.
+    #[serde(default = "one")]
+    pub loc_lr_scale: f64,
+    /// Start from these weights (a `model.safetensors` of another run, e.g. a cheaper
+    /// ablation): every tensor with the same name and shape is copied, the rest keep their
+    /// seeded initialisation.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// Where training samples come from.
@@ -146,6 +161,36 @@ fn save_checkpoint(dir: &Path, vars: &VarMap, opt: &Adam, state: &RunState) -> R
     write_atomic(&dir.join("state.json"), &serde_json::to_vec_pretty(state)?)
 }
 
+/// Copies every tensor of `path` whose name and shape match a variable of `vars`. Returns the
+/// number copied and the names of the variables left as they were.
+fn warm_start(vars: &VarMap, path: &Path) -> Result<(usize, Vec<String>)> {
+    let saved = candle_core::safetensors::load(path, &Device::Cpu)
+        .with_context(|| format!("reading initial weights {}", path.display()))?;
+    let data = vars
+        .data()
+        .lock()
+        .map_err(|_| anyhow::anyhow!("var map lock poisoned"))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let (mut copied, mut fresh) = (0, Vec::new());
+    for name in names {
+        match saved.get(name.as_str()) {
+            Some(t) if t.dims() == data[name].dims() => {
+                data[name].set(t)?;
+                copied += 1;
+            }
+            _ => fresh.push(name.clone()),
+        }
+    }
+    if copied == 0 {
+        bail!(
+            "{}: no tensor matches this model by name and shape",
+            path.display()
+        );
+    }
+    Ok((copied, fresh))
+}
+
 fn poses_tensor(p: impl Iterator<Item = Pose>, n: usize, dev: &Device) -> Result<Tensor> {
     let flat: Vec<f32> = p.flat_map(|q| q.into_iter().flatten()).collect();
     Ok(Tensor::from_vec(flat, (n, JOINTS, 3), dev)?)
@@ -165,12 +210,13 @@ pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
         &settings.model,
         seeded_var_builder(&vars, settings.seed, &dev),
     )?;
-    let mut opt = Adam::new(
+    let mut opt = Adam::with_scales(
         &vars,
         AdamParams {
             lr: settings.lr,
             ..Default::default()
         },
+        &[("loc.", settings.loc_lr_scale)],
     )?;
 
     let state_path = out.join("state.json");
@@ -197,6 +243,15 @@ pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
             ..s
         }
     } else {
+        if let Some(init) = &settings.init {
+            let (copied, fresh) = warm_start(&vars, init)?;
+            println!(
+                "initialised {copied} tensors from {}; {} fresh: {}",
+                init.display(),
+                fresh.len(),
+                fresh.join(", ")
+            );
+        }
         // The mean pose from a stream disjoint from the training frames' start (for files:
         // another shuffle of the same frames).
         let mut probe = Source::open(&settings, view, 1 << 40, settings.data_seed ^ 1)?;
