@@ -83,7 +83,7 @@ enum Command {
         #[arg(long, default_value_t = 1, allow_hyphen_values = true)]
         deflate: i8,
     },
-    /// Generate the fixed benchmark synthetic-v1 (all four sets) in --out.
+    /// Generate the fixed benchmark synthetic-v2 (all four sets) in --out.
     GenBenchmark {
         /// Output directory.
         #[arg(long)]

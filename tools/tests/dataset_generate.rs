@@ -1,5 +1,5 @@
 //! Synthetic sets: determinism (same seed, same bytes), the streaming generator, subjects and
-//! the synthetic-v1 benchmark's disjointness and ITOP coverage.
+//! the synthetic-v2 benchmark's disjointness and ITOP coverage.
 
 use nalgebra::Point3;
 use tools::dataset::benchmark::{self, SETS, TEST_FRAMES, TRAIN_FRAMES};
@@ -158,8 +158,8 @@ fn subject_pools_are_deterministic_disjoint_and_cover_the_statures() {
 }
 
 #[test]
-fn synthetic_v1_is_fixed_disjoint_and_sized() {
-    assert_eq!(benchmark::NAME, "synthetic-v1");
+fn synthetic_v2_is_fixed_disjoint_and_sized() {
+    assert_eq!(benchmark::NAME, "synthetic-v2");
     const { assert!(TRAIN_FRAMES >= 20_000 && TEST_FRAMES >= 2_000) };
     let mut seeds: Vec<u64> = SETS.iter().map(|s| s.frame_seed).collect();
     seeds.sort_unstable();
@@ -188,7 +188,7 @@ fn torsos(view: View, n: u64) -> Vec<Point3<f32>> {
 }
 
 #[test]
-fn synthetic_v1_contains_itop_camera_placements() {
+fn synthetic_v2_contains_itop_camera_placements() {
     // ITOP: front view torso 2.78-3.15 m from the camera at its height (+-0.07 m); top view
     // torso 1.45-1.57 m below the camera.
     let side = torsos(View::Side, 120);

@@ -1,6 +1,6 @@
-//! The fixed synthetic benchmark `synthetic-v1`: seeds and sizes of its four sets.
+//! The fixed synthetic benchmark `synthetic-v2`: seeds and sizes of its four sets.
 //!
-//! This module owns the definition; `docs/synthetic-v1.md` explains it. Every set is a
+//! This module owns the definition; `docs/synthetic-v2.md` explains it. Every set is a
 //! [`SetSpec::new`] default set (the world's default scenes, rigs, shapes, sensor and validity
 //! rule) with the sizes and seeds below, so `tools gen-benchmark` and
 //! `tools gen-dataset --view V --split S --frames N --seed SEED` write the same bytes.
@@ -14,8 +14,9 @@
 //!   and the four frame seeds differ, so no test scene reuses a train draw.
 //!
 //! Frame seeds are the same across changes of the world only in name: a world change that
-//! alters what a seed draws makes a new benchmark version (`synthetic-v2`), never a silent
-//! change of `synthetic-v1`.
+//! alters what a seed draws makes a new benchmark version, never a silent change: v1 -> v2
+//! when fallen people, who had lain propped 0.3-0.5 m above the floor on an arm or their toes,
+//! were laid on it (`docs/synthetic-v2.md`).
 
 use std::ops::Range;
 
@@ -24,7 +25,7 @@ use super::Split;
 use crate::world::camera::View;
 
 /// The benchmark's name.
-pub const NAME: &str = "synthetic-v1";
+pub const NAME: &str = "synthetic-v2";
 /// Seed of the subject shapes (shared by both views: subject 07 is the same person in both).
 pub const SHAPE_SEED: u64 = DEFAULT_SHAPE_SEED;
 /// Subject ids of the train sets.
@@ -56,7 +57,7 @@ impl BenchmarkSet {
     }
 }
 
-/// The four sets of `synthetic-v1`.
+/// The four sets of `synthetic-v2`.
 pub const SETS: [BenchmarkSet; 4] = [
     BenchmarkSet {
         view: View::Side,

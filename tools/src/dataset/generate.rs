@@ -39,7 +39,7 @@ use crate::world::scene::{SceneConfig, SceneSpec};
 use crate::world::sensor::{Sensor, SensorParams};
 use crate::world::Sample;
 
-/// Shape seed of the default subject pools (also synthetic-v1's).
+/// Shape seed of the default subject pools (also synthetic-v2's).
 pub const DEFAULT_SHAPE_SEED: u64 = 0x5EED_5A9E_0000_0001;
 /// Subject ids of training sets.
 pub const TRAIN_SUBJECTS: Range<u8> = 0..80;

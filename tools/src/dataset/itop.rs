@@ -584,7 +584,7 @@ pub struct WriteOptions {
 }
 
 impl Default for WriteOptions {
-    /// Shuffle + deflate level 1: see docs/synthetic-v1.md for the measured speed and size.
+    /// Shuffle + deflate level 1: see docs/synthetic-v2.md for the measured speed and size.
     fn default() -> Self {
         Self {
             deflate: Some(1),

@@ -10,7 +10,7 @@
 //!   was expected.
 //! - [`generate`]: subjects (fixed body shapes with ids), set specifications, the streaming
 //!   in-memory generator (rayon, deterministic for a seed) and writing a set to disk.
-//! - [`benchmark`]: the fixed synthetic benchmark `synthetic-v1` (seeds and sizes).
+//! - [`benchmark`]: the fixed synthetic benchmark `synthetic-v2` (seeds and sizes).
 //! - [`preview`]: PNG previews of generated frames (depth, part labels, skeleton).
 //! - [`sensor_check`]: the sensor model held against real PrimeSense frames.
 

@@ -499,28 +499,48 @@ pub fn key_pose(action: Action, p: &MotionParams) -> Pose {
             q.neck = [deg(15.0), 0.0, deg(20.0 * (p.variant - 0.5))];
         }
         Action::LieFloor => {
-            // After a fall: face down, on the side or on the back, limbs sprawled.
+            // After a fall: face down, on the side (propped on the lower arm) or on the back.
+            // Face down, the limbs lie along the floor: an arm or the toes pointing into it
+            // would hold the body up off the floor.
             let v = p.variant;
             if v < 0.4 {
-                q.pitch = deg(88.0);
-                q.roll = deg(10.0 * sgn);
-                q.neck = [deg(-25.0), 0.0, deg(60.0 * sgn)];
+                q.pitch = deg(90.0);
+                q.roll = deg(6.0 * sgn);
+                q.neck = [deg(-15.0), 0.0, deg(60.0 * sgn)];
+                q.shoulder[side] = [deg(165.0), deg(15.0 * a), 0.0];
+                q.elbow[side] = deg(25.0);
+                q.shoulder[other] = [deg(5.0), deg(15.0), 0.0];
+                q.elbow[other] = deg(10.0);
+                q.hip[side] = [deg(5.0), deg(25.0 * a), 0.0];
+                q.knee[side] = deg(45.0 * a);
+                q.hip[other] = [deg(2.0), deg(8.0), 0.0];
+                q.knee[other] = deg(5.0);
+                // Toes pointing back along the floor.
+                q.ankle = [deg(-45.0); 2];
             } else if v < 0.7 {
-                q.pitch = deg(60.0);
-                q.roll = deg(85.0 * sgn);
-                q.neck = [deg(-10.0), deg(20.0), 0.0];
+                q.pitch = deg(5.0);
+                q.roll = deg(88.0 * sgn);
+                q.neck = [deg(-5.0), deg(-15.0 * sgn), 0.0];
+                q.shoulder[side] = [deg(80.0), deg(10.0), 0.0];
+                q.elbow[side] = deg(40.0);
+                q.shoulder[other] = [deg(30.0), deg(5.0), 0.0];
+                q.elbow[other] = deg(30.0);
+                q.hip[side] = [deg(40.0 * a), deg(0.0), 0.0];
+                q.knee[side] = deg(60.0 * a);
+                q.hip[other] = [deg(15.0), 0.0, 0.0];
+                q.knee[other] = deg(25.0);
             } else {
                 q.pitch = deg(-88.0);
                 q.neck = [deg(20.0), 0.0, deg(30.0 * sgn)];
+                q.shoulder[side] = [deg(120.0 * a), deg(60.0), 0.0];
+                q.elbow[side] = deg(30.0);
+                q.shoulder[other] = [deg(20.0), deg(40.0), 0.0];
+                q.elbow[other] = deg(60.0);
+                q.hip[side] = [deg(50.0 * a), deg(15.0), 0.0];
+                q.knee[side] = deg(80.0 * a);
+                q.hip[other] = [deg(5.0), deg(10.0), 0.0];
+                q.knee[other] = deg(10.0);
             }
-            q.shoulder[side] = [deg(120.0 * a), deg(60.0), 0.0];
-            q.elbow[side] = deg(30.0);
-            q.shoulder[other] = [deg(20.0), deg(40.0), 0.0];
-            q.elbow[other] = deg(60.0);
-            q.hip[side] = [deg(50.0 * a), deg(15.0), 0.0];
-            q.knee[side] = deg(80.0 * a);
-            q.hip[other] = [deg(5.0), deg(10.0), 0.0];
-            q.knee[other] = deg(10.0);
         }
         Action::Falling => {
             // The mid-fall moment: knees buckling, trunk pitching, arms out to break it.
@@ -733,7 +753,7 @@ impl Motion {
             Action::Falling => {
                 // Standing -> buckling (key) -> lying, one way through over `duration`.
                 let u = (t / self.duration()).clamp(0.0, 1.0);
-                let lying = key_pose(Action::LieFloor, &MotionParams { variant: 0.2, ..*p });
+                let lying = key_pose(Action::LieFloor, p);
                 let ease = |x: f32| 0.5 - 0.5 * (PI * x).cos();
                 if u < 0.5 {
                     Pose::lerp(&stand, &key, ease(u / 0.5))

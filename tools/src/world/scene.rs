@@ -536,6 +536,16 @@ impl SceneSpec {
     }
 }
 
+/// Height of the seat a seated person rests on: the lowest point of the pelvis and thighs
+/// (at least 0.2 m).
+pub fn seat_height(p: &PosedPerson) -> f32 {
+    let seat_parts: Vec<Primitive> = [PELVIS_PRIM, thigh_prim(0), thigh_prim(1)]
+        .iter()
+        .filter_map(|&i| p.primitives.get(i).copied())
+        .collect();
+    min_y(&seat_parts).max(0.2)
+}
+
 /// Furniture that an action needs, fitted to the posed person.
 pub fn support_furniture(action: Action, person: &Person, p: &PosedPerson) -> Vec<Primitive> {
     let h = p.heading;
@@ -543,12 +553,7 @@ pub fn support_furniture(action: Action, person: &Person, p: &PosedPerson) -> Ve
     let pelvis = Point3::from(p.skeleton.pelvis.translation.vector);
     match action {
         Action::SitChair | Action::SitBedEdge => {
-            // The seat top touches the lowest point of the pelvis and thighs.
-            let seat_parts: Vec<Primitive> = [PELVIS_PRIM, thigh_prim(0), thigh_prim(1)]
-                .iter()
-                .filter_map(|&i| p.primitives.get(i).copied())
-                .collect();
-            let seat = min_y(&seat_parts).max(0.2);
+            let seat = seat_height(p);
             let floor_pelvis = Point3::new(pelvis.x, 0.0, pelvis.z);
             if action == Action::SitChair {
                 chair(floor_pelvis + fwd * 0.12, h, seat)
@@ -612,6 +617,42 @@ mod tests {
         assert!((top - 1.77).abs() < 0.03, "stature {top}");
         // The foot joint is a couple of centimetres above the floor, as in ITOP.
         assert!(p.joints[joint::R_FOOT].y > 0.0 && p.joints[joint::R_FOOT].y < 0.06);
+    }
+
+    #[test]
+    fn a_fallen_person_lies_on_the_floor() {
+        use crate::world::pose::MotionParams;
+        for variant in [0.1, 0.5, 0.9] {
+            for side in [0, 1] {
+                let motion = Motion {
+                    action: Action::Falling,
+                    params: MotionParams {
+                        variant,
+                        side,
+                        ..MotionParams::default()
+                    },
+                };
+                let p = Person {
+                    body: Body::new(BodyShape::default()).expect("valid"),
+                    pose: motion.pose_at(5.0).clamped(),
+                    anchor: Point3::origin(),
+                    heading: 0.0,
+                    support: Support::Floor,
+                    bed_height: 0.6,
+                }
+                .posed(1);
+                let (head, torso) = (p.joints[joint::HEAD].y, p.joints[joint::TORSO].y);
+                assert!(min_y(&p.primitives).abs() < 1e-4);
+                assert!(
+                    head < 0.5 && torso < 0.4,
+                    "variant {variant}: head {head}, torso {torso}"
+                );
+                if variant < 0.4 {
+                    // Face down: flat on the floor.
+                    assert!(torso < 0.25, "face down, torso at {torso}");
+                }
+            }
+        }
     }
 
     #[test]
