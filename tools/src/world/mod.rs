@@ -24,6 +24,7 @@ pub mod render;
 pub mod scene;
 pub mod sensor;
 pub mod surface;
+pub mod ward;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
