@@ -145,6 +145,7 @@ pub fn grid_site(units: usize) -> (Site, Vec<SimUnitConfig>) {
         units: placements,
         zones: Vec::new(),
         events: Default::default(),
+        mqtt: None,
     };
     (site, cfgs)
 }

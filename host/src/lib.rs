@@ -4,7 +4,7 @@
 //! ```text
 //! UDP ingest (open, check, count) -> clock mapping -> world frame (site calibration)
 //!     -> association + per-joint filters -> tracks -> events
-//!     -> broadcasts of inputs, updates and events -> MCAP recorder, JSON stream, (later)
+//!     -> broadcasts of inputs, updates and events -> MCAP recorder, JSON stream,
 //!        dashboard, MQTT
 //! ```
 //!
@@ -20,7 +20,8 @@
 //! - [`pipeline`]: fusion then events, one input at a time (live and in replay);
 //! - [`record`]: MCAP recording of inputs, tracks and events, and reading it back;
 //! - [`replay`]: `host replay`, rerunning a recording through the pipeline;
-//! - [`output`]: the JSON message types and the UDP JSON stream;
+//! - [`output`]: the JSON message types, the UDP JSON stream and the MQTT publisher;
+//! - [`dashboard`]: the live page (HTTP + WebSocket) and the floor plan it draws;
 //! - [`service`]: the tokio tasks and channels that run it all;
 //! - [`sim`]: synthetic units and people for the tests and the benchmark;
 //! - [`script`]: scripted people (standing, sitting, lying, falling, getting out of bed) for
@@ -31,6 +32,7 @@
 
 pub mod bench;
 pub mod clock;
+pub mod dashboard;
 pub mod events;
 pub mod fusion;
 pub mod ingest;

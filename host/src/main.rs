@@ -2,6 +2,8 @@
 //!
 //! ```sh
 //! host run --site site.toml --keys keys/ --listen 0.0.0.0:7700 --record rec/ --json-udp 127.0.0.1:21234
+//! host run --site site.toml --keys keys/ --dashboard            # http://127.0.0.1:8080/
+//! host run --site site.toml --keys keys/ --dashboard 0.0.0.0:8080 --dashboard-token-file dash.token
 //! host replay rec/ward-3-east-1700000000-0000.mcap     # or a directory of them
 //! host bench --units 64 --fps 30 --seconds 10
 //! ```
@@ -60,6 +62,23 @@ enum Cmd {
         /// Tracks messages per second on the JSON stream.
         #[arg(long, default_value_t = 10.0)]
         json_rate_hz: f64,
+        /// Serve the live dashboard on this address (127.0.0.1:8080 if none is given). Any
+        /// address but loopback needs a token.
+        #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8080")]
+        dashboard: Option<SocketAddr>,
+        /// The token dashboard clients must give (?token=... or Authorization: Bearer).
+        /// Prefer --dashboard-token-file: a command line is visible to every local user.
+        #[arg(long, conflicts_with = "dashboard_token_file")]
+        dashboard_token: Option<String>,
+        /// A file whose first line is the dashboard token.
+        #[arg(long)]
+        dashboard_token_file: Option<PathBuf>,
+        /// Tracks messages per second to dashboard clients.
+        #[arg(long, default_value_t = 10.0)]
+        dashboard_rate_hz: f64,
+        /// Do not publish to the site file's [mqtt] broker.
+        #[arg(long)]
+        no_mqtt: bool,
     },
     /// Rerun fusion and events on a recording and compare with what was recorded.
     Replay {
@@ -111,6 +130,11 @@ fn main() -> anyhow::Result<()> {
             record_keep_gb,
             json_udp,
             json_rate_hz,
+            dashboard,
+            dashboard_token,
+            dashboard_token_file,
+            dashboard_rate_hz,
+            no_mqtt,
         } => run(RunArgs {
             site,
             keys,
@@ -121,6 +145,11 @@ fn main() -> anyhow::Result<()> {
             record_keep_gb,
             json_udp,
             json_rate_hz,
+            dashboard: dashboard
+                .map(|addr| dashboard_access(addr, dashboard_token, dashboard_token_file))
+                .transpose()?,
+            dashboard_rate_hz,
+            no_mqtt,
         }),
         Cmd::Replay {
             files,
@@ -173,6 +202,33 @@ struct RunArgs {
     record_keep_gb: u64,
     json_udp: Option<SocketAddr>,
     json_rate_hz: f64,
+    /// Where to serve the dashboard and the token it needs, checked.
+    dashboard: Option<(SocketAddr, Option<String>)>,
+    dashboard_rate_hz: f64,
+    no_mqtt: bool,
+}
+
+/// The dashboard's address and token, refused before anything starts if the address is
+/// reachable from other machines and there is no token.
+fn dashboard_access(
+    addr: SocketAddr,
+    token: Option<String>,
+    token_file: Option<PathBuf>,
+) -> anyhow::Result<(SocketAddr, Option<String>)> {
+    let token = match token_file {
+        Some(p) => Some(
+            std::fs::read_to_string(&p)
+                .with_context(|| format!("reading the dashboard token file {}", p.display()))?
+                .lines()
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_string(),
+        ),
+        None => token,
+    };
+    host::dashboard::check_bind(addr, token.as_deref())?;
+    Ok((addr, token))
 }
 
 fn replay(
@@ -277,8 +333,15 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         record_keep_gb,
         json_udp,
         json_rate_hz,
+        dashboard,
+        dashboard_rate_hz,
+        no_mqtt,
     } = args;
     let site = Site::load(&site_path)?;
+    if let (Some(m), false) = (&site.mqtt, no_mqtt) {
+        // Fails now on an unreadable password file, not when the broker is first reached.
+        host::output::mqtt::options(m, &site.name)?;
+    }
     let keys = host::keys::load_dir(&keys)?;
     for u in &site.units {
         if !keys.contains_key(&u.id) {
@@ -361,6 +424,46 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             }
             None => None,
         };
+        let dashboard = match dashboard {
+            Some((addr, token)) => {
+                let listener = tokio::net::TcpListener::bind(addr)
+                    .await
+                    .with_context(|| format!("binding the dashboard to {addr}"))?;
+                let url = match &token {
+                    Some(_) => format!("http://{}/?token=...", listener.local_addr()?),
+                    None => format!("http://{}/", listener.local_addr()?),
+                };
+                tracing::info!(%url, "dashboard");
+                let hub = host::dashboard::Hub::new(256, 100);
+                let feed = tokio::spawn(host::dashboard::feed(
+                    hub.clone(),
+                    site.clone(),
+                    outputs.updates.subscribe(),
+                    outputs.events.subscribe(),
+                    outputs.health.subscribe(),
+                    clock,
+                    dashboard_rate_hz,
+                ));
+                let cfg = host::dashboard::ServeConfig {
+                    token,
+                    ..Default::default()
+                };
+                let server = tokio::spawn(host::dashboard::serve(listener, hub, cfg));
+                Some((feed, server))
+            }
+            None => None,
+        };
+        let mqtt = match (&site.mqtt, no_mqtt) {
+            (Some(settings), false) => Some(tokio::spawn(host::output::mqtt::run(
+                site.clone(),
+                settings.clone(),
+                outputs.updates.subscribe(),
+                outputs.events.subscribe(),
+                outputs.health.subscribe(),
+                clock,
+            ))),
+            _ => None,
+        };
         let mut health = outputs.health.subscribe();
         let health_log = tokio::spawn(async move {
             let mut last = std::time::Instant::now();
@@ -427,6 +530,24 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         let _ = event_log.await;
         if let Some(j) = json {
             let _ = j.await;
+        }
+        if let Some((feed, server)) = dashboard {
+            let _ = feed.await;
+            if let Ok(Err(e)) = server.await {
+                tracing::warn!(cause = %e, "dashboard server failed");
+            }
+        }
+        if let Some(m) = mqtt {
+            match m.await {
+                Ok(Ok(stats)) => tracing::info!(
+                    connections = stats.connections,
+                    published = stats.published,
+                    dropped = stats.dropped,
+                    "MQTT output closed"
+                ),
+                Ok(Err(e)) => tracing::warn!(cause = %e, "MQTT output failed"),
+                Err(e) => tracing::warn!(cause = %e, "MQTT output task failed"),
+            }
         }
         if let Some(f) = feeder {
             if let Ok(stats) = f.await {

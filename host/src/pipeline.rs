@@ -103,6 +103,7 @@ impl From<Fusion> for Pipeline {
             units: Vec::new(),
             zones: Vec::new(),
             events: Default::default(),
+            mqtt: None,
         };
         Pipeline {
             fusion,

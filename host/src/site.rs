@@ -82,6 +82,98 @@ pub struct Site {
     pub zones: Vec<Zone>,
     /// Site-wide event thresholds (`[events]`); zones may override some.
     pub events: EventSettings,
+    /// Where to publish tracks, events and unit health (`[mqtt]`), if anywhere.
+    pub mqtt: Option<MqttSettings>,
+}
+
+/// The MQTT output (`[mqtt]`): the broker and the topic layout of
+/// [`crate::output::mqtt`]. Only `host` is required.
+///
+/// Topics are `<topic_prefix>/<site name>/<room>/...`; the site name, `room` and every level
+/// of the prefix must be valid topic levels (no `+`, `#` or `/` in a level, not empty).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MqttSettings {
+    /// Broker host name or address.
+    pub host: String,
+    /// Broker TCP port.
+    #[serde(default = "mqtt_defaults::port")]
+    pub port: u16,
+    /// MQTT client id; every host on a broker needs its own. Default
+    /// `ceiling-pose-<site>-<room>`.
+    #[serde(default)]
+    pub client_id: Option<String>,
+    /// First topic levels, e.g. `ceiling-pose` or `hospital-a/ceiling-pose`.
+    #[serde(default = "mqtt_defaults::topic_prefix")]
+    pub topic_prefix: String,
+    /// The room's topic level (one host serves one room of the site).
+    #[serde(default = "mqtt_defaults::room")]
+    pub room: String,
+    /// QoS of the periodic tracks messages (0: the next one replaces a lost one anyway).
+    #[serde(default)]
+    pub qos_tracks: u8,
+    /// QoS of events (1: at least once; receivers drop duplicates by event id).
+    #[serde(default = "mqtt_defaults::one")]
+    pub qos_events: u8,
+    /// QoS of the retained unit health and host status messages.
+    #[serde(default = "mqtt_defaults::one")]
+    pub qos_health: u8,
+    /// Tracks messages per second.
+    #[serde(default = "mqtt_defaults::tracks_rate_hz")]
+    pub tracks_rate_hz: f64,
+    /// Unit health is published (retained) this often, seconds.
+    #[serde(default = "mqtt_defaults::health_every_s")]
+    pub health_every_s: f64,
+    /// MQTT keep-alive, seconds: the broker declares the host gone (and publishes its last
+    /// will) after 1.5 times this without a packet.
+    #[serde(default = "mqtt_defaults::keep_alive_s")]
+    pub keep_alive_s: u16,
+    /// Longest wait between reconnection attempts, seconds (waits double from 0.5 s).
+    #[serde(default = "mqtt_defaults::reconnect_max_s")]
+    pub reconnect_max_s: f64,
+    /// User name, if the broker wants one.
+    #[serde(default)]
+    pub username: Option<String>,
+    /// A file holding the password (first line). Never the password itself: the site file
+    /// is recorded into every MCAP file. A relative path is relative to the site file.
+    #[serde(default)]
+    pub password_file: Option<PathBuf>,
+}
+
+impl MqttSettings {
+    /// The client id: the configured one or `ceiling-pose-<site>-<room>`.
+    pub fn client_id_for(&self, site: &str) -> String {
+        self.client_id
+            .clone()
+            .unwrap_or_else(|| format!("ceiling-pose-{site}-{}", self.room))
+    }
+}
+
+mod mqtt_defaults {
+    pub fn port() -> u16 {
+        1883
+    }
+    pub fn topic_prefix() -> String {
+        "ceiling-pose".to_string()
+    }
+    pub fn room() -> String {
+        "room".to_string()
+    }
+    pub fn one() -> u8 {
+        1
+    }
+    pub fn tracks_rate_hz() -> f64 {
+        2.0
+    }
+    pub fn health_every_s() -> f64 {
+        5.0
+    }
+    pub fn keep_alive_s() -> u16 {
+        30
+    }
+    pub fn reconnect_max_s() -> f64 {
+        10.0
+    }
 }
 
 /// Site-wide event thresholds: the `[events]` table and its `[events.fall]` and
@@ -314,11 +406,20 @@ impl Site {
                 message: e.message().trim().to_string(),
             }
         })?;
-        raw.check().map_err(|(key, message)| SiteError::Invalid {
+        let mut site = raw.check().map_err(|(key, message)| SiteError::Invalid {
             path: path.to_path_buf(),
             key,
             message,
-        })
+        })?;
+        // The password file sits next to the site file unless its path says otherwise.
+        if let Some(m) = site.mqtt.as_mut() {
+            if let (Some(f), Some(dir)) = (m.password_file.as_mut(), path.parent()) {
+                if f.is_relative() {
+                    *f = dir.join(&*f);
+                }
+            }
+        }
+        Ok(site)
     }
 }
 
@@ -333,6 +434,8 @@ struct RawSite {
     zone: Vec<RawZone>,
     #[serde(default)]
     events: EventSettings,
+    #[serde(default)]
+    mqtt: Option<MqttSettings>,
 }
 
 #[derive(Deserialize)]
@@ -533,8 +636,12 @@ impl RawSite {
                 rules: z.rules,
             });
         }
+        if let Some(m) = &self.mqtt {
+            check_mqtt(m, &self.name)?;
+        }
         Ok(Site {
             events,
+            mqtt: self.mqtt,
             name: self.name,
             room: Room {
                 outline,
@@ -544,6 +651,50 @@ impl RawSite {
             zones,
         })
     }
+}
+
+/// Checks `[mqtt]`: a broker, QoS levels MQTT has, positive rates, and topic levels that
+/// are valid (the site name becomes one too).
+fn check_mqtt(m: &MqttSettings, site: &str) -> Check<()> {
+    if m.host.trim().is_empty() {
+        return bad("mqtt.host", "must not be empty");
+    }
+    if m.port == 0 {
+        return bad("mqtt.port", "must not be 0");
+    }
+    let level = |key: &str, v: &str| -> Check<()> {
+        if v.is_empty() || v.contains(['+', '#', '/', '\0']) {
+            return bad(
+                key,
+                format!("{v:?} is not an MQTT topic level (empty, or has +, # or /)"),
+            );
+        }
+        Ok(())
+    };
+    level("name", site)?;
+    level("mqtt.room", &m.room)?;
+    for part in m.topic_prefix.split('/') {
+        level("mqtt.topic_prefix", part)?;
+    }
+    if m.client_id.as_deref().is_some_and(|c| c.is_empty()) {
+        return bad("mqtt.client_id", "must not be empty");
+    }
+    for (key, q) in [
+        ("mqtt.qos_tracks", m.qos_tracks),
+        ("mqtt.qos_events", m.qos_events),
+        ("mqtt.qos_health", m.qos_health),
+    ] {
+        if q > 2 {
+            return bad(key, format!("QoS is 0, 1 or 2, got {q}"));
+        }
+    }
+    positive("mqtt.tracks_rate_hz".into(), Some(m.tracks_rate_hz))?;
+    positive("mqtt.health_every_s".into(), Some(m.health_every_s))?;
+    positive("mqtt.reconnect_max_s".into(), Some(m.reconnect_max_s))?;
+    if m.keep_alive_s < 5 {
+        return bad("mqtt.keep_alive_s", "must be at least 5 s");
+    }
+    Ok(())
 }
 
 /// Checks `[events]`: every threshold a positive number, and the pairs that bound one

@@ -86,6 +86,7 @@ async fn three_units_and_an_attacker_over_loopback() {
             .collect(),
         zones: Vec::new(),
         events: Default::default(),
+        mqtt: None,
     };
     let keys: BTreeMap<UnitId, UnitKey> = cfgs.iter().map(|c| (c.id, c.key.clone())).collect();
     let socket = UdpSocket::bind("127.0.0.1:0").await.unwrap();

@@ -40,6 +40,7 @@ fn site_of(units: &[SimUnitConfig]) -> Site {
             .collect(),
         zones: Vec::new(),
         events: Default::default(),
+        mqtt: None,
     }
 }
 

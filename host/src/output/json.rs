@@ -6,7 +6,11 @@
 //!   split into `parts` datagrams, each a valid message with some of the tracks.
 //! - `"event"` ([`Event`] flattened in): one event as it is raised, with its `"kind"`.
 //! - `"update"` ([`UpdateMessage`]): what one fused view frame changed (the MCAP `/tracks`
-//!   channel and the dashboard's live feed).
+//!   channel).
+//! - `"site"` ([`SiteMessage`]): the floor plan (room, zones, units and the floor each one
+//!   sees), for the dashboard.
+//! - `"health"` ([`HealthMessage`]): ingest counters and every unit's health, for the
+//!   dashboard and MQTT.
 //!
 //! Units: metres in the site's world frame (x, y on the floor, z up), host-clock
 //! microseconds (`*_us`, since the host started; `unix_ms` in a tracks message maps them to
@@ -206,6 +210,158 @@ pub struct TracksMessage {
     pub tracks: Vec<TrackJson>,
 }
 
+/// A zone on the floor plan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ZoneJson {
+    /// Its name.
+    pub name: String,
+    /// What it is (`bed`, `door`, ...).
+    pub kind: crate::site::ZoneKind,
+    /// Floor polygon, m.
+    pub polygon: Vec<[f64; 2]>,
+    /// Its count line, if it has one, m.
+    pub count_line: Option<[[f64; 2]; 2]>,
+}
+
+/// A unit on the floor plan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnitJson {
+    /// Unit id.
+    pub id: u16,
+    /// The installer's name for it.
+    pub name: String,
+    /// Camera position, world m.
+    pub position: [f64; 3],
+    /// The floor it sees: its image outline cast onto the floor, cut at `max_range_m`, m.
+    pub fov: Vec<[f64; 2]>,
+    /// Range beyond which its joints are not trusted, m.
+    pub max_range_m: f64,
+    /// Whether `fov` comes from the unit's own intrinsics (its `Hello`) or a nominal Xtion.
+    pub intrinsics_known: bool,
+}
+
+/// The floor plan: sent to every dashboard client first, and again when it changes (a
+/// unit's intrinsics became known).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SiteMessage {
+    /// The site's name.
+    pub site: String,
+    /// Room outline, m.
+    pub outline: Vec<[f64; 2]>,
+    /// Ceiling height, m.
+    pub ceiling_m: f64,
+    /// The zones.
+    pub zones: Vec<ZoneJson>,
+    /// The units.
+    pub units: Vec<UnitJson>,
+    /// The skeleton's bones as pairs of joint indices (ITOP order), to draw the joints.
+    pub bones: Vec<[usize; 2]>,
+}
+
+/// One unit's health, as the host sees it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnitHealthJson {
+    /// Unit id.
+    pub unit: u16,
+    /// The site file's name for it (empty if the site does not place it).
+    pub name: String,
+    /// A frame arrived in the last 3 seconds.
+    pub online: bool,
+    /// Seconds since its last accepted frame (none: never seen).
+    pub age_s: Option<f64>,
+    /// Boot epoch.
+    pub epoch: Option<u32>,
+    /// Skeleton frames per second at the host.
+    pub frame_rate_hz: f64,
+    /// Share of frames lost on the network, 0..=1.
+    pub loss_network: f64,
+    /// Share of frames the unit dropped itself, 0..=1.
+    pub loss_unit: f64,
+    /// Sensor state (`streaming`, `stalled`, `disconnected`, ...).
+    pub sensor: String,
+    /// Board temperature, degrees Celsius.
+    pub temperature_c: Option<f64>,
+    /// Capture to arrival, ms.
+    pub latency_ms: Option<f64>,
+    /// Unit clock minus host clock, ms.
+    pub clock_offset_ms: Option<f64>,
+    /// Unit clock drift, ppm.
+    pub clock_drift_ppm: Option<f64>,
+    /// Firmware version from its `Hello`.
+    pub firmware: Option<String>,
+    /// Frames dropped as unsynchronised, stale or future-dated.
+    pub dropped_time: u64,
+}
+
+/// Ingest counters and unit health, about once a second.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HealthMessage {
+    /// The site's name.
+    pub site: String,
+    /// Host time, us.
+    pub time_us: u64,
+    /// Frames accepted.
+    pub accepted: u64,
+    /// Datagrams dropped, by reason (only reasons that occurred).
+    pub drops: std::collections::BTreeMap<String, u64>,
+    /// View frames fusion could not keep up with.
+    pub fusion_backlog_drops: u64,
+    /// Every unit the host has a key for, id order.
+    pub units: Vec<UnitHealthJson>,
+}
+
+impl HealthMessage {
+    /// The message for an ingest report, with the unit names of `site`.
+    pub fn new(site: &crate::site::Site, r: &crate::service::IngestReport) -> Self {
+        let round = |x: f64, k: f64| (x * k).round() / k;
+        let units = r
+            .units
+            .iter()
+            .map(|u| {
+                let age_s = u
+                    .last_seen_us
+                    .map(|t| round(r.time_us.saturating_sub(t) as f64 / 1e6, 1e3));
+                UnitHealthJson {
+                    unit: u.unit.0,
+                    name: site
+                        .unit(u.unit)
+                        .map(|p| p.name.clone())
+                        .unwrap_or_default(),
+                    online: age_s.is_some_and(|a| a < 3.0),
+                    age_s,
+                    epoch: u.epoch,
+                    frame_rate_hz: round(u.frame_rate_hz, 100.0),
+                    loss_network: round(u.loss_network, 1e4),
+                    loss_unit: round(u.loss_unit, 1e4),
+                    sensor: u.sensor.name().to_string(),
+                    temperature_c: u.temperature_c,
+                    latency_ms: u.latency_us.map(|l| round(l / 1e3, 100.0)),
+                    clock_offset_ms: u.clock_offset_us.map(|o| round(o / 1e3, 100.0)),
+                    clock_drift_ppm: u.clock_drift_ppm.map(|d| round(d, 100.0)),
+                    firmware: u.hello.map(|h| {
+                        let f = h.firmware;
+                        format!("{}.{}.{}", f.major, f.minor, f.patch)
+                    }),
+                    dropped_time: u.dropped_time,
+                }
+            })
+            .collect();
+        HealthMessage {
+            site: site.name.clone(),
+            time_us: r.time_us,
+            accepted: r.accepted,
+            drops: r
+                .drops
+                .nonzero()
+                .into_iter()
+                .map(|(k, n)| (k.name().to_string(), n))
+                .collect(),
+            fusion_backlog_drops: r.fusion_backlog_drops,
+            units,
+        }
+    }
+}
+
 /// Any message of the stream.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
@@ -217,6 +373,10 @@ pub enum Message {
     Event(Event),
     /// One fused update.
     Update(UpdateMessage),
+    /// The floor plan.
+    Site(SiteMessage),
+    /// Ingest and unit health.
+    Health(HealthMessage),
 }
 
 impl Message {

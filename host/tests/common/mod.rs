@@ -3,6 +3,8 @@
 
 #![allow(dead_code)] // each test crate uses its own part
 
+pub mod live;
+
 use std::path::Path;
 
 use host::events::Event;

@@ -1,0 +1,398 @@
+//! The MQTT output against a real Mosquitto broker, started here on a free loopback port:
+//! status, tracks, events and retained unit health arrive on the documented topics; the
+//! broker is restarted mid-scene, the host reconnects by itself and the fall raised while
+//! the broker was down still arrives; the host's last will says offline when it dies, and a
+//! clean stop says so itself.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::live::{
+    free_port, health, play, program, recorded_fall_scene, scratch, step_time_s, FALL_AT_S,
+};
+use common::site_text;
+use host::output::mqtt::{self, Received, Topics};
+use host::service::{HostClock, Outputs};
+use host::site::Site;
+use rumqttc::{AsyncClient, Event, MqttOptions, Packet, QoS};
+use tokio::sync::mpsc;
+
+/// A Mosquitto process with a persistent store in `dir` (so a restart keeps the test
+/// subscriber's session, as a production broker would).
+struct Broker {
+    exe: PathBuf,
+    conf: PathBuf,
+    log: PathBuf,
+    port: u16,
+    child: Option<Child>,
+}
+
+impl Broker {
+    fn new(exe: &Path, dir: &Path, port: u16) -> Broker {
+        let store = dir.join("store");
+        std::fs::create_dir_all(&store).unwrap();
+        // Started as root, mosquitto drops to its own user, which must be able to write here.
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&store, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let conf = dir.join("mosquitto.conf");
+        std::fs::write(
+            &conf,
+            format!(
+                "listener {port} 127.0.0.1\nallow_anonymous true\npersistence true\n\
+                 persistence_location {}/\n",
+                store.display()
+            ),
+        )
+        .unwrap();
+        Broker {
+            exe: exe.to_path_buf(),
+            conf,
+            log: dir.join("mosquitto.log"),
+            port,
+            child: None,
+        }
+    }
+
+    /// Starts it and waits (a failure guard) until it accepts connections.
+    fn start(&mut self) {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.log)
+            .unwrap();
+        let child = Command::new(&self.exe)
+            .arg("-c")
+            .arg(&self.conf)
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("mosquitto starts");
+        self.child = Some(child);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
+            assert!(
+                Instant::now() < deadline,
+                "mosquitto did not listen: {}",
+                self.log_text()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Stops it as an operator would (SIGTERM: it saves its store) and waits for it.
+    fn stop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = Command::new("kill")
+                .arg("-TERM")
+                .arg(c.id().to_string())
+                .status();
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while c.try_wait().unwrap().is_none() {
+                if Instant::now() > deadline {
+                    let _ = c.kill();
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+    }
+
+    fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Broker {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// What the test's subscribers see.
+#[derive(Debug)]
+enum Seen {
+    Subscribed,
+    Publish {
+        topic: String,
+        payload: Vec<u8>,
+        retain: bool,
+    },
+}
+
+/// A subscriber to `ceiling-pose/#` at QoS 1 that reconnects by itself; with
+/// `persistent`, its session (and so what it missed) survives a broker restart.
+fn subscriber(
+    port: u16,
+    id: &str,
+    persistent: bool,
+) -> (mpsc::UnboundedReceiver<Seen>, tokio::task::JoinHandle<()>) {
+    let mut o = MqttOptions::new(id, "127.0.0.1", port);
+    o.set_clean_session(!persistent);
+    o.set_keep_alive(Duration::from_secs(5));
+    o.set_max_packet_size(1 << 20, 1 << 20);
+    let (client, mut el) = AsyncClient::new(o, 64);
+    let (tx, rx) = mpsc::unbounded_channel();
+    let task = tokio::spawn(async move {
+        loop {
+            match el.poll().await {
+                Ok(Event::Incoming(Packet::ConnAck(_))) => {
+                    let _ = client.try_subscribe("ceiling-pose/#", QoS::AtLeastOnce);
+                }
+                Ok(Event::Incoming(Packet::SubAck(_))) => {
+                    let _ = tx.send(Seen::Subscribed);
+                }
+                Ok(Event::Incoming(Packet::Publish(p))) => {
+                    let seen = Seen::Publish {
+                        topic: p.topic.clone(),
+                        payload: p.payload.to_vec(),
+                        retain: p.retain,
+                    };
+                    if tx.send(seen).is_err() {
+                        return;
+                    }
+                }
+                Ok(_) => {}
+                Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+            }
+        }
+    });
+    (rx, task)
+}
+
+/// Waits (a failure guard, 30 s) for a message on `topics` that `want` accepts; `want` sees
+/// the parsed message and its retain flag.
+async fn until(
+    rx: &mut mpsc::UnboundedReceiver<Seen>,
+    topics: &Topics,
+    what: &str,
+    mut want: impl FnMut(&Received, bool) -> bool,
+) -> Received {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        let seen = tokio::time::timeout_at(deadline, rx.recv())
+            .await
+            .unwrap_or_else(|_| panic!("no {what} within 30 s"))
+            .expect("the subscriber runs");
+        if let Seen::Publish {
+            topic,
+            payload,
+            retain,
+        } = seen
+        {
+            if let Some(r) = topics.parse(&topic, &payload) {
+                if want(&r, retain) {
+                    return r;
+                }
+            }
+        }
+    }
+}
+
+async fn subscribed(rx: &mut mpsc::UnboundedReceiver<Seen>) {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        match tokio::time::timeout_at(deadline, rx.recv()).await {
+            Ok(Some(Seen::Subscribed)) => return,
+            Ok(Some(_)) => {}
+            _ => panic!("not subscribed within 30 s"),
+        }
+    }
+}
+
+fn mqtt_site(port: u16, room: &str) -> Site {
+    let text = format!(
+        "{}\n[mqtt]\nhost = \"127.0.0.1\"\nport = {port}\nroom = \"{room}\"\n\
+         tracks_rate_hz = 10.0\nhealth_every_s = 0.5\nreconnect_max_s = 1.0\nkeep_alive_s = 5\n",
+        site_text("rising", "")
+    );
+    Site::parse(&text, Path::new("mqtt-test.toml")).unwrap()
+}
+
+fn is_status(r: &Received, state: &str, reason: Option<&str>) -> bool {
+    matches!(r, Received::Status(s) if s.state == state && s.reason.as_deref() == reason)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_real_broker_gets_tracks_events_and_health_across_a_restart() {
+    let Some(exe) = program("mosquitto", "mosquitto") else {
+        return;
+    };
+    let dir = scratch("mqtt");
+    let port = free_port();
+    let mut broker = Broker::new(&exe, &dir, port);
+    broker.start();
+    let (_, _, steps) = recorded_fall_scene(&dir.join("rec"), 7.0);
+    let fall = steps
+        .iter()
+        .flat_map(|s| &s.events)
+        .find(|e| e.kind.name() == "fall")
+        .expect("the scene has a fall")
+        .clone();
+    let (mut rx, sub) = subscriber(port, "test-watcher", true);
+    subscribed(&mut rx).await;
+
+    let site = mqtt_site(port, "bay-1");
+    let settings = site.mqtt.clone().unwrap();
+    let topics = Topics::new(&settings, &site.name);
+    assert_eq!(topics.base(), "ceiling-pose/events-test/bay-1");
+    let outputs = Outputs::new(1 << 16);
+    outputs.health.send_replace(health(1_000_000));
+    let host = tokio::spawn(mqtt::run(
+        site.clone(),
+        settings.clone(),
+        outputs.updates.subscribe(),
+        outputs.events.subscribe(),
+        outputs.health.subscribe(),
+        HostClock::start(),
+    ));
+
+    // Connected: online, every unit's health on its own topic, tracks (nobody yet).
+    until(&mut rx, &topics, "online status", |r, _| {
+        is_status(r, "online", None)
+    })
+    .await;
+    for unit in [1u16, 2, 3] {
+        let r = until(
+            &mut rx,
+            &topics,
+            "unit health",
+            |r, _| matches!(r, Received::UnitHealth(u, _) if *u == unit),
+        )
+        .await;
+        let Received::UnitHealth(_, p) = r else {
+            unreachable!()
+        };
+        assert_eq!((p.site.as_str(), p.room.as_str()), ("events-test", "bay-1"));
+        assert_eq!(p.health.online, unit != 3, "{p:?}");
+    }
+    until(
+        &mut rx,
+        &topics,
+        "health",
+        |r, _| matches!(r, Received::Health(h) if h.units.len() == 3 && h.accepted == 540),
+    )
+    .await;
+
+    // The first part of the scene: someone walks into the aisle.
+    let split = steps
+        .iter()
+        .position(|s| step_time_s(s) > FALL_AT_S - 0.3)
+        .unwrap();
+    play(&outputs, &steps[..split]).await;
+    until(&mut rx, &topics, "the aisle entry", |r, _| {
+        matches!(r, Received::Event(e) if e.kind.name() == "zone_entered" && e.zone.as_deref() == Some("aisle"))
+    })
+    .await;
+    let before = until(
+        &mut rx,
+        &topics,
+        "a tracked person",
+        |r, _| matches!(r, Received::Tracks(t) if !t.tracks.is_empty()),
+    )
+    .await;
+    let Received::Tracks(before) = before else {
+        unreachable!()
+    };
+
+    // The broker goes away; meanwhile the second person falls.
+    broker.stop();
+    play(&outputs, &steps[split..]).await;
+    broker.start();
+
+    // Back by itself: the fall arrives (at least once), and so do fresh tracks with both people.
+    let mut falls = Vec::new();
+    let mut fresh = None;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while falls.is_empty() || fresh.is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "no fall or no tracks after the restart: {}",
+            broker.log_text()
+        );
+        let r = until(&mut rx, &topics, "messages after the restart", |r, _| {
+            matches!(r, Received::Event(_) | Received::Tracks(_))
+        })
+        .await;
+        match r {
+            Received::Event(e) if e.kind.name() == "fall" => falls.push(e),
+            Received::Tracks(t)
+                if t.seq > before.seq && t.tracks.iter().any(|p| p.id == fall.track) =>
+            {
+                fresh = Some(t)
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        falls
+            .iter()
+            .all(|e| e.id == fall.id && e.track == fall.track),
+        "{falls:?}"
+    );
+    assert_eq!(*falls[0], fall);
+    let fresh = fresh.unwrap();
+    assert_eq!(fresh.tracks.len(), 2, "{fresh:?}");
+
+    // A late subscriber gets the retained state: online, health, every unit.
+    let (mut late, late_task) = subscriber(port, "test-late", false);
+    until(&mut late, &topics, "retained status", |r, retain| {
+        retain && is_status(r, "online", None)
+    })
+    .await;
+    until(&mut late, &topics, "retained health", |r, retain| {
+        retain && matches!(r, Received::Health(_))
+    })
+    .await;
+    for unit in [1u16, 2, 3] {
+        until(&mut late, &topics, "retained unit health", |r, retain| {
+            retain && matches!(r, Received::UnitHealth(u, _) if *u == unit)
+        })
+        .await;
+    }
+    late_task.abort();
+
+    // A second host (another room) that dies: the broker says so with its last will.
+    let site_b = mqtt_site(port, "bay-2");
+    let topics_b = Topics::new(site_b.mqtt.as_ref().unwrap(), &site_b.name);
+    let outputs_b = Outputs::new(16);
+    let host_b = tokio::spawn(mqtt::run(
+        site_b.clone(),
+        site_b.mqtt.clone().unwrap(),
+        outputs_b.updates.subscribe(),
+        outputs_b.events.subscribe(),
+        outputs_b.health.subscribe(),
+        HostClock::start(),
+    ));
+    until(&mut rx, &topics_b, "bay-2 online", |r, _| {
+        is_status(r, "online", None)
+    })
+    .await;
+    host_b.abort();
+    until(&mut rx, &topics_b, "bay-2's last will", |r, _| {
+        is_status(r, "offline", Some("connection_lost"))
+    })
+    .await;
+
+    // The first host stops cleanly: it says offline itself, having connected twice.
+    drop(outputs);
+    let stats = tokio::time::timeout(Duration::from_secs(30), host)
+        .await
+        .expect("the MQTT output ends")
+        .unwrap()
+        .unwrap();
+    until(&mut rx, &topics, "offline status", |r, _| {
+        is_status(r, "offline", Some("stopped"))
+    })
+    .await;
+    assert_eq!(stats.connections, 2, "{stats:?}");
+    assert!(stats.published > 20, "{stats:?}");
+    sub.abort();
+    drop(broker);
+    drop(outputs_b);
+    let _ = std::fs::remove_dir_all(&dir);
+}
