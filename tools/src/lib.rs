@@ -9,6 +9,7 @@
 //! The `tools` binary (`src/main.rs`) is the command-line front end to all of it.
 pub mod bench;
 pub mod dataset;
+pub mod demo;
 pub mod eval;
 pub mod train;
 pub mod wire_demo;

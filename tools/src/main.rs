@@ -23,8 +23,12 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the demo (for now: one simulated unit and the host's receiver on UDP loopback).
-    Demo {
+    /// The simulated ward: three ceiling units (loopback Xtion, driver, people, model, UDP)
+    /// and the host with its dashboard, with live accuracy against the ground truth.
+    Demo(tools::demo::DemoArgs),
+    /// The wire-protocol demo: one simulated unit's sealed frames, an attacker's replays and
+    /// forgeries, and the host's receiver on UDP loopback.
+    WireDemo {
         /// Skeleton frames the unit sends.
         #[arg(long, default_value_t = 90)]
         frames: u32,
@@ -191,7 +195,17 @@ fn generate(spec: &SetSpec, out: &Path, opts: WriteOptions) -> Result<WriteRepor
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Command::Demo {
+        Command::Demo(args) => {
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let on_signal = stop.clone();
+            ctrlc::set_handler(move || {
+                on_signal.store(true, std::sync::atomic::Ordering::Relaxed);
+            })?;
+            let report = tools::demo::run(&args, stop)?;
+            tools::demo::print_summary(&report);
+            Ok(())
+        }
+        Command::WireDemo {
             frames,
             clock_offset_ms,
         } => tools::wire_demo::print(frames, clock_offset_ms.saturating_mul(1000)),

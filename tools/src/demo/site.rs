@@ -1,0 +1,128 @@
+//! The host's side of the demo ward: its site file (room, units, zones in the host's z-up
+//! frame) and the units' key files, written where the host process reads them.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use nalgebra::{Isometry3, Point3};
+use protocol::{UnitId, UnitKey};
+use rand::{RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::world::ward::Ward;
+
+/// A world floor point (x, z) in the host's floor coordinates.
+fn host_floor(x: f32, z: f32) -> [f32; 2] {
+    let p = Ward::host_from_world() * Point3::new(x, 0.0, z);
+    [p.x, p.y]
+}
+
+fn polygon(points: &[[f32; 2]]) -> String {
+    let inner: Vec<String> = points
+        .iter()
+        .map(|p| format!("[{:.3}, {:.3}]", p[0], p[1]))
+        .collect();
+    format!("[{}]", inner.join(", "))
+}
+
+/// The unit's camera-to-world pose in the host's frame.
+pub fn host_pose(ward: &Ward, camera: usize) -> Option<Isometry3<f32>> {
+    Some(Ward::host_from_world() * ward.units.get(camera)?)
+}
+
+/// The site file of the ward with units `1..=units` on the ward's first cameras.
+pub fn site_toml(ward: &Ward, units: usize) -> String {
+    let r = &ward.room;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# Written by `tools demo`: the simulated ward (tools/src/world/ward.rs) in the host's\n\
+         # frame (x, y on the floor, z up).\nname = \"demo-ward\"\n\n[room]\noutline = {}\n\
+         ceiling_m = {:.2}\n",
+        polygon(&[
+            host_floor(r.min.x, r.min.z),
+            host_floor(r.max.x, r.min.z),
+            host_floor(r.max.x, r.max.z),
+            host_floor(r.min.x, r.max.z),
+        ]),
+        r.max.y
+    );
+    for i in 0..units.min(ward.units.len()) {
+        let Some(pose) = host_pose(ward, i) else {
+            continue;
+        };
+        let t = pose.translation.vector;
+        let q = pose.rotation.quaternion();
+        let _ = writeln!(
+            s,
+            "[[unit]]\nid = {}\nname = \"ceiling-{}\"\nposition_m = [{:.4}, {:.4}, {:.4}]\n\
+             quaternion = [{:.6}, {:.6}, {:.6}, {:.6}]\n",
+            i + 1,
+            i + 1,
+            t.x,
+            t.y,
+            t.z,
+            q.w,
+            q.i,
+            q.j,
+            q.k
+        );
+    }
+    let bed: Vec<[f32; 2]> = ward
+        .bed_outline
+        .iter()
+        .map(|p| host_floor(p[0], p[1]))
+        .collect();
+    let _ = writeln!(
+        s,
+        "[[zone]]\nname = \"bed\"\nkind = \"bed\"\npolygon = {}\n[zone.rules]\n\
+         bed_exit = \"rising\"\n# Lying in bed is no fall; a head below the mattress is.\n\
+         fall_head_below_m = 0.35\nfall_still_s = 2.0\n",
+        polygon(&bed)
+    );
+    let door = [
+        host_floor(0.0, 0.0),
+        host_floor(1.2, 0.0),
+        host_floor(1.2, 1.2),
+        host_floor(0.0, 1.2),
+    ];
+    let _ = writeln!(
+        s,
+        "[[zone]]\nname = \"door\"\nkind = \"door\"\npolygon = {}\n[zone.rules]\n\
+         count_line = {}\n",
+        polygon(&door),
+        polygon(&[host_floor(1.0, 0.0), host_floor(1.0, 1.2)])
+    );
+    s
+}
+
+/// A deterministic key per unit (the demo's; a real site makes random ones).
+pub fn demo_key(seed: u64, unit: UnitId) -> UnitKey {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (u64::from(unit.0) << 32) ^ 0x6b65_7973);
+    let mut bytes = [0u8; 32];
+    rng.fill_bytes(&mut bytes);
+    UnitKey::from_bytes(bytes)
+}
+
+/// Writes `site.toml` and `keys/unit-NNNN.key` into `dir`.
+///
+/// # Errors
+/// I/O errors, naming the file.
+pub fn write(dir: &Path, ward: &Ward, units: usize, seed: u64) -> Result<()> {
+    let keys = dir.join("keys");
+    std::fs::create_dir_all(&keys).with_context(|| format!("creating {}", keys.display()))?;
+    let site = dir.join("site.toml");
+    std::fs::write(&site, site_toml(ward, units))
+        .with_context(|| format!("writing {}", site.display()))?;
+    for i in 0..units {
+        let id = UnitId(u16::try_from(i + 1).unwrap_or(u16::MAX));
+        let path = keys.join(format!("unit-{:04}.key", id.0));
+        std::fs::write(
+            &path,
+            format!("{}\n", hex::encode(demo_key(seed, id).as_bytes())),
+        )
+        .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
