@@ -25,6 +25,7 @@ use edge::pipeline::PipelineReport;
 use protocol::{UnitId, JOINT_COUNT};
 use serde_json::Value;
 
+use crate::world::body::joint::TORSO;
 use crate::world::ward::Ward;
 use score::{score, truth_in_host, Score};
 use unit::{SceneClock, Unit, UnitSetup};
@@ -73,7 +74,7 @@ pub struct DemoArgs {
     pub workdir: Option<PathBuf>,
 }
 
-/// What a demo run measured.
+/// What a demo run measured (people out of every unit's view are not scored).
 #[derive(Debug, Default)]
 pub struct DemoReport {
     /// Accuracy over the whole run (people in the room only).
@@ -305,6 +306,22 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
     );
     println!("Ctrl-C stops.");
 
+    // The units' image geometry (the simulated device at QVGA), for who is in view.
+    let view_k = {
+        let cfg = crate::xtion_sim::SimConfig::default();
+        let k = edge::ps1080::device::intrinsics_of(
+            &edge::ps1080::DepthConstants::from_device(&cfg.fixed, cfg.const_shift),
+            320,
+        );
+        crate::world::camera::Intrinsics {
+            width: 320,
+            height: 240,
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+        }
+    };
     let mut report = DemoReport::default();
     let mut window = Score::default();
     let mut window_events: Vec<String> = Vec::new();
@@ -352,7 +369,12 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
                                 })
                                 .filter_map(joints_of)
                                 .collect();
-                            let truth = ward.truth_at(t);
+                            // Only people some unit can see can be tracked.
+                            let truth: Vec<_> = ward
+                                .truth_at(t)
+                                .into_iter()
+                                .filter(|g| ward.in_view(&g.joints[TORSO], args.units, view_k))
+                                .collect();
                             if !truth.is_empty() || !confirmed.is_empty() {
                                 let s = score(&truth_in_host(&truth), &confirmed);
                                 window.add(&s);
@@ -372,6 +394,11 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
             next_report += Duration::from_secs_f64(args.report_every.max(0.5));
             let t = clock.now();
             let people = ward.truth_at(t).len();
+            let seen = ward
+                .truth_at(t)
+                .iter()
+                .filter(|g| ward.in_view(&g.joints[TORSO], args.units, view_k))
+                .count();
             let acc = match (window.mean_error_m(), window.within_10cm_share()) {
                 (Some(e), Some(w)) => format!(
                     "mean joint error {:.1} cm, {:.0} % of joints within 10 cm",
@@ -388,7 +415,7 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
                 })
                 .collect();
             println!(
-                "[{:>6.1} s] {people} in the room, tracked pairs {} / missed {} / false {}; {acc}",
+                "[{:>6.1} s] {people} in the room ({seen} in view), tracked pairs {} / missed {} / false {}; {acc}",
                 t, window.pairs, window.missed, window.false_tracks
             );
             println!("          sensors: {}", sensors.join(", "));

@@ -485,6 +485,19 @@ impl Ward {
         })
     }
 
+    /// Whether world point `p` is in the image of any of the first `units` cameras (geometry
+    /// `k`): people outside every view cannot be tracked, so the demo does not score them.
+    pub fn in_view(&self, p: &Point3<f32>, units: usize, k: Intrinsics) -> bool {
+        (0..units.min(self.units.len())).any(|i| {
+            self.camera(i, k).is_some_and(|cam| {
+                k.project(&(cam.world_to_camera() * p))
+                    .is_some_and(|(u, v)| {
+                        u >= 0.0 && v >= 0.0 && u < k.width as f32 && v < k.height as f32
+                    })
+            })
+        })
+    }
+
     /// The host's site frame from the world frame: host (x, y, z) = world (z, x, y), so the
     /// floor is the host's x-y plane and z is up (a rotation, not a mirror).
     pub fn host_from_world() -> Isometry3<f32> {
@@ -659,6 +672,18 @@ mod tests {
                 "unit {i} sees walls everywhere"
             );
         }
+    }
+
+    #[test]
+    fn a_point_below_a_unit_is_in_view_and_a_far_corner_is_not() {
+        let w = ward();
+        let k = Intrinsics::itop();
+        let below = w.units[0].translation.vector;
+        let torso = Point3::new(below.x, 1.1, below.z);
+        assert!(w.in_view(&torso, 1, k));
+        let corner = Point3::new(w.room.max.x - 0.1, 1.1, w.room.max.z - 0.1);
+        assert!(!w.in_view(&corner, 3, k));
+        assert!(!w.in_view(&torso, 0, k), "no units, nothing in view");
     }
 
     #[test]
