@@ -309,18 +309,8 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
     // The units' image geometry (the simulated device at QVGA), for who is in view.
     let view_k = {
         let cfg = crate::xtion_sim::SimConfig::default();
-        let k = edge::ps1080::device::intrinsics_of(
-            &edge::ps1080::DepthConstants::from_device(&cfg.fixed, cfg.const_shift),
-            320,
-        );
-        crate::world::camera::Intrinsics {
-            width: 320,
-            height: 240,
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-        }
+        let c = edge::ps1080::DepthConstants::from_device(&cfg.fixed, cfg.const_shift);
+        crate::xtion_sim::device_intrinsics(&c, 320, 240)
     };
     let mut report = DemoReport::default();
     let mut window = Score::default();

@@ -11,15 +11,14 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use edge::model::estimator::Estimator;
 use edge::pipeline::{run, PipelineConfig, PipelineReport};
-use edge::ps1080::device::intrinsics_of;
 use edge::ps1080::{DepthConstants, Xtion, XtionConfig};
 use protocol::{UnitId, UnitKey};
 
-use crate::world::camera::{Camera, Intrinsics};
+use crate::world::camera::Camera;
 use crate::world::render::render;
-use crate::world::sensor::{Ps1080Constants, Sensor, SensorParams};
+use crate::world::sensor::{Sensor, SensorParams};
 use crate::world::ward::Ward;
-use crate::xtion_sim::{DepthScene, SimConfig, XtionSim};
+use crate::xtion_sim::{device_intrinsics, device_sensor, DepthScene, SimConfig, XtionSim};
 
 /// The scene clock shared by every unit and the scorer: seconds since the demo started,
 /// times the speed-up.
@@ -63,28 +62,12 @@ impl WardView {
         if matches!(self.view, Some((w, h, _, _)) if (w, h) == (width, height)) {
             return;
         }
-        let k = intrinsics_of(&self.constants, width);
-        let intrinsics = Intrinsics {
-            width,
-            height,
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-        };
-        let c = &self.constants;
-        let mut params = SensorParams::default();
-        params.constants = Ps1080Constants {
-            zpd: c.zero_plane_distance,
-            zpps: c.zero_plane_pixel_size,
-            lddis: c.emitter_dcmos_distance,
-            const_shift: i32::from(c.const_shift),
-            ..params.constants
-        };
+        let intrinsics = device_intrinsics(&self.constants, width, height);
+        let sensor = device_sensor(&self.constants, SensorParams::default());
         self.view = self
             .ward
             .camera(self.unit, intrinsics)
-            .map(|cam| (width, height, cam, Sensor::new(params)));
+            .map(|cam| (width, height, cam, sensor));
     }
 }
 

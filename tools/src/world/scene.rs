@@ -546,6 +546,30 @@ pub fn seat_height(p: &PosedPerson) -> f32 {
     min_y(&seat_parts).max(0.2)
 }
 
+/// Width of the beds people lie in or sit on the edge of, metres.
+pub const BED_WIDTH: f32 = 0.95;
+
+/// Centre and yaw of the bed under a person lying on it: centred between head and feet (a
+/// little towards the head), its length along the body.
+pub fn lying_bed_pose(p: &PosedPerson) -> (Point3<f32>, f32) {
+    let head = p.joints[joint::HEAD];
+    let feet = nalgebra::center(&p.joints[joint::R_FOOT], &p.joints[joint::L_FOOT]);
+    let mid = nalgebra::center(&head, &feet);
+    let along = feet - head;
+    let c = Point3::new(mid.x, 0.0, mid.z);
+    (c + (head - feet).normalize() * 0.05, along.x.atan2(along.z))
+}
+
+/// Floor centre and yaw of the bed a person sits on the edge of: behind the pelvis, its length
+/// across the person's heading.
+pub fn bed_edge_pose(p: &PosedPerson) -> (Point3<f32>, f32) {
+    let h = p.heading;
+    let fwd = Vector3::new(h.sin(), 0.0, h.cos());
+    let pelvis = Point3::from(p.skeleton.pelvis.translation.vector);
+    let floor_pelvis = Point3::new(pelvis.x, 0.0, pelvis.z);
+    (floor_pelvis - fwd * (BED_WIDTH * 0.5 - 0.18), h + PI * 0.5)
+}
+
 /// Furniture that an action needs, fitted to the posed person.
 pub fn support_furniture(action: Action, person: &Person, p: &PosedPerson) -> Vec<Primitive> {
     let h = p.heading;
@@ -558,30 +582,13 @@ pub fn support_furniture(action: Action, person: &Person, p: &PosedPerson) -> Ve
             if action == Action::SitChair {
                 chair(floor_pelvis + fwd * 0.12, h, seat)
             } else {
-                let width = 0.95;
-                bed(
-                    floor_pelvis - fwd * (width * 0.5 - 0.18),
-                    h + PI * 0.5,
-                    seat,
-                    width,
-                    2.0,
-                )
+                let (c, yaw) = bed_edge_pose(p);
+                bed(c, yaw, seat, BED_WIDTH, 2.0)
             }
         }
         Action::LieBed => {
-            let head = p.joints[joint::HEAD];
-            let feet = nalgebra::center(&p.joints[joint::R_FOOT], &p.joints[joint::L_FOOT]);
-            let mid = nalgebra::center(&head, &feet);
-            let along = feet - head;
-            let yaw = along.x.atan2(along.z);
-            let c = Point3::new(mid.x, 0.0, mid.z);
-            bed(
-                c + (head - feet).normalize() * 0.05,
-                yaw,
-                person.bed_height,
-                0.95,
-                2.05,
-            )
+            let (c, yaw) = lying_bed_pose(p);
+            bed(c, yaw, person.bed_height, BED_WIDTH, 2.05)
         }
         Action::PushingCart => {
             let hands = nalgebra::center(&p.joints[joint::R_HAND], &p.joints[joint::L_HAND]);

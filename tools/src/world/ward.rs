@@ -17,7 +17,9 @@ use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaterni
 use super::body::{joint, Body, BodyShape, NUM_JOINTS};
 use super::camera::{top_rig, Camera, Intrinsics};
 use super::pose::{Action, Motion, MotionParams, Pose, Support};
-use super::scene::{seat_height, support_furniture, Person, PosedPerson, Room, Scene};
+use super::scene::{
+    bed_edge_pose, lying_bed_pose, seat_height, support_furniture, Person, Room, Scene, BED_WIDTH,
+};
 use super::surface::Primitive;
 use super::WorldError;
 
@@ -231,16 +233,6 @@ fn hold(action: Action, anchor: Point3<f32>, heading: f32) -> Doing {
     }
 }
 
-/// Where a posed person's [`support_furniture`] bed for lying would be: floor centre and yaw.
-fn lying_bed_pose(p: &PosedPerson) -> (Point3<f32>, f32) {
-    let head = p.joints[joint::HEAD];
-    let feet = nalgebra::center(&p.joints[joint::R_FOOT], &p.joints[joint::L_FOOT]);
-    let mid = nalgebra::center(&head, &feet);
-    let along = feet - head;
-    let c = Point3::new(mid.x, 0.0, mid.z) + (head - feet).normalize() * 0.05;
-    (Point3::new(c.x, 0.0, c.z), along.x.atan2(along.z))
-}
-
 impl Ward {
     /// Seconds of empty room before the timeline starts.
     pub const EMPTY_S: f32 = 4.0;
@@ -296,15 +288,12 @@ impl Ward {
         let sit_posed = sit_edge.posed(1);
         let mattress = seat_height(&sit_posed);
         let bed = support_furniture(Action::SitBedEdge, &sit_edge, &sit_posed);
-        let pelvis = sit_posed.skeleton.pelvis.translation.vector;
-        let fwd = Vector3::new(edge_heading.sin(), 0.0, edge_heading.cos());
-        let bed_centre = Point3::new(pelvis.x, 0.0, pelvis.z) - fwd * (0.95 * 0.5 - 0.18);
-        let bed_yaw = edge_heading + PI * 0.5;
+        let (bed_centre, bed_yaw) = bed_edge_pose(&sit_posed);
         let (lie_anchor, lie_heading) =
             fit_lying(patient_body, mattress, bed_centre, bed_yaw, edge_anchor);
         let bed_outline = {
             let along = Vector3::new(bed_yaw.sin(), 0.0, bed_yaw.cos()) * 1.0;
-            let across = Vector3::new(along.z, 0.0, -along.x) * (0.95 / 2.0 / 1.0);
+            let across = Vector3::new(along.z, 0.0, -along.x) * (BED_WIDTH / 2.0);
             let c = bed_centre;
             [
                 c + along + across,
@@ -535,7 +524,7 @@ fn fit_lying(
         let (_, y) = lying_bed_pose(&lying(anchor, heading).posed(1));
         heading += yaw - y;
         let (c, _) = lying_bed_pose(&lying(anchor, heading).posed(1));
-        anchor += centre - c;
+        anchor += centre - Point3::new(c.x, 0.0, c.z);
     }
     (anchor, heading)
 }

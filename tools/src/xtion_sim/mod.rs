@@ -53,7 +53,7 @@ use crate::world::camera::View;
 use crate::world::sensor::SensorParams;
 
 pub use faults::{ControlFault, FaultConfig};
-pub use world::WorldScene;
+pub use world::{device_intrinsics, device_sensor, WorldScene};
 
 use firmware::{Effect, Firmware};
 use stream::DepthStream;

@@ -15,6 +15,33 @@ use crate::world::sensor::{Ps1080Constants, Sensor, SensorParams};
 
 use super::DepthScene;
 
+/// The image geometry of a simulated device at `width` x `height`: its own focal length and
+/// centre, as the driver derives them from the device's constants.
+pub fn device_intrinsics(c: &DepthConstants, width: usize, height: usize) -> Intrinsics {
+    let k = intrinsics_of(c, width);
+    Intrinsics {
+        width,
+        height,
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+    }
+}
+
+/// The sensor model `params` with a device's constants, so that it quantises depth as that
+/// device does.
+pub fn device_sensor(c: &DepthConstants, mut params: SensorParams) -> Sensor {
+    params.constants = Ps1080Constants {
+        zpd: c.zero_plane_distance,
+        zpps: c.zero_plane_pixel_size,
+        lddis: c.emitter_dcmos_distance,
+        const_shift: i32::from(c.const_shift),
+        ..params.constants
+    };
+    Sensor::new(params)
+}
+
 /// Renders the synthetic world for the simulator.
 pub struct WorldScene {
     view: View,
@@ -52,28 +79,11 @@ impl WorldScene {
     }
 
     fn draw(&self, width: usize, height: usize) -> Option<(SceneSpec, Sensor)> {
-        let k = intrinsics_of(&self.constants, width);
         let mut cfg = SceneConfig::new(self.view);
-        cfg.intrinsics = Intrinsics {
-            width,
-            height,
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-        };
+        cfg.intrinsics = device_intrinsics(&self.constants, width, height);
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         let spec = SceneSpec::random(&mut rng, &cfg).ok()?;
-        let c = &self.constants;
-        let mut params = self.params;
-        params.constants = Ps1080Constants {
-            zpd: c.zero_plane_distance,
-            zpps: c.zero_plane_pixel_size,
-            lddis: c.emitter_dcmos_distance,
-            const_shift: i32::from(c.const_shift),
-            ..params.constants
-        };
-        Some((spec, Sensor::new(params)))
+        Some((spec, device_sensor(&self.constants, self.params)))
     }
 }
 

@@ -6,7 +6,7 @@
 //! cannot do cheaply: floors by integer casts, the depth loop's per-pixel terms hoisted, and
 //! theta's gradient accumulated in registers. The tests check it against the generic code.
 
-use super::{corners, Geometry};
+use super::{corner_values, corners, Geometry};
 
 /// Voxel cell and fraction of coordinate `v` along an axis of `n >= 2` voxels when the whole
 /// trilinear footprint is inside (`0 <= v <= n - 1`); the exact upper edge uses the cell below
@@ -55,7 +55,6 @@ pub(super) fn applies(g: &Geometry) -> bool {
 pub(super) fn forward_item(v: &[f32], th: &[f32], g: &Geometry, u: &mut [f32]) {
     let [rx, ry, rz] = folded_rows(g, th);
     let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
-    let (sy, sz) = (g.w, g.h * g.w);
     for (i, &yt) in ys.iter().enumerate() {
         for (j, &xt) in xs.iter().enumerate() {
             let bx = rx[0] * xt + rx[1] * yt + rx[3];
@@ -67,16 +66,7 @@ pub(super) fn forward_item(v: &[f32], th: &[f32], g: &Geometry, u: &mut [f32]) {
                 match (cell(x, g.w), cell(y, g.h), cell(z, g.d)) {
                     (Some((xi, fx)), Some((yi, fy)), Some((zi, fz))) => {
                         let base = (zi * g.h + yi) * g.w + xi;
-                        let c = [
-                            v[base],
-                            v[base + 1],
-                            v[base + sy],
-                            v[base + sy + 1],
-                            v[base + sz],
-                            v[base + sz + 1],
-                            v[base + sz + sy],
-                            v[base + sz + sy + 1],
-                        ];
+                        let c = corner_values(v, g, base);
                         let c00 = c[0] + (c[1] - c[0]) * fx;
                         let c10 = c[2] + (c[3] - c[2]) * fx;
                         let c01 = c[4] + (c[5] - c[4]) * fx;
@@ -106,7 +96,6 @@ pub(super) fn forward_item(v: &[f32], th: &[f32], g: &Geometry, u: &mut [f32]) {
 pub(super) fn theta_grad_item(v: &[f32], th: &[f32], gu: &[f32], g: &Geometry, gt: &mut [f32]) {
     let [rx, ry, rz] = folded_rows(g, th);
     let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
-    let (sy, sz) = (g.w, g.h * g.w);
     // sum over samples of up * dvoxel_r/dtheta_rc: dvoxel_r = scale_r * t_c.
     let mut acc = [[0f32; 4]; 3];
     for (i, &yt) in ys.iter().enumerate() {
@@ -126,16 +115,7 @@ pub(super) fn theta_grad_item(v: &[f32], th: &[f32], gu: &[f32], g: &Geometry, g
                 let dc = match (cell(x, g.w), cell(y, g.h), cell(z, g.d)) {
                     (Some((xi, fx)), Some((yi, fy)), Some((zi, fz))) => {
                         let base = (zi * g.h + yi) * g.w + xi;
-                        let c = [
-                            v[base],
-                            v[base + 1],
-                            v[base + sy],
-                            v[base + sy + 1],
-                            v[base + sz],
-                            v[base + sz + 1],
-                            v[base + sz + sy],
-                            v[base + sz + sy + 1],
-                        ];
+                        let c = corner_values(v, g, base);
                         let (gx, gy, gz) = (1.0 - fx, 1.0 - fy, 1.0 - fz);
                         [
                             gz * (gy * (c[1] - c[0]) + fy * (c[3] - c[2]))
