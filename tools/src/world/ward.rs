@@ -14,7 +14,7 @@ use std::f32::consts::PI;
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
-use super::body::{joint, Body, BodyShape, NUM_JOINTS};
+use super::body::{Body, BodyShape, NUM_JOINTS};
 use super::camera::{top_rig, Camera, Intrinsics};
 use super::pose::{Action, Motion, MotionParams, Pose, Support};
 use super::scene::{
@@ -532,6 +532,7 @@ fn fit_lying(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::world::body::joint;
     use crate::world::render::render;
 
     fn ward() -> Ward {
