@@ -340,20 +340,25 @@ impl SimUnit {
         Some(out)
     }
 
-    /// Answers a host datagram that arrived at host time `host_us`, as the edge pipeline does.
-    pub fn answer(&mut self, datagram: &[u8], host_us: u64) -> Option<Vec<u8>> {
+    /// Answers a host datagram that arrived at host time `received_us`, the answer leaving at
+    /// host time `transmit_us`, as the edge pipeline does. Callers on real sockets pass two
+    /// readings of the clock; an invented processing time would make the measured round trip
+    /// shorter than the unit's claimed hold time, which the host rightly refuses.
+    pub fn answer(
+        &mut self,
+        datagram: &[u8],
+        received_us: u64,
+        transmit_us: u64,
+    ) -> Option<Vec<u8>> {
         let req = open_frame::<Downlink, _>(&mut self.downlink, datagram)
             .ok()?
             .message;
         let msg = match req {
-            Downlink::TimeRequest(t) => {
-                let receive_us = self.unit_clock(host_us);
-                Uplink::TimeResponse(TimeResponse {
-                    origin_us: t.origin_us,
-                    receive_us,
-                    transmit_us: receive_us + 80,
-                })
-            }
+            Downlink::TimeRequest(t) => Uplink::TimeResponse(TimeResponse {
+                origin_us: t.origin_us,
+                receive_us: self.unit_clock(received_us),
+                transmit_us: self.unit_clock(transmit_us.max(received_us)),
+            }),
             Downlink::HelloRequest => self.hello(),
         };
         Some(self.seal(&msg))
@@ -516,7 +521,7 @@ impl World {
                     }
                 }
                 Event::ToUnit { unit, bytes } => {
-                    if let Some(reply) = self.units[unit].answer(&bytes, t) {
+                    if let Some(reply) = self.units[unit].answer(&bytes, t, t + 80) {
                         let at = t + 80 + self.delay();
                         push(
                             &mut q,

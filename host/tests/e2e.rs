@@ -40,7 +40,8 @@ async fn unit_task(
             }
             r = sock.recv_from(&mut buf) => {
                 if let Ok((n, _)) = r {
-                    if let Some(reply) = unit.answer(&buf[..n], clock.now_us()) {
+                    let received = clock.now_us();
+                    if let Some(reply) = unit.answer(&buf[..n], received, clock.now_us()) {
                         let _ = sock.send_to(&reply, host).await;
                     }
                 }
@@ -171,7 +172,13 @@ async fn three_units_and_an_attacker_over_loopback() {
     assert_eq!(d.get(DropReason::UnknownUnit), 1, "{:?}", d.nonzero());
     assert!(d.get(DropReason::Replay) >= 1, "{:?}", d.nonzero());
     for (h, c) in summary.ingest.units.iter().zip(&cfgs) {
-        let off = h.clock_offset_us.expect("clock synchronised");
+        let Some(off) = h.clock_offset_us else {
+            panic!(
+                "unit {} never synchronised: {h:?} drops {:?}",
+                c.id.0,
+                d.nonzero()
+            );
+        };
         // Loopback: the exchange takes tens of microseconds, the offset is pinned to well
         // under a millisecond.
         assert!(

@@ -237,7 +237,8 @@ fn a_killed_host_leaves_a_readable_recording() {
             }
         }
         if let Ok((n, _)) = sock.recv_from(&mut buf) {
-            if let Some(reply) = unit.answer(&buf[..n], now_us()) {
+            let received = now_us();
+            if let Some(reply) = unit.answer(&buf[..n], received, now_us()) {
                 let _ = sock.send_to(&reply, host_addr);
                 seq += 1;
             }
