@@ -23,5 +23,6 @@ pub mod people;
 pub mod pipeline;
 pub mod ps1080;
 pub mod queue;
+pub mod skeletons;
 pub mod source;
 pub mod uplink;

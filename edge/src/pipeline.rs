@@ -17,16 +17,15 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use protocol::{
-    Downlink, Hello, Intrinsics as WireIntrinsics, Joints, ModelFamily, ModelVersion, Person,
-    SemVer, SensorState, Skeletons, Status, TimeResponse, UnitId, UnitKey, Uplink, VisibilityMask,
-    JOINT_COUNT,
+    Downlink, Hello, Intrinsics as WireIntrinsics, ModelFamily, ModelVersion, SemVer, SensorState,
+    Status, TimeResponse, UnitId, UnitKey, Uplink,
 };
 
 use crate::model::estimator::Estimator;
-use crate::model::glimpse::Camera;
-use crate::people::background::{Background, BackgroundLearner};
-use crate::people::{FinderConfig, PeopleFinder};
+use crate::people::background::Background;
+use crate::people::FinderConfig;
 use crate::queue::{DropOldest, Pop};
+use crate::skeletons::{FrameConfig, FrameProcessor, Processed};
 use crate::source::{DepthFrame, DepthSource, SourceError};
 use crate::uplink::{Link, LinkStats};
 
@@ -182,84 +181,10 @@ fn capture<S: DepthSource>(
     queue.close();
 }
 
-/// Keeps a person's wire index while the unit keeps seeing them: each person goes to the
-/// nearest index of the previous frame within 0.5 m (greedy, nearest pairs first), the rest
-/// get the lowest free indices.
-#[derive(Debug, Default)]
-struct Indexer {
-    last: Vec<(u8, [f32; 3])>,
-}
-
-impl Indexer {
-    fn assign(&mut self, centroids: &[[f32; 3]]) -> Vec<u8> {
-        let mut pairs = Vec::new();
-        for (i, c) in centroids.iter().enumerate() {
-            for (k, (_, p)) in self.last.iter().enumerate() {
-                let d = (0..3).map(|a| (c[a] - p[a]).powi(2)).sum::<f32>().sqrt();
-                if d < 0.5 {
-                    pairs.push((d, i, k));
-                }
-            }
-        }
-        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let mut out: Vec<Option<u8>> = vec![None; centroids.len()];
-        let mut used = vec![false; self.last.len()];
-        for (_, i, k) in pairs {
-            if out[i].is_none() && !used[k] {
-                out[i] = Some(self.last[k].0);
-                used[k] = true;
-            }
-        }
-        let mut taken: Vec<u8> = out.iter().flatten().copied().collect();
-        let ids: Vec<u8> = out
-            .into_iter()
-            .map(|o| {
-                o.unwrap_or_else(|| {
-                    let free = (0..=u8::MAX).find(|v| !taken.contains(v)).unwrap_or(0);
-                    taken.push(free);
-                    free
-                })
-            })
-            .collect();
-        self.last = ids.iter().copied().zip(centroids.iter().copied()).collect();
-        ids
-    }
-}
-
 fn board_temperature() -> Option<i16> {
     let s = std::fs::read_to_string("/sys/class/thermal/thermal_zone0/temp").ok()?;
     let milli: i32 = s.trim().parse().ok()?;
     i16::try_from(milli / 100).ok()
-}
-
-/// Halves a VGA frame to the QVGA the model was trained on (every other pixel; no depth is
-/// blended across edges).
-fn to_model_resolution(f: &DepthFrame) -> (Vec<f32>, usize, usize, Camera) {
-    let k = f.intrinsics;
-    if f.width >= 640 {
-        let (w, h) = (f.width / 2, f.height / 2);
-        let mut d = vec![0f32; w * h];
-        for v in 0..h {
-            for u in 0..w {
-                d[v * w + u] = f.metres_at(2 * u, 2 * v);
-            }
-        }
-        let cam = Camera {
-            fx: k.fx / 2.0,
-            fy: k.fy / 2.0,
-            cx: k.cx / 2.0,
-            cy: k.cy / 2.0,
-        };
-        (d, w, h, cam)
-    } else {
-        let cam = Camera {
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-        };
-        (f.to_metres(), f.width, f.height, cam)
-    }
 }
 
 /// Runs the unit until the source ends, `stop` is set, or `max_frames` frames are processed.
@@ -298,20 +223,12 @@ pub fn run<S: DepthSource + Send + 'static>(
     };
 
     let mut report = PipelineReport::default();
-    let mut finder = cfg
-        .background
-        .clone()
-        .map(|bg| PeopleFinder::new(cfg.finder, bg));
-    let mut learner: Option<BackgroundLearner> = None;
-    let mut indexer = Indexer::default();
-    let mut intrinsics = WireIntrinsics {
-        fx: 0.0,
-        fy: 0.0,
-        cx: 0.0,
-        cy: 0.0,
-        width: 0,
-        height: 0,
-    };
+    let mut processor = FrameProcessor::new(FrameConfig {
+        finder: cfg.finder,
+        background: cfg.background.clone(),
+        learn_frames: cfg.learn_frames,
+        max_people: cfg.max_people,
+    });
     let hello = |i: WireIntrinsics| {
         Uplink::Hello(Hello {
             firmware: SemVer {
@@ -327,7 +244,7 @@ pub fn run<S: DepthSource + Send + 'static>(
             nominal_fps: cfg.nominal_fps,
         })
     };
-    link.send(&hello(intrinsics));
+    link.send(&hello(processor.intrinsics()));
     let (mut last_status, mut last_hello) = (Instant::now(), Instant::now());
     let mut frames_at_status = 0u64;
 
@@ -351,7 +268,7 @@ pub fn run<S: DepthSource + Send + 'static>(
                     }));
                 }
                 Downlink::HelloRequest => {
-                    link.send(&hello(intrinsics));
+                    link.send(&hello(processor.intrinsics()));
                     last_hello = Instant::now();
                 }
             }
@@ -359,86 +276,24 @@ pub fn run<S: DepthSource + Send + 'static>(
         match queue.pop(Duration::from_millis(20)) {
             Pop::Closed => break,
             Pop::Empty => {}
-            Pop::Item(frame) => {
-                let (depth, w, h, camera) = to_model_resolution(&frame);
-                intrinsics = WireIntrinsics {
-                    fx: camera.fx,
-                    fy: camera.fy,
-                    cx: camera.cx,
-                    cy: camera.cy,
-                    width: w as u16,
-                    height: h as u16,
-                };
-                let capture_us = frame
+            Pop::Item(frame) => match processor.process(
+                estimator,
+                &frame,
+                frame
                     .received
                     .saturating_duration_since(started)
-                    .as_micros() as u64;
-                if finder.as_ref().is_some_and(|f| f.background.width != w) {
-                    tracing::warn!("frame size changed to {w}x{h}: re-learning the background");
-                    finder = None;
+                    .as_micros() as u64,
+            ) {
+                Processed::Learning => report.learning += 1,
+                Processed::Skipped => {}
+                Processed::Skeletons(mut msg) => {
+                    msg.latency_us =
+                        u32::try_from(frame.received.elapsed().as_micros()).unwrap_or(u32::MAX);
+                    report.people_sent += msg.people.len() as u64;
+                    link.send(&Uplink::Skeletons(msg));
+                    report.processed += 1;
                 }
-                if finder.is_none() {
-                    let l = learner.get_or_insert_with(|| BackgroundLearner::new(w, h));
-                    if l.add(&depth, w, h).is_err() {
-                        learner = None;
-                        continue;
-                    }
-                    report.learning += 1;
-                    if l.frames() >= cfg.learn_frames.max(1) {
-                        if let Ok(bg) = l.finish() {
-                            tracing::info!("background learned from {} frames", l.frames());
-                            finder = Some(PeopleFinder::new(cfg.finder, bg));
-                        }
-                        learner = None;
-                    }
-                    continue;
-                }
-                let Some(f) = finder.as_ref() else { continue };
-                let people = match f.find(&depth, w, h, &camera) {
-                    Ok(p) => p,
-                    Err(e) => {
-                        tracing::warn!("people finding: {e}");
-                        continue;
-                    }
-                };
-                let people: Vec<_> = people.into_iter().take(cfg.max_people).collect();
-                let centroids: Vec<[f32; 3]> = people.iter().map(|p| p.centroid).collect();
-                let estimates = match estimator.estimate(&depth, w, h, camera, &centroids) {
-                    Ok(e) => e,
-                    Err(e) => {
-                        tracing::error!("pose model: {e}");
-                        continue;
-                    }
-                };
-                let ids = indexer.assign(&centroids);
-                let mut msg = Skeletons {
-                    capture_us,
-                    latency_us: 0,
-                    people: heapless::Vec::new(),
-                };
-                for ((e, id), p) in estimates.iter().zip(ids).zip(&people) {
-                    let visible: [bool; JOINT_COUNT] = e.visibility.map(|a| a > 0.5);
-                    let person = Person {
-                        index: id,
-                        joints: Joints::from_metres(&e.joints),
-                        visible: VisibilityMask::from_flags(&visible),
-                        confidence: e
-                            .visibility
-                            .map(|a| (a.clamp(0.0, 1.0) * 255.0).round() as u8),
-                        // A head and shoulders from above is about 0.1 m^2: smaller regions are
-                        // less certainly a person.
-                        score: ((p.area / 0.1).min(1.0) * 255.0).round() as u8,
-                    };
-                    if msg.people.push(person).is_err() {
-                        break;
-                    }
-                }
-                msg.latency_us =
-                    u32::try_from(frame.received.elapsed().as_micros()).unwrap_or(u32::MAX);
-                report.people_sent += msg.people.len() as u64;
-                link.send(&Uplink::Skeletons(msg));
-                report.processed += 1;
-            }
+            },
         }
         if last_status.elapsed() >= cfg.status_every {
             let secs = last_status.elapsed().as_secs_f64();
@@ -457,7 +312,7 @@ pub fn run<S: DepthSource + Send + 'static>(
             }));
         }
         if last_hello.elapsed() >= cfg.hello_every {
-            link.send(&hello(intrinsics));
+            link.send(&hello(processor.intrinsics()));
             last_hello = Instant::now();
         }
     }
@@ -470,19 +325,4 @@ pub fn run<S: DepthSource + Send + 'static>(
     report.reopens = shared.reopens.load(Ordering::Relaxed);
     report.link = link.stats;
     Ok(report)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn indices_follow_people_and_reuse_free_numbers() {
-        let mut ix = Indexer::default();
-        assert_eq!(ix.assign(&[[0.0, 0.0, 2.0], [1.0, 0.0, 2.0]]), vec![0, 1]);
-        // The two swap places in the list and move a little: indices follow the people.
-        assert_eq!(ix.assign(&[[1.1, 0.0, 2.0], [0.05, 0.0, 2.0]]), vec![1, 0]);
-        // Person 1 leaves, a newcomer far away takes the free index 1.
-        assert_eq!(ix.assign(&[[0.1, 0.0, 2.0], [3.0, 0.0, 2.0]]), vec![0, 1]);
-    }
 }

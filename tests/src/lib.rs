@@ -1,2 +1,4 @@
 //! Workspace integration tests: simulated ceiling units, the network on loopback and the host,
 //! end to end. The tests themselves are in `tests/tests/`; this library holds what they share.
+
+pub mod ward;

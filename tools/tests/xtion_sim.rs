@@ -216,6 +216,30 @@ fn realtime_pacing_holds_the_frame_rate() {
     assert!(dt < Duration::from_secs(1), "{dt:?}");
 }
 
+#[test]
+fn a_stepped_device_makes_one_frame_per_credit() {
+    let sim = XtionSim::new(SimConfig::fast(), ramp);
+    sim.allow_frames(0);
+    let mut cfg = XtionConfig::fast();
+    cfg.frame_timeout = Duration::from_millis(150);
+    let mut x = open(&sim, cfg);
+    // No credit, no frame, however long the reader reads.
+    assert!(matches!(
+        x.next_frame(),
+        Err(edge::source::SourceError::Timeout { .. })
+    ));
+    assert_eq!(sim.stats().frames, 0);
+    sim.allow_frames(2);
+    let a = x.next_frame().expect("first frame");
+    let b = x.next_frame().expect("second frame");
+    assert_eq!(b.frame_number, a.frame_number + 1);
+    assert!(x.next_frame().is_err(), "a third frame without credit");
+    assert_eq!(sim.stats().frames, 2);
+    // Free running again: frames flow.
+    sim.free_run();
+    assert!(x.next_frame().is_ok());
+}
+
 fn fails_to_open(cfg: SimConfig, xcfg: XtionConfig) -> (XtionError, XtionSim) {
     let sim = XtionSim::new(cfg, ramp);
     match Xtion::open(sim.connector(), xcfg) {

@@ -12,7 +12,7 @@ use super::config::JOINTS;
 use super::glimpse::{Camera, DepthFrame};
 use super::input::Pose;
 use super::ref_net::{visibility, RefNet};
-use super::refine::{place_mean_pose, refine};
+use super::refine::{place_mean_pose, refine_for};
 use super::weights::{self, ModelMeta, WeightsError};
 
 /// One person's estimate.
@@ -30,6 +30,7 @@ pub struct Estimator {
     meta: ModelMeta,
     device: Device,
     digest: u32,
+    iterations: usize,
 }
 
 impl Estimator {
@@ -54,12 +55,26 @@ impl Estimator {
                 })
             })
             .unwrap_or(0);
+        let iterations = meta.config.effective_iterations();
         Ok(Estimator {
             net,
             meta,
             device,
             digest,
+            iterations,
         })
+    }
+
+    /// Refinement iterations run per frame.
+    pub fn iterations(&self) -> usize {
+        self.iterations
+    }
+
+    /// Runs `n` refinement iterations per frame instead of the `n` the model was trained
+    /// with, clamped to 1..=trained (the trained number is the default). Stopping early trades
+    /// the last refinements for time; `docs/results.md` has the error after each iteration.
+    pub fn set_iterations(&mut self, n: usize) {
+        self.iterations = n.clamp(1, self.meta.config.effective_iterations());
     }
 
     /// The first four bytes' worth of a digest of the weights file (sent in `Hello`).
@@ -95,7 +110,7 @@ impl Estimator {
             .iter()
             .map(|&c| place_mean_pose(&self.meta.mean_pose, c))
             .collect();
-        let r = refine(&self.net, &frames, &init, &self.device)?;
+        let r = refine_for(&self.net, &frames, &init, &self.device, self.iterations)?;
         let last = r.poses.last().unwrap_or(&r.poses[0]);
         let joints: Vec<Vec<Vec<f32>>> = last.to_vec3()?;
         let vis: Vec<Vec<f32>> = match r.steps.last() {

@@ -186,6 +186,32 @@ mod tests {
         let vars = VarMap::new();
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu);
         RefNet::new(&Config::edge(), vb).unwrap();
+        // Deterministic weights of the initialiser's scale: with candle's random ones the
+        // output scale, and so the relative quantisation error, changed from run to run.
+        for (name, var) in vars.data().lock().unwrap().iter() {
+            let t = var.as_tensor();
+            // Uniform with the initialiser's spread (rounded, so it is the same every run).
+            let rms = t
+                .sqr()
+                .unwrap()
+                .mean_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+                .sqrt();
+            let bound = (rms * 3f32.sqrt() * 100.0).round() / 100.0;
+            let salt = name
+                .bytes()
+                .fold(0f32, |h, b| (h * 0.618 + f32::from(b)) % 1000.0);
+            let values: Vec<f32> = (0..t.elem_count())
+                .map(|i| {
+                    let x = ((i as f32 * 12.9898 + salt).sin() * 43_758.547).fract();
+                    bound * x
+                })
+                .collect();
+            var.set(&Tensor::from_vec(values, t.shape(), &Device::Cpu).unwrap())
+                .unwrap();
+        }
         let base = dir.join("m");
         let meta = ModelMeta {
             config: Config::edge(),

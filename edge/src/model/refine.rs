@@ -50,14 +50,36 @@ pub fn refine(
     init: &[Pose],
     device: &Device,
 ) -> Result<Refinement> {
+    refine_for(
+        net,
+        frames,
+        init,
+        device,
+        net.config().effective_iterations(),
+    )
+}
+
+/// Runs `iterations` iterations from `init` on `frames` (at most the configured number: the
+/// LSTM and the heads were trained for those; fewer stop the refinement early).
+///
+/// # Errors
+/// Mismatched batch sizes, tensor errors.
+pub fn refine_for(
+    net: &RefNet,
+    frames: &[&DepthFrame],
+    init: &[Pose],
+    device: &Device,
+    iterations: usize,
+) -> Result<Refinement> {
     let cfg = net.config();
+    let iterations = iterations.clamp(1, cfg.effective_iterations());
     let mut y = from_poses(init, device)?;
     let mut host = init.to_vec();
     let mut poses = vec![y.clone()];
     let mut steps = Vec::new();
     let mut state = None;
     let (b, g) = (frames.len(), cfg.glimpse.size);
-    for _ in 0..cfg.effective_iterations() {
+    for _ in 0..iterations {
         let x = match cfg.input {
             InputKind::Glimpse => {
                 let (gl, vol) = glimpse_inputs(cfg, frames, &host, device)?;

@@ -200,6 +200,8 @@ struct State {
     stream_epoch: u64,
     stats: SimStats,
     disconnect_done: bool,
+    /// Frames the device may still make (`None`: no limit); see [`XtionSim::allow_frames`].
+    frame_credits: Option<u64>,
 }
 
 impl State {
@@ -313,6 +315,7 @@ impl XtionSim {
             stream_epoch: 0,
             stats: SimStats::default(),
             disconnect_done: false,
+            frame_credits: None,
         };
         Self {
             inner: Arc::new(Inner {
@@ -364,6 +367,20 @@ impl XtionSim {
     /// Whether the depth stream is on.
     pub fn is_streaming(&self) -> bool {
         self.inner.state().stream.is_some()
+    }
+
+    /// Steps the device by hand: from now on it makes a frame only against a credit, and this
+    /// adds `n` credits (each frame made spends one, whether or not it reaches the host).
+    /// Simulations in simulated time use it to get exactly one frame of the scene they set
+    /// up, instead of a stream racing ahead; [`XtionSim::free_run`] lifts the limit.
+    pub fn allow_frames(&self, n: u64) {
+        let mut s = self.inner.state();
+        s.frame_credits = Some(s.frame_credits.unwrap_or(0).saturating_add(n));
+    }
+
+    /// Lets the device make frames at its own pace again (the default).
+    pub fn free_run(&self) {
+        self.inner.state().frame_credits = None;
     }
 
     /// Replaces the faults (the random stream continues).
@@ -561,6 +578,17 @@ impl UsbTransport for SimTransport {
                     return Err(UsbError::NoDevice);
                 }
             }
+            if s.frame_credits == Some(0) {
+                // Stepped by hand and out of credits: wait for the next, as for a due time.
+                let left = timeout.saturating_sub(started.elapsed());
+                drop(s);
+                if left.is_zero() {
+                    return Err(UsbError::Timeout);
+                }
+                std::thread::sleep(left.min(Duration::from_millis(1)));
+                s = self.inner.state();
+                continue;
+            }
             let now = Instant::now();
             if s.cfg.realtime && due > now {
                 let left = timeout.saturating_sub(started.elapsed());
@@ -597,10 +625,14 @@ impl UsbTransport for SimTransport {
                 rng,
                 stats,
                 stream,
+                frame_credits,
                 ..
             } = &mut *s;
             if let Some(stream) = stream.as_mut() {
                 stream.send_frame(cfg, &depth, faults, rng, stats);
+                if let Some(c) = frame_credits.as_mut() {
+                    *c = c.saturating_sub(1);
+                }
             }
         }
     }

@@ -1,0 +1,261 @@
+//! One depth frame to one `Skeletons` message: the background is learned from the first
+//! frames, then every frame goes through people finding and the pose model, and each person
+//! keeps a wire index while the unit keeps seeing them.
+//!
+//! ```text
+//! DepthFrame -> model resolution -> (background learning | PeopleFinder -> Estimator) -> Skeletons
+//! ```
+//!
+//! This owns no clock, socket or thread: the pipeline ([`crate::pipeline`]) feeds it live
+//! frames, and simulations feed it frames in simulated time through the very same code.
+
+use protocol::{
+    Intrinsics as WireIntrinsics, Joints, Person, Skeletons, VisibilityMask, JOINT_COUNT,
+};
+
+use crate::model::estimator::Estimator;
+use crate::model::glimpse::Camera;
+use crate::people::background::{Background, BackgroundLearner};
+use crate::people::{FinderConfig, PeopleFinder};
+use crate::source::DepthFrame;
+
+/// How frames become skeletons.
+#[derive(Debug, Clone)]
+pub struct FrameConfig {
+    /// People finding.
+    pub finder: FinderConfig,
+    /// A saved background; `None` learns one from the first `learn_frames` frames.
+    pub background: Option<Background>,
+    /// Frames to learn the background from.
+    pub learn_frames: usize,
+    /// Most people per frame sent (largest first; the wire allows 4 per message).
+    pub max_people: usize,
+}
+
+/// What became of one frame.
+#[derive(Debug, Clone, PartialEq)]
+#[allow(clippy::large_enum_variant)] // one per frame, moved once, never stored
+pub enum Processed {
+    /// It went into the background being learned.
+    Learning,
+    /// People finding or the model failed on it (logged); nothing to send.
+    Skipped,
+    /// The message to send (`latency_us` is left 0 for the caller, who knows the clock).
+    Skeletons(Skeletons),
+}
+
+/// The per-frame state of a unit: background, people finder, wire indices.
+#[derive(Debug)]
+pub struct FrameProcessor {
+    cfg: FrameConfig,
+    finder: Option<PeopleFinder>,
+    learner: Option<BackgroundLearner>,
+    indexer: Indexer,
+    intrinsics: WireIntrinsics,
+}
+
+impl FrameProcessor {
+    /// A processor that starts with `cfg.background` or learns one.
+    pub fn new(cfg: FrameConfig) -> Self {
+        FrameProcessor {
+            finder: cfg
+                .background
+                .clone()
+                .map(|bg| PeopleFinder::new(cfg.finder, bg)),
+            cfg,
+            learner: None,
+            indexer: Indexer::default(),
+            intrinsics: WireIntrinsics {
+                fx: 0.0,
+                fy: 0.0,
+                cx: 0.0,
+                cy: 0.0,
+                width: 0,
+                height: 0,
+            },
+        }
+    }
+
+    /// The intrinsics of the model-resolution images of the last frame (zero before the
+    /// first), as `Hello` announces them.
+    pub fn intrinsics(&self) -> WireIntrinsics {
+        self.intrinsics
+    }
+
+    /// Whether a background is in place (people are being looked for).
+    pub fn has_background(&self) -> bool {
+        self.finder.is_some()
+    }
+
+    /// Processes one frame captured at unit time `capture_us`.
+    pub fn process(
+        &mut self,
+        estimator: &Estimator,
+        frame: &DepthFrame,
+        capture_us: u64,
+    ) -> Processed {
+        let (depth, w, h, camera) = to_model_resolution(frame);
+        self.intrinsics = WireIntrinsics {
+            fx: camera.fx,
+            fy: camera.fy,
+            cx: camera.cx,
+            cy: camera.cy,
+            width: w as u16,
+            height: h as u16,
+        };
+        if self
+            .finder
+            .as_ref()
+            .is_some_and(|f| f.background.width != w)
+        {
+            tracing::warn!("frame size changed to {w}x{h}: re-learning the background");
+            self.finder = None;
+        }
+        let Some(finder) = self.finder.as_ref() else {
+            let l = self
+                .learner
+                .get_or_insert_with(|| BackgroundLearner::new(w, h));
+            if l.add(&depth, w, h).is_err() {
+                self.learner = None;
+                return Processed::Skipped;
+            }
+            if l.frames() >= self.cfg.learn_frames.max(1) {
+                if let Ok(bg) = l.finish() {
+                    tracing::info!("background learned from {} frames", l.frames());
+                    self.finder = Some(PeopleFinder::new(self.cfg.finder, bg));
+                }
+                self.learner = None;
+            }
+            return Processed::Learning;
+        };
+        let people = match finder.find(&depth, w, h, &camera) {
+            Ok(p) => p,
+            Err(e) => {
+                tracing::warn!("people finding: {e}");
+                return Processed::Skipped;
+            }
+        };
+        let people: Vec<_> = people.into_iter().take(self.cfg.max_people).collect();
+        let centroids: Vec<[f32; 3]> = people.iter().map(|p| p.centroid).collect();
+        let estimates = match estimator.estimate(&depth, w, h, camera, &centroids) {
+            Ok(e) => e,
+            Err(e) => {
+                tracing::error!("pose model: {e}");
+                return Processed::Skipped;
+            }
+        };
+        let ids = self.indexer.assign(&centroids);
+        let mut msg = Skeletons {
+            capture_us,
+            latency_us: 0,
+            people: heapless::Vec::new(),
+        };
+        for ((e, id), p) in estimates.iter().zip(ids).zip(&people) {
+            let visible: [bool; JOINT_COUNT] = e.visibility.map(|a| a > 0.5);
+            let person = Person {
+                index: id,
+                joints: Joints::from_metres(&e.joints),
+                visible: VisibilityMask::from_flags(&visible),
+                confidence: e
+                    .visibility
+                    .map(|a| (a.clamp(0.0, 1.0) * 255.0).round() as u8),
+                // A head and shoulders from above is about 0.1 m^2: smaller regions are
+                // less certainly a person.
+                score: ((p.area / 0.1).min(1.0) * 255.0).round() as u8,
+            };
+            if msg.people.push(person).is_err() {
+                break;
+            }
+        }
+        Processed::Skeletons(msg)
+    }
+}
+
+/// Keeps a person's wire index while the unit keeps seeing them: each person goes to the
+/// nearest index of the previous frame within 0.5 m (greedy, nearest pairs first), the rest
+/// get the lowest free indices.
+#[derive(Debug, Default)]
+struct Indexer {
+    last: Vec<(u8, [f32; 3])>,
+}
+
+impl Indexer {
+    fn assign(&mut self, centroids: &[[f32; 3]]) -> Vec<u8> {
+        let mut pairs = Vec::new();
+        for (i, c) in centroids.iter().enumerate() {
+            for (k, (_, p)) in self.last.iter().enumerate() {
+                let d = (0..3).map(|a| (c[a] - p[a]).powi(2)).sum::<f32>().sqrt();
+                if d < 0.5 {
+                    pairs.push((d, i, k));
+                }
+            }
+        }
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut out: Vec<Option<u8>> = vec![None; centroids.len()];
+        let mut used = vec![false; self.last.len()];
+        for (_, i, k) in pairs {
+            if out[i].is_none() && !used[k] {
+                out[i] = Some(self.last[k].0);
+                used[k] = true;
+            }
+        }
+        let mut taken: Vec<u8> = out.iter().flatten().copied().collect();
+        let ids: Vec<u8> = out
+            .into_iter()
+            .map(|o| {
+                o.unwrap_or_else(|| {
+                    let free = (0..=u8::MAX).find(|v| !taken.contains(v)).unwrap_or(0);
+                    taken.push(free);
+                    free
+                })
+            })
+            .collect();
+        self.last = ids.iter().copied().zip(centroids.iter().copied()).collect();
+        ids
+    }
+}
+
+/// Halves a VGA frame to the QVGA the model was trained on (every other pixel; no depth is
+/// blended across edges).
+fn to_model_resolution(f: &DepthFrame) -> (Vec<f32>, usize, usize, Camera) {
+    let k = f.intrinsics;
+    if f.width >= 640 {
+        let (w, h) = (f.width / 2, f.height / 2);
+        let mut d = vec![0f32; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                d[v * w + u] = f.metres_at(2 * u, 2 * v);
+            }
+        }
+        let cam = Camera {
+            fx: k.fx / 2.0,
+            fy: k.fy / 2.0,
+            cx: k.cx / 2.0,
+            cy: k.cy / 2.0,
+        };
+        (d, w, h, cam)
+    } else {
+        let cam = Camera {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+        };
+        (f.to_metres(), f.width, f.height, cam)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn indices_follow_people_and_reuse_free_numbers() {
+        let mut ix = Indexer::default();
+        assert_eq!(ix.assign(&[[0.0, 0.0, 2.0], [1.0, 0.0, 2.0]]), vec![0, 1]);
+        // The two swap places in the list and move a little: indices follow the people.
+        assert_eq!(ix.assign(&[[1.1, 0.0, 2.0], [0.05, 0.0, 2.0]]), vec![1, 0]);
+        // Person 1 leaves, a newcomer far away takes the free index 1.
+        assert_eq!(ix.assign(&[[0.1, 0.0, 2.0], [3.0, 0.0, 2.0]]), vec![0, 1]);
+    }
+}

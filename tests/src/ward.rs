@@ -1,0 +1,906 @@
+//! The simulated ward in simulated time: the whole system, deterministic, whatever the speed
+//! of the machine.
+//!
+//! ```text
+//! Ward (tools::world) -> XtionSim (USB level) -> edge PS1080 driver -> edge FrameProcessor
+//!   (background, people, quantised model) -> sealed Uplink frames -> network (faults)
+//!   -> host Ingest (keys, replay, clock) -> host Pipeline (fusion, events) -> MCAP recorder
+//! ```
+//!
+//! Every piece is the product's own code; only time is simulated. Each unit's simulator is
+//! stepped by hand ([`XtionSim::allow_frames`]): at a unit's capture tick the scene is posed
+//! at that instant and exactly one frame goes through the simulated USB device and the real
+//! driver. The network is an event queue with delay, jitter, loss, duplication and
+//! corruption; the host answers clock requests and hello requests through it. Faults are
+//! scripted at simulated times: a USB unplug and re-plug, a host restart, forged datagrams.
+//!
+//! The report scores the fused tracks (and, for comparison, every single view) against the
+//! ward's ground truth, counts the events raised and reads the recordings back. With
+//! `WARD_DEBUG` set in the environment, every single view's pairing with the truth is printed
+//! (per-joint errors and height errors, in cm), which is where to look when accuracy drops.
+
+use std::cmp::Reverse;
+use std::collections::{BTreeMap, BTreeSet, BinaryHeap};
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use edge::model::estimator::Estimator;
+use edge::people::FinderConfig;
+use edge::ps1080::{DepthConstants, Xtion, XtionConfig};
+use edge::skeletons::{FrameConfig, FrameProcessor, Processed};
+use edge::source::{DepthSource, SourceError};
+use host::events::{Event, EventKind};
+use host::fusion::{FusionConfig, TrackState};
+use host::ingest::{DropCounts, DropReason, Ingest, IngestConfig, Outcome, Outgoing, UnitHealth};
+use host::pipeline::{Input, Pipeline};
+use host::record::{self, Item, RecordConfig, Recorder};
+use host::site::Site;
+use nalgebra::Point3;
+use protocol::{
+    open_frame, Direction, Downlink, Hello, ModelFamily, ModelVersion, Peer, Sealer, SemVer,
+    SensorState, SinglePeer, Status, TimeResponse, UnitId, UnitKey, Uplink, JOINT_COUNT,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tools::demo::score::{score, truth_in_host, Score};
+use tools::demo::site::{demo_key, site_toml};
+use tools::world::render::render;
+use tools::world::sensor::SensorParams;
+use tools::world::ward::Ward;
+use tools::xtion_sim::{device_intrinsics, device_sensor, SimConfig, XtionSim};
+
+/// What the network does to one unit's datagrams (both ways).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NetFaults {
+    /// Probability a datagram is lost.
+    pub loss: f64,
+    /// Probability a datagram arrives twice.
+    pub duplicate: f64,
+    /// Probability one byte of a datagram is flipped.
+    pub corrupt: f64,
+    /// Extra one-way delay, uniform in `0..jitter_us` (reorders datagrams), us.
+    pub jitter_us: u64,
+}
+
+impl NetFaults {
+    /// A clean link (1 ms of jitter).
+    pub const CLEAN: NetFaults = NetFaults {
+        loss: 0.0,
+        duplicate: 0.0,
+        corrupt: 0.0,
+        jitter_us: 1_000,
+    };
+}
+
+/// Something scripted to happen at a simulated time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Fault {
+    /// Pull unit `i`'s USB cable.
+    Unplug(usize),
+    /// Plug it back in.
+    Replug(usize),
+    /// Stop the host and start a new one (new boot epoch, new recording file; the units carry
+    /// on).
+    RestartHost,
+    /// An attacker sends garbage, a frame under a wrong key for unit 1, a frame from an
+    /// unknown unit, and a replay of a real frame.
+    Attack,
+    /// Unit `i`'s link from now on.
+    Link(usize, NetFaults),
+}
+
+/// The run.
+#[derive(Debug, Clone)]
+pub struct WardConfig {
+    /// Units on the ward's first cameras (at most 3).
+    pub units: usize,
+    /// Which of the ward's people take part (0 patient, 1 visitor, 2 nurse).
+    pub actors: Vec<usize>,
+    /// Seconds of empty room first (the units learn their background).
+    pub empty_s: f64,
+    /// Timeline second at which the people appear after the empty room.
+    pub timeline_from_s: f64,
+    /// Simulated seconds with people.
+    pub duration_s: f64,
+    /// Frames each unit processes per second.
+    pub unit_hz: f64,
+    /// Each unit's clock minus the host's, us (units booted at different times).
+    pub clock_offsets_us: Vec<i64>,
+    /// Seed of noise and faults.
+    pub seed: u64,
+    /// The pose model.
+    pub model: PathBuf,
+    /// Refinement iterations per frame (`None`: as trained).
+    pub iterations: Option<usize>,
+    /// Where the host records.
+    pub record_dir: PathBuf,
+    /// Scripted faults, at simulated seconds.
+    pub script: Vec<(f64, Fault)>,
+    /// The links at the start.
+    pub net: NetFaults,
+    /// Frames a unit's processing adds to its capture-to-send latency, us.
+    pub processing_us: u64,
+    /// Tracks are scored from this many seconds after the people appear (a track needs a few
+    /// frames to be confirmed).
+    pub warmup_s: f64,
+}
+
+impl WardConfig {
+    /// The ward's scripted scene for the tests: three units, the patient and the nurse, from
+    /// 8 s into the timeline (the patient lies in bed, sits up at t = 18 s, stands and walks
+    /// out at 26-31 s; the nurse falls at about 19 s) for 26 s, at 10 frames per unit and
+    /// second, with the units' clocks tens of seconds apart from the host's.
+    pub fn scripted(model: PathBuf, record_dir: PathBuf) -> Self {
+        WardConfig {
+            units: 3,
+            actors: vec![0, 2],
+            empty_s: 3.5,
+            timeline_from_s: 8.0,
+            duration_s: 26.0,
+            unit_hz: 10.0,
+            clock_offsets_us: vec![41_000_000, 17_500_000, 63_200_000],
+            seed: 7,
+            model,
+            iterations: None,
+            record_dir,
+            script: Vec::new(),
+            net: NetFaults::CLEAN,
+            processing_us: 40_000,
+            warmup_s: 2.0,
+        }
+    }
+
+    /// Simulated seconds from start to end.
+    pub fn end_s(&self) -> f64 {
+        self.empty_s + self.duration_s
+    }
+
+    /// Ward scene time (seconds since its start) at simulated second `s`.
+    pub fn scene_time(&self, s: f64) -> f32 {
+        if s < self.empty_s {
+            // The ward's room is empty before its timeline starts.
+            (s * f64::from(Ward::EMPTY_S) / self.empty_s.max(1e-3) * 0.999) as f32
+        } else {
+            Ward::EMPTY_S + (self.timeline_from_s + s - self.empty_s) as f32
+        }
+    }
+}
+
+/// One unit's counters.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct UnitReport {
+    /// Capture ticks.
+    pub ticks: u64,
+    /// Frames the driver delivered.
+    pub frames: u64,
+    /// Skeleton messages sent.
+    pub skeletons_sent: u64,
+    /// People sent.
+    pub people_sent: u64,
+    /// Ticks with the sensor disconnected (including the one that found it gone).
+    pub disconnected_ticks: u64,
+    /// Successful re-opens.
+    pub reopens: u64,
+    /// Ticks the driver timed out.
+    pub timeouts: u64,
+}
+
+/// What a run measured.
+#[derive(Debug, Clone, Default)]
+pub struct WardReport {
+    /// Fused confirmed tracks against the truth, after warm-up.
+    pub fused: Score,
+    /// The same, per host instance (a restarted host starts a new entry).
+    pub fused_by_host: Vec<Score>,
+    /// Every single view's skeletons against the truth, after warm-up.
+    pub single_view: Score,
+    /// Events raised, in order (from every host instance).
+    pub events: Vec<Event>,
+    /// Track ids each actor was paired with (confirmed, after warm-up).
+    pub ids_of_actor: BTreeMap<usize, BTreeSet<u64>>,
+    /// Actors each track id was paired with.
+    pub actors_of_id: BTreeMap<u64, BTreeSet<usize>>,
+    /// Frames the host accepted for fusion (all host instances).
+    pub accepted_frames: u64,
+    /// Frames found in the recordings.
+    pub recorded_frames: u64,
+    /// Recording files.
+    pub record_files: Vec<PathBuf>,
+    /// Drops by reason, summed over host instances.
+    pub drops: BTreeMap<String, u64>,
+    /// Per unit.
+    pub units: Vec<UnitReport>,
+    /// Unit health at the end (last host instance).
+    pub health: Vec<UnitHealth>,
+    /// Largest error of a mapped capture time (host instance, after its first second), us.
+    pub max_capture_error_us: i64,
+    /// The same per unit.
+    pub max_capture_error_us_by_unit: Vec<i64>,
+    /// Frames whose capture time could be checked.
+    pub capture_checked: u64,
+    /// Host instances run.
+    pub hosts: u32,
+    /// The network's doings.
+    pub net: NetStats,
+    /// Confirmed tracks per update, after warm-up, when two people are in view: the most
+    /// seen at once.
+    pub max_confirmed_tracks: usize,
+}
+
+impl WardReport {
+    /// Events of one kind.
+    pub fn count(&self, f: impl Fn(&EventKind) -> bool) -> usize {
+        self.events.iter().filter(|e| f(&e.kind)).count()
+    }
+
+    /// Dropped datagrams of `reason`.
+    pub fn drops_of(&self, reason: DropReason) -> u64 {
+        self.drops.get(reason.name()).copied().unwrap_or(0)
+    }
+}
+
+fn addr_of(unit: usize) -> SocketAddr {
+    SocketAddr::V4(SocketAddrV4::new(
+        Ipv4Addr::new(10, 0, 0, unit as u8 + 1),
+        7000,
+    ))
+}
+
+/// One ceiling unit: the simulated device, the real driver and frame processing.
+struct Unit {
+    id: UnitId,
+    sim: XtionSim,
+    xtion: Xtion<tools::xtion_sim::SimConnector>,
+    connected: bool,
+    scene_time: Arc<Mutex<f32>>,
+    processor: FrameProcessor,
+    sealer: Sealer<Uplink>,
+    downlink: SinglePeer,
+    offset_us: i64,
+    net: NetFaults,
+    next_reopen_s: f64,
+    report: UnitReport,
+    digest: u32,
+}
+
+impl Unit {
+    fn clock(&self, host_us: u64) -> u64 {
+        (host_us as i64 + self.offset_us).max(0) as u64
+    }
+
+    fn hello(&self) -> Uplink {
+        Uplink::Hello(Hello {
+            firmware: SemVer {
+                major: 0,
+                minor: 1,
+                patch: 0,
+            },
+            model: ModelVersion {
+                family: ModelFamily::REF,
+                weights_digest: self.digest,
+            },
+            intrinsics: self.processor.intrinsics(),
+            nominal_fps: 30,
+        })
+    }
+}
+
+#[derive(Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum Ev {
+    Capture(usize),
+    Status(usize),
+    HostPoll,
+    ToHost { from: SocketAddr, bytes: Vec<u8> },
+    ToUnit { unit: usize, bytes: Vec<u8> },
+    Script(usize),
+}
+
+struct Queue {
+    heap: BinaryHeap<Reverse<(u64, u64, Ev)>>,
+    order: u64,
+    net: NetStats,
+}
+
+/// What the simulated network did to the datagrams for the host.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct NetStats {
+    /// Datagrams sent.
+    pub sent: u64,
+    /// Lost.
+    pub lost: u64,
+    /// Delivered twice.
+    pub duplicated: u64,
+    /// Copies delivered with a flipped bit.
+    pub corrupted: u64,
+    /// In flight when the host was restarted (lost with it).
+    pub lost_in_restart: u64,
+}
+
+impl Queue {
+    fn push(&mut self, t: u64, e: Ev) {
+        self.order += 1;
+        self.heap.push(Reverse((t, self.order, e)));
+    }
+}
+
+/// One host instance: ingest, fusion and events, the recorder.
+struct Host {
+    ingest: Ingest,
+    pipeline: Pipeline,
+    recorder: Recorder,
+    started_us: u64,
+}
+
+impl Host {
+    fn start(
+        keys: &BTreeMap<UnitId, UnitKey>,
+        site: &Site,
+        site_text: &str,
+        dir: &std::path::Path,
+        n: u32,
+        now_us: u64,
+    ) -> Result<Host> {
+        let mut rc = RecordConfig::new(dir, &format!("host-run{n}"));
+        // A simulated run is short: flush every chunk so the files are complete at once.
+        rc.flush_every = Duration::ZERO;
+        Ok(Host {
+            ingest: Ingest::new(keys, 100 + n, IngestConfig::default()),
+            pipeline: Pipeline::new(site, FusionConfig::default()),
+            recorder: Recorder::create(rc, &site.name, site_text, 0)
+                .context("creating the recorder")?,
+            started_us: now_us,
+        })
+    }
+}
+
+fn flip_byte(bytes: &mut [u8], rng: &mut ChaCha8Rng) {
+    if !bytes.is_empty() {
+        let i = rng.random_range(0..bytes.len());
+        bytes[i] ^= 1 << rng.random_range(0..8);
+    }
+}
+
+/// Sends `bytes` over a link with `net`'s faults.
+fn send(
+    q: &mut Queue,
+    rng: &mut ChaCha8Rng,
+    net: &NetFaults,
+    t: u64,
+    mut make: impl FnMut(Vec<u8>) -> Ev,
+    bytes: Vec<u8>,
+) {
+    let to_host = matches!(make(Vec::new()), Ev::ToHost { .. });
+    let mut count = |f: fn(&mut NetStats) -> &mut u64| {
+        if to_host {
+            *f(&mut q.net) += 1;
+        }
+    };
+    count(|n| &mut n.sent);
+    if rng.random_bool(net.loss.clamp(0.0, 1.0)) {
+        count(|n| &mut n.lost);
+        return;
+    }
+    let copies = if rng.random_bool(net.duplicate.clamp(0.0, 1.0)) {
+        count(|n| &mut n.duplicated);
+        2
+    } else {
+        1
+    };
+    for _ in 0..copies {
+        let mut b = bytes.clone();
+        if rng.random_bool(net.corrupt.clamp(0.0, 1.0)) {
+            flip_byte(&mut b, rng);
+            if to_host {
+                q.net.corrupted += 1;
+            }
+        }
+        let delay = 2_000 + rng.random_range(0..net.jitter_us.max(1));
+        q.push(t + delay, make(b));
+    }
+}
+
+fn mpjpe(a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| {
+            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+        })
+        .sum::<f64>()
+        / JOINT_COUNT as f64
+}
+
+/// Runs the ward.
+///
+/// # Errors
+/// The model or the site failing to load, a unit's simulated device failing to open, the
+/// recorder failing: set-up problems, not the faults under test.
+pub fn run(cfg: &WardConfig) -> Result<WardReport> {
+    let mut estimator = Estimator::load(&cfg.model)
+        .with_context(|| format!("loading the model {}", cfg.model.display()))?;
+    if let Some(n) = cfg.iterations {
+        estimator.set_iterations(n);
+    }
+    let mut ward = Ward::standard().context("building the ward")?;
+    let keep: Vec<_> = ward
+        .actors
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| cfg.actors.contains(i))
+        .map(|(_, a)| a.clone())
+        .collect();
+    ward.actors = keep;
+    let ward = Arc::new(ward);
+    let units_n = cfg.units.min(ward.units.len());
+    let site_text = site_toml(&ward, units_n);
+    let site = Site::parse(&site_text, std::path::Path::new("ward-site.toml"))
+        .context("the ward's site file")?;
+    let keys: BTreeMap<UnitId, UnitKey> = (0..units_n)
+        .map(|i| {
+            let id = UnitId(i as u16 + 1);
+            (id, demo_key(cfg.seed, id))
+        })
+        .collect();
+
+    let mut units = Vec::new();
+    for i in 0..units_n {
+        let id = UnitId(i as u16 + 1);
+        let sim_cfg = SimConfig::fast();
+        let constants = DepthConstants::from_device(&sim_cfg.fixed, sim_cfg.const_shift);
+        let scene_time = Arc::new(Mutex::new(0.0f32));
+        let scene = {
+            let (ward, scene_time) = (ward.clone(), scene_time.clone());
+            let seed = cfg.seed ^ (i as u64) << 40;
+            move |index: u64, w: usize, h: usize| -> Vec<f32> {
+                let t = *scene_time.lock().unwrap_or_else(PoisonError::into_inner);
+                let k = device_intrinsics(&constants, w, h);
+                let Some(camera) = ward.camera(i, k) else {
+                    return vec![0.0; w * h];
+                };
+                let sensor = device_sensor(&constants, SensorParams::default());
+                let (scene, _) = ward.scene_at(t);
+                render(&scene, &camera)
+                    .and_then(|r| {
+                        sensor.apply(
+                            &camera.intrinsics,
+                            &r.depth,
+                            seed ^ index.wrapping_mul(0x9e37_79b9),
+                        )
+                    })
+                    .unwrap_or_else(|_| vec![0.0; w * h])
+            }
+        };
+        let sim = XtionSim::new(sim_cfg, scene);
+        sim.allow_frames(0);
+        let xtion = Xtion::open(sim.connector(), XtionConfig::fast())
+            .with_context(|| format!("unit {}: opening the simulated Xtion", id.0))?;
+        let key = keys[&id].clone();
+        units.push(Unit {
+            id,
+            sim,
+            xtion,
+            connected: true,
+            scene_time,
+            processor: FrameProcessor::new(FrameConfig {
+                finder: FinderConfig::ceiling(),
+                background: None,
+                learn_frames: 30,
+                max_people: protocol::MAX_PEOPLE,
+            }),
+            sealer: Sealer::new(key.clone(), id, 1_700_000_000 + i as u32),
+            downlink: SinglePeer {
+                unit: id,
+                peer: Peer::new(&key, Direction::Downlink),
+            },
+            offset_us: cfg.clock_offsets_us.get(i).copied().unwrap_or(0),
+            net: cfg.net,
+            next_reopen_s: 0.0,
+            report: UnitReport::default(),
+            digest: estimator.weights_digest(),
+        });
+    }
+
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7761_7264);
+    let mut report = WardReport::default();
+    let mut hosts_run = 1u32;
+    let mut host = Host::start(&keys, &site, &site_text, &cfg.record_dir, hosts_run, 0)?;
+    let mut drops: BTreeMap<String, u64> = BTreeMap::new();
+    let mut files: Vec<PathBuf> = Vec::new();
+    let poses: BTreeMap<UnitId, _> = site
+        .units
+        .iter()
+        .map(|u| (u.id, u.camera_to_world))
+        .collect();
+    let intr = tools::world::camera::Intrinsics::itop();
+
+    let mut q = Queue {
+        heap: BinaryHeap::new(),
+        order: 0,
+        net: NetStats::default(),
+    };
+    let end_us = (cfg.end_s() * 1e6) as u64;
+    let period = (1e6 / cfg.unit_hz.max(0.1)) as u64;
+    for (i, u) in units.iter_mut().enumerate() {
+        let hello = u.hello();
+        let bytes = u.sealer.seal_to_vec(&hello).context("sealing hello")?;
+        send(
+            &mut q,
+            &mut rng,
+            &u.net,
+            0,
+            |b| Ev::ToHost {
+                from: addr_of(i),
+                bytes: b,
+            },
+            bytes,
+        );
+        // Units are not in phase with each other.
+        let phase = period * i as u64 / units_n.max(1) as u64;
+        q.push(1_000 + phase, Ev::Capture(i));
+        q.push(1_000_000 + phase, Ev::Status(i));
+    }
+    q.push(0, Ev::HostPoll);
+    for (k, (t, _)) in cfg.script.iter().enumerate() {
+        q.push((t * 1e6) as u64, Ev::Script(k));
+    }
+    let debug = std::env::var_os("WARD_DEBUG").is_some();
+    let warmup_us = ((cfg.empty_s + cfg.warmup_s) * 1e6) as i64;
+    let mut out: Vec<Outgoing> = Vec::new();
+    let mut attacker_copy: Option<Vec<u8>> = None;
+
+    while let Some(Reverse((t, _, ev))) = q.heap.pop() {
+        if t > end_us {
+            break;
+        }
+        match ev {
+            Ev::Capture(i) => {
+                let u = &mut units[i];
+                u.report.ticks += 1;
+                q.push(t + period, Ev::Capture(i));
+                let s = t as f64 * 1e-6;
+                if !u.connected {
+                    u.report.disconnected_ticks += 1;
+                    if s >= u.next_reopen_s {
+                        u.next_reopen_s = s + 0.5;
+                        if u.xtion.reopen().is_ok() {
+                            u.connected = true;
+                            u.report.reopens += 1;
+                        }
+                    }
+                    continue;
+                }
+                *u.scene_time.lock().unwrap_or_else(PoisonError::into_inner) = cfg.scene_time(s);
+                u.sim.allow_frames(1);
+                let frame = match u.xtion.next_frame() {
+                    Ok(f) => f,
+                    Err(SourceError::Timeout { .. }) => {
+                        u.report.timeouts += 1;
+                        continue;
+                    }
+                    Err(_) => {
+                        u.report.disconnected_ticks += 1;
+                        u.connected = false;
+                        u.next_reopen_s = s + 0.5;
+                        continue;
+                    }
+                };
+                u.report.frames += 1;
+                let capture = u.clock(t);
+                let Processed::Skeletons(mut msg) =
+                    u.processor.process(&estimator, &frame, capture)
+                else {
+                    continue;
+                };
+                msg.latency_us = cfg.processing_us as u32;
+                u.report.skeletons_sent += 1;
+                u.report.people_sent += msg.people.len() as u64;
+                let bytes = u
+                    .sealer
+                    .seal_to_vec(&Uplink::Skeletons(msg))
+                    .context("sealing skeletons")?;
+                if attacker_copy.is_none() {
+                    attacker_copy = Some(bytes.clone());
+                }
+                let net = u.net;
+                send(
+                    &mut q,
+                    &mut rng,
+                    &net,
+                    t + cfg.processing_us,
+                    |b| Ev::ToHost {
+                        from: addr_of(i),
+                        bytes: b,
+                    },
+                    bytes,
+                );
+            }
+            Ev::Status(i) => {
+                let u = &mut units[i];
+                q.push(t + 1_000_000, Ev::Status(i));
+                let status = Uplink::Status(Status {
+                    fps_centi_hz: (cfg.unit_hz * 100.0) as u16,
+                    frames_captured: u.report.frames as u32,
+                    frames_dropped: u.report.timeouts as u32,
+                    sensor: if u.connected {
+                        SensorState::STREAMING
+                    } else {
+                        SensorState::DISCONNECTED
+                    },
+                    uptime_s: (u.clock(t) / 1_000_000) as u32,
+                    temperature_decidegc: None,
+                });
+                let bytes = u.sealer.seal_to_vec(&status).context("sealing status")?;
+                let net = u.net;
+                send(
+                    &mut q,
+                    &mut rng,
+                    &net,
+                    t,
+                    |b| Ev::ToHost {
+                        from: addr_of(i),
+                        bytes: b,
+                    },
+                    bytes,
+                );
+            }
+            Ev::HostPoll => {
+                q.push(t + 20_000, Ev::HostPoll);
+                host.ingest.poll(t, &mut out);
+                let input = Input::Tick(t as i64);
+                let step = host.pipeline.step(&input);
+                host.recorder.write(&Item::Input(Arc::new(input)));
+                for e in step.events {
+                    host.recorder.write(&Item::Event(Arc::new(e.clone())));
+                    report.events.push(e);
+                }
+            }
+            Ev::ToHost { from, bytes } => {
+                let outcome = host.ingest.handle(&bytes, from, t, &mut out);
+                let Outcome::View(v) = outcome else {
+                    continue;
+                };
+                report.accepted_frames += 1;
+                let Some(i) = units.iter().position(|u| u.id == v.unit) else {
+                    continue;
+                };
+                // The clock model's job: capture times land on the host clock.
+                let true_capture = v.skeletons.capture_us as i64 - units[i].offset_us;
+                if t > host.started_us + 1_000_000 {
+                    report.capture_checked += 1;
+                    let e = (v.capture_us - true_capture).abs();
+                    report.max_capture_error_us = report.max_capture_error_us.max(e);
+                    let by = &mut report.max_capture_error_us_by_unit;
+                    if by.len() < units_n {
+                        by.resize(units_n, 0);
+                    }
+                    by[i] = by[i].max(e);
+                }
+                let truth_time = cfg.scene_time(true_capture as f64 * 1e-6);
+                let truth = ward.truth_at(truth_time);
+                let in_view: Vec<_> = truth
+                    .iter()
+                    .filter(|g| {
+                        ward.in_view(&g.joints[tools::world::body::joint::TORSO], units_n, intr)
+                    })
+                    .cloned()
+                    .collect();
+                let people = truth_in_host(&in_view);
+                let scored = true_capture > warmup_us;
+                if scored {
+                    let pose = poses[&v.unit];
+                    let seen: Vec<[[f64; 3]; JOINT_COUNT]> = v
+                        .skeletons
+                        .people
+                        .iter()
+                        .map(|p| {
+                            p.joints.to_metres().map(|c| {
+                                let w = pose
+                                    * Point3::new(
+                                        f64::from(c[0]),
+                                        f64::from(c[1]),
+                                        f64::from(c[2]),
+                                    );
+                                [w.x, w.y, w.z]
+                            })
+                        })
+                        .collect();
+                    report.single_view.add(&score(&people, &seen));
+                    if debug {
+                        for sk in &seen {
+                            for (g, p) in in_view.iter().zip(&people) {
+                                let d = |j: usize| {
+                                    let (a, b) = (sk[j], p[j]);
+                                    ((a[0] - b[0]).powi(2)
+                                        + (a[1] - b[1]).powi(2)
+                                        + (a[2] - b[2]).powi(2))
+                                    .sqrt()
+                                };
+                                if d(8) < 0.6 {
+                                    eprintln!(
+                                        "view t={:.2} unit={} actor={} doing={:?} mpjpe={:.3} head={:.3} torso={:.3} feet={:.3} joints={:?} dz={:?}",
+                                        truth_time, v.unit.0, g.actor, g.action, mpjpe(sk, p), d(0), d(8), d(13), (0..15).map(|j| (d(j) * 100.0).round() as i32).collect::<Vec<_>>(), (0..15).map(|j| ((sk[j][2] - p[j][2]) * 100.0).round() as i32).collect::<Vec<_>>()
+                                    );
+                                }
+                            }
+                        }
+                    }
+                }
+                let input = Input::Frame(v);
+                let step = host.pipeline.step(&input);
+                host.recorder.write(&Item::Input(Arc::new(input)));
+                for e in step.events {
+                    host.recorder.write(&Item::Event(Arc::new(e.clone())));
+                    report.events.push(e);
+                }
+                if !scored {
+                    continue;
+                }
+                let confirmed: Vec<_> = host
+                    .pipeline
+                    .tracks()
+                    .into_iter()
+                    .filter(|t| t.state == TrackState::Confirmed)
+                    .collect();
+                report.max_confirmed_tracks = report.max_confirmed_tracks.max(confirmed.len());
+                let joints: Vec<_> = confirmed.iter().map(|t| t.joints).collect();
+                let sc = score(&people, &joints);
+                report.fused.add(&sc);
+                let h = hosts_run as usize - 1;
+                if report.fused_by_host.len() <= h {
+                    report.fused_by_host.resize(h + 1, Score::default());
+                }
+                report.fused_by_host[h].add(&sc);
+                // Who each confirmed track is: the nearest person within 0.5 m (torso).
+                for tr in &confirmed {
+                    let best = in_view
+                        .iter()
+                        .zip(&people)
+                        .map(|(g, p)| (g.actor, mpjpe(p, &tr.joints)))
+                        .min_by(|a, b| a.1.total_cmp(&b.1));
+                    if let Some((actor, e)) = best {
+                        if e < 0.5 {
+                            report.ids_of_actor.entry(actor).or_default().insert(tr.id);
+                            report.actors_of_id.entry(tr.id).or_default().insert(actor);
+                        }
+                    }
+                }
+            }
+            Ev::ToUnit { unit, bytes } => {
+                let u = &mut units[unit];
+                let Ok(frame) = open_frame::<Downlink, _>(&mut u.downlink, &bytes) else {
+                    continue;
+                };
+                let msg = match frame.message {
+                    Downlink::TimeRequest(r) => Uplink::TimeResponse(TimeResponse {
+                        origin_us: r.origin_us,
+                        receive_us: u.clock(t),
+                        transmit_us: u.clock(t + 100),
+                    }),
+                    Downlink::HelloRequest => u.hello(),
+                };
+                let bytes = u.sealer.seal_to_vec(&msg).context("sealing a reply")?;
+                let net = u.net;
+                send(
+                    &mut q,
+                    &mut rng,
+                    &net,
+                    t + 100,
+                    |b| Ev::ToHost {
+                        from: addr_of(unit),
+                        bytes: b,
+                    },
+                    bytes,
+                );
+            }
+            Ev::Script(k) => match cfg.script[k].1 {
+                Fault::Unplug(i) => {
+                    if let Some(u) = units.get(i) {
+                        u.sim.unplug();
+                    }
+                }
+                Fault::Replug(i) => {
+                    if let Some(u) = units.get(i) {
+                        u.sim.replug();
+                        u.sim.allow_frames(0);
+                    }
+                }
+                Fault::Link(i, net) => {
+                    if let Some(u) = units.get_mut(i) {
+                        u.net = net;
+                    }
+                }
+                Fault::RestartHost => {
+                    add_drops(&mut drops, &host.ingest.drops());
+                    files.extend(host.recorder.finish().files);
+                    hosts_run += 1;
+                    host = Host::start(&keys, &site, &site_text, &cfg.record_dir, hosts_run, t)?;
+                    // The datagrams in flight to the old host are lost with it.
+                    let pending: Vec<_> = std::mem::take(&mut q.heap).into_vec();
+                    let before = pending.len();
+                    q.heap = pending
+                        .into_iter()
+                        .filter(|Reverse((_, _, e))| !matches!(e, Ev::ToHost { .. }))
+                        .collect();
+                    q.net.lost_in_restart += (before - q.heap.len()) as u64;
+                }
+                Fault::Attack => {
+                    let evil = SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::new(10, 9, 9, 9), 6666));
+                    let garbage = b"not a ceiling-pose frame, only bytes".to_vec();
+                    q.push(
+                        t + 1_000,
+                        Ev::ToHost {
+                            from: evil,
+                            bytes: garbage,
+                        },
+                    );
+                    let hello = units[0].hello();
+                    let mut forger =
+                        Sealer::<Uplink>::new(UnitKey::from_bytes([7; 32]), units[0].id, 9);
+                    let f = forger.seal_to_vec(&hello).context("forging")?;
+                    q.push(
+                        t + 1_100,
+                        Ev::ToHost {
+                            from: evil,
+                            bytes: f,
+                        },
+                    );
+                    let mut stranger =
+                        Sealer::<Uplink>::new(UnitKey::from_bytes([8; 32]), UnitId(77), 1);
+                    let f = stranger.seal_to_vec(&hello).context("forging")?;
+                    q.push(
+                        t + 1_200,
+                        Ev::ToHost {
+                            from: evil,
+                            bytes: f,
+                        },
+                    );
+                    if let Some(copy) = attacker_copy.clone() {
+                        q.push(
+                            t + 1_300,
+                            Ev::ToHost {
+                                from: evil,
+                                bytes: copy,
+                            },
+                        );
+                    }
+                }
+            },
+        }
+        for o in out.drain(..) {
+            if let Some(i) = (0..units.len()).find(|&i| addr_of(i) == o.to) {
+                let net = units[i].net;
+                send(
+                    &mut q,
+                    &mut rng,
+                    &net,
+                    t,
+                    |b| Ev::ToUnit { unit: i, bytes: b },
+                    o.bytes,
+                );
+            }
+        }
+    }
+
+    add_drops(&mut drops, &host.ingest.drops());
+    report.health = host.ingest.health();
+    files.extend(host.recorder.finish().files);
+    for r in record::read::read(&files) {
+        if let Ok(record::read::Record::Input(Input::Frame(_))) = r {
+            report.recorded_frames += 1;
+        }
+    }
+    report.record_files = files;
+    report.drops = drops;
+    report.units = units.into_iter().map(|u| u.report).collect();
+    report.hosts = hosts_run;
+    report.net = q.net;
+    Ok(report)
+}
+
+fn add_drops(total: &mut BTreeMap<String, u64>, d: &DropCounts) {
+    for (r, n) in d.nonzero() {
+        *total.entry(r.name().to_string()).or_insert(0) += n;
+    }
+}
