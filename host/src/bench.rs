@@ -150,12 +150,11 @@ pub fn grid_site(units: usize) -> (Site, Vec<SimUnitConfig>) {
     (site, cfgs)
 }
 
-/// Runs the benchmark.
-pub fn run(cfg: BenchConfig) -> BenchReport {
-    let (site, units) = grid_site(cfg.units);
-    let size = (cfg.units as f64).sqrt().ceil().max(1.0) * 3.0;
-    let mut rng = Rng::new(cfg.seed);
-    let walkers = (0..cfg.people)
+/// `people` walkers crossing the middle of a `units`-unit grid site in random directions.
+pub fn grid_walkers(units: usize, people: usize, seed: u64) -> Vec<Walker> {
+    let size = (units as f64).sqrt().ceil().max(1.0) * 3.0;
+    let mut rng = Rng::new(seed);
+    (0..people)
         .map(|_| {
             let heading = rng.uniform() * std::f64::consts::TAU;
             let speed = 0.6 + 0.8 * rng.uniform();
@@ -169,7 +168,14 @@ pub fn run(cfg: BenchConfig) -> BenchReport {
                 phase: rng.uniform() * std::f64::consts::TAU,
             }
         })
-        .collect();
+        .collect()
+}
+
+/// Runs the benchmark.
+pub fn run(cfg: BenchConfig) -> BenchReport {
+    let (site, units) = grid_site(cfg.units);
+    let walkers = grid_walkers(cfg.units, cfg.people, cfg.seed);
+
     let keys: BTreeMap<_, _> = units.iter().map(|u| (u.id, u.key.clone())).collect();
     let sim_units = units
         .into_iter()

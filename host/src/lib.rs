@@ -26,17 +26,22 @@
 //! - [`sim`]: synthetic units and people for the tests and the benchmark;
 //! - [`script`]: scripted people (standing, sitting, lying, falling, getting out of bed) for
 //!   the event tests;
-//! - [`bench`]: the throughput and latency measurement behind `host bench`.
+//! - [`calibrate`]: `host calibrate`, unit poses from recordings of a person walking through
+//!   the views (rigid alignment of joint tracks, floor from the feet);
+//! - [`bench`]: the throughput and latency measurement behind `host bench`;
+//! - [`load`]: many units over loopback UDP into the real service (`host bench --loopback`).
 //!
 //! The host depends only on `protocol` for the wire format.
 
 pub mod bench;
+pub mod calibrate;
 pub mod clock;
 pub mod dashboard;
 pub mod events;
 pub mod fusion;
 pub mod ingest;
 pub mod keys;
+pub mod load;
 pub mod output;
 pub mod pipeline;
 pub mod record;

@@ -6,6 +6,8 @@
 //! host run --site site.toml --keys keys/ --dashboard 0.0.0.0:8080 --dashboard-token-file dash.token
 //! host replay rec/ward-3-east-1700000000-0000.mcap     # or a directory of them
 //! host bench --units 64 --fps 30 --seconds 10
+//! host bench --loopback --units 64 --fps 30 --seconds 10
+//! host calibrate rec/ --site site.toml --out site-calibrated.toml
 //! ```
 
 use std::net::SocketAddr;
@@ -96,6 +98,37 @@ enum Cmd {
         #[arg(long)]
         expect_same: bool,
     },
+    /// Estimate every unit's camera-to-world pose from recordings of one person walking
+    /// through the overlapping views, and write the site file with them.
+    Calibrate {
+        /// Recording files in order, or directories of them (all their .mcap files, in name
+        /// order).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// The site file whose units to calibrate (poses optional: used as the initial guess
+        /// and, for the reference unit, as the horizontal frame). Default: the recorded one.
+        #[arg(long)]
+        site: Option<PathBuf>,
+        /// Write the calibrated site file here (default: standard output, the report then
+        /// goes to standard error).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The unit that fixes the horizontal frame (default: the site file's first).
+        #[arg(long)]
+        reference: Option<u16>,
+        /// Height of the foot joints above the floor, averaged over a walk, metres.
+        #[arg(long, default_value_t = 0.08)]
+        foot_height_m: f64,
+        /// Joints below this confidence (0-255) are not used.
+        #[arg(long, default_value_t = 128)]
+        min_confidence: u8,
+        /// Joint pairs further apart than this after alignment are outliers, metres.
+        #[arg(long, default_value_t = 0.15)]
+        inlier_threshold_m: f64,
+        /// A pair of units needs at least this many frames seeing the person together.
+        #[arg(long, default_value_t = 30)]
+        min_overlap_frames: usize,
+    },
     /// Measure fused frames per second on one core and the latency the host adds.
     Bench {
         /// Units in the simulated site (a square grid, 3 m apart).
@@ -107,9 +140,13 @@ enum Cmd {
         /// Frame rate of each unit.
         #[arg(long, default_value_t = 30.0)]
         fps: f64,
-        /// Simulated seconds.
+        /// Simulated seconds (with --loopback: seconds of streaming).
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
+        /// Run the units as tasks sending over loopback UDP to the real service, in real
+        /// time, and report socket drops and the latency from arrival to fused update.
+        #[arg(long)]
+        loopback: bool,
     },
 }
 
@@ -157,11 +194,74 @@ fn main() -> anyhow::Result<()> {
             out,
             expect_same,
         } => replay(files, site, out, expect_same),
+        Cmd::Calibrate {
+            files,
+            site,
+            out,
+            reference,
+            foot_height_m,
+            min_confidence,
+            inlier_threshold_m,
+            min_overlap_frames,
+        } => {
+            let mut cfg = host::calibrate::CalibrateConfig {
+                reference: reference.map(protocol::UnitId),
+                foot_height_m,
+                min_overlap_frames,
+                ..Default::default()
+            };
+            cfg.joints.min_confidence = min_confidence;
+            cfg.robust.inlier_threshold_m = inlier_threshold_m;
+            anyhow::ensure!(
+                foot_height_m.is_finite() && (0.0..0.5).contains(&foot_height_m),
+                "--foot-height-m must be between 0 and 0.5 m, got {foot_height_m}"
+            );
+            anyhow::ensure!(
+                inlier_threshold_m.is_finite() && inlier_threshold_m > 0.0,
+                "--inlier-threshold-m must be > 0, got {inlier_threshold_m}"
+            );
+            calibrate(expand(files)?, site, out, &cfg)
+        }
         Cmd::Bench {
             units,
             people,
             fps,
             seconds,
+            loopback: true,
+        } => {
+            let rt = tokio::runtime::Runtime::new()?;
+            let r = rt.block_on(host::load::run(host::load::LoadConfig {
+                units,
+                people,
+                fps,
+                seconds,
+                seed: 1,
+            }))?;
+            println!(
+                "host bench --loopback: {units} units at {fps} Hz over loopback UDP, {people} people, {seconds} s"
+            );
+            println!(
+                "  datagrams sent: {}, handled by the host: {}, lost in the socket: {}",
+                r.sent,
+                r.handled,
+                r.socket_drops()
+            );
+            println!(
+                "  skeleton frames sent: {}, fused: {}, fusion backlog drops: {}, ingest drops: {:?}",
+                r.frames_sent, r.frames_fused, r.fusion_backlog_drops, r.drops
+            );
+            println!(
+                "  latency added (arrival to fused update), {} updates: p50 {:.0} us, p99 {:.0} us, max {:.0} us",
+                r.updates_timed, r.p50_us, r.p99_us, r.max_us
+            );
+            Ok(())
+        }
+        Cmd::Bench {
+            units,
+            people,
+            fps,
+            seconds,
+            loopback: false,
         } => {
             let r = host::bench::run(host::bench::BenchConfig {
                 units,
@@ -231,12 +331,8 @@ fn dashboard_access(
     Ok((addr, token))
 }
 
-fn replay(
-    inputs: Vec<PathBuf>,
-    site: Option<PathBuf>,
-    out: Option<PathBuf>,
-    expect_same: bool,
-) -> anyhow::Result<()> {
+/// Recording arguments: files as given, directories as their .mcap files in name order.
+fn expand(inputs: Vec<PathBuf>) -> anyhow::Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     for p in inputs {
         if p.is_dir() {
@@ -248,6 +344,37 @@ fn replay(
             files.push(p);
         }
     }
+    Ok(files)
+}
+
+fn calibrate(
+    files: Vec<PathBuf>,
+    site: Option<PathBuf>,
+    out: Option<PathBuf>,
+    cfg: &host::calibrate::CalibrateConfig,
+) -> anyhow::Result<()> {
+    let (cal, text) = host::calibrate::run(&files, site.as_deref(), cfg)?;
+    match out {
+        Some(p) => {
+            std::fs::write(&p, &text).with_context(|| format!("writing {}", p.display()))?;
+            print!("{}", cal.report());
+            println!("calibrated site file written to {}", p.display());
+        }
+        None => {
+            eprint!("{}", cal.report());
+            print!("{text}");
+        }
+    }
+    Ok(())
+}
+
+fn replay(
+    inputs: Vec<PathBuf>,
+    site: Option<PathBuf>,
+    out: Option<PathBuf>,
+    expect_same: bool,
+) -> anyhow::Result<()> {
+    let files = expand(inputs)?;
     let site = site.map(|p| Site::load(&p)).transpose()?;
     let mut writer = match &out {
         Some(p) => Some(std::io::BufWriter::new(
