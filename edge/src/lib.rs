@@ -17,6 +17,7 @@
 //! region per person) and [`model`] (the REF network, its training-time pieces and weights).
 //! The capture-to-uplink pipeline arrives with the edge-runtime issue.
 
+pub mod baseline;
 pub mod config;
 pub mod model;
 pub mod people;

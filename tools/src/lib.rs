@@ -4,9 +4,11 @@
 //!   (`world`), and ITOP-format datasets made from it;
 //! - the loopback simulator of the Xtion at the USB level;
 //! - training, evaluation, quantisation and benchmarks of the pose models in `edge`;
+//! - the paper's tree baselines, RTW and the Shotton forest (`baseline`);
 //! - the demo that runs a simulated site (`tools demo`).
 //!
 //! The `tools` binary (`src/main.rs`) is the command-line front end to all of it.
+pub mod baseline;
 pub mod bench;
 pub mod dataset;
 pub mod demo;

@@ -52,9 +52,13 @@ enum Command {
     },
     /// Score a model on an ITOP-format test set with the ITOP protocol (table, curves, .npy).
     Eval(tools::eval::run::EvalArgs),
+    /// Train or score the paper's tree baselines (RTW, Shotton forest).
+    #[command(subcommand)]
+    Baseline(tools::baseline::cli::BaselineCommand),
     /// Benchmarks (figures, not tests).
     Bench {
-        /// What to measure: `model` (the pose model) or `edge` (the unit's path per stage).
+        /// What to measure: `model` (the pose model), `edge` (the unit's path per stage) or
+        /// `baselines` (RTW and forest training and inference).
         what: String,
         /// Inference repetitions.
         #[arg(long, default_value_t = 10)]
@@ -65,6 +69,9 @@ enum Command {
         /// Also time the paper preset (slow).
         #[arg(long)]
         paper: bool,
+        /// `baselines`: training frames.
+        #[arg(long, default_value_t = 100)]
+        train_frames: usize,
     },
     /// Generate a synthetic ITOP set: ITOP_{view}_{split}_{depth_map,labels}.h5 in --out.
     GenDataset {
@@ -210,6 +217,7 @@ fn main() -> Result<()> {
             clock_offset_ms,
         } => tools::wire_demo::print(frames, clock_offset_ms.saturating_mul(1000)),
         Command::Train(args) => tools::train::cli::run(args),
+        Command::Baseline(cmd) => tools::baseline::cli::run(cmd),
         Command::Quantize {
             weights,
             out,
@@ -247,10 +255,14 @@ fn main() -> Result<()> {
             reps,
             train_steps,
             paper,
+            train_frames,
         } => match what.as_str() {
             "model" => tools::bench::model::run(reps, train_steps, paper),
             "edge" => tools::bench::edge::run(reps),
-            other => anyhow::bail!("unknown benchmark {other:?} (expected: model or edge)"),
+            "baselines" => tools::bench::baselines::run(train_frames, reps),
+            other => {
+                anyhow::bail!("unknown benchmark {other:?} (expected: model, edge or baselines)")
+            }
         },
         Command::GenDataset {
             view,
