@@ -16,6 +16,7 @@
 //! [model]
 //! path = "/usr/share/ceiling-pose/edge-top"   # X.safetensors + X.json
 //! threads = 1
+//! iterations = 3          # optional: refinement iterations (default: as trained)
 //!
 //! [people]
 //! background = "/var/lib/ceiling-pose/background.bin"   # optional; learned if absent
@@ -97,6 +98,11 @@ pub struct ModelConfig {
     /// Inference threads.
     #[serde(default = "default_threads")]
     pub threads: usize,
+    /// Refinement iterations per frame, 1 to the number trained (default: as trained).
+    /// Fewer is faster; with the shipped weights fewer is also more accurate (their error is
+    /// lowest after 2-3 iterations, `docs/eval/edge-top/results.md`).
+    #[serde(default)]
+    pub iterations: Option<usize>,
 }
 
 /// People section.
@@ -218,6 +224,9 @@ impl UnitConfig {
         }
         if self.model.threads == 0 || self.model.threads > 64 {
             return Err(invalid("model.threads", "must be 1..=64"));
+        }
+        if self.model.iterations.is_some_and(|n| n == 0 || n > 64) {
+            return Err(invalid("model.iterations", "must be 1..=64"));
         }
         Ok((host, bind))
     }

@@ -99,7 +99,10 @@ fn real_main() -> anyhow::Result<()> {
         .num_threads(cfg.model.threads)
         .build_global()
         .ok();
-    let estimator = Estimator::load(&cfg.model.path)?;
+    let mut estimator = Estimator::load(&cfg.model.path)?;
+    if let Some(n) = cfg.model.iterations {
+        estimator.set_iterations(n);
+    }
     let background = cfg
         .people
         .background

@@ -144,7 +144,8 @@ impl WardConfig {
             clock_offsets_us: vec![41_000_000, 17_500_000, 63_200_000],
             seed: 7,
             model,
-            iterations: None,
+            // As the shipped unit configuration (deploy/unit.toml.example).
+            iterations: Some(3),
             record_dir,
             script: Vec::new(),
             net: NetFaults::CLEAN,

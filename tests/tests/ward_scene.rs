@@ -92,26 +92,41 @@ fn scripted_ward_three_units_two_people() {
     }
     assert_eq!(r.ids_of_actor.len(), 2, "{info}");
 
-    // The nurse's fall raises a fall event where she lies, after she went down; lying in bed
-    // raises none.
+    // The nurse's fall raises one fall event, on her track and where she lies (within 1 m:
+    // a lying person's floor position carries the single views' errors, and the patient is
+    // more than 1.5 m away); lying in bed raises none.
+    let patient = &r.ids_of_actor[&0];
+    let nurse = &r.ids_of_actor[&1];
     let falls: Vec<_> = r
         .events
         .iter()
         .filter(|e| matches!(e.kind, EventKind::Fall { .. }))
         .collect();
-    assert!(!falls.is_empty(), "{info}");
-    for f in &falls {
-        let EventKind::Fall { position, .. } = f.kind else {
-            unreachable!()
-        };
-        let s = f.time_us as f64 * 1e-6;
-        let truth = nurse_floor_at(&cfg, s).unwrap();
-        let d = ((position[0] - truth[0]).powi(2) + (position[1] - truth[1]).powi(2)).sqrt();
-        assert!(
-            d < 0.6,
-            "fall at {position:?}, the nurse at {truth:?}: {info}"
-        );
-    }
+    assert_eq!(falls.len(), 1, "{info}");
+    let EventKind::Fall { position, .. } = falls[0].kind else {
+        unreachable!()
+    };
+    assert!(nurse.contains(&falls[0].track), "{info}");
+    let truth = nurse_floor_at(&cfg, falls[0].time_us as f64 * 1e-6).unwrap();
+    let d = ((position[0] - truth[0]).powi(2) + (position[1] - truth[1]).powi(2)).sqrt();
+    assert!(
+        d < 1.0,
+        "fall at {position:?}, the nurse at {truth:?}: {info}"
+    );
+    // The patient getting up raises one bed exit, on the patient's track, once they stand
+    // (timeline 26 s).
+    let exits: Vec<_> = r
+        .events
+        .iter()
+        .filter(|e| matches!(e.kind, EventKind::BedExit { .. }))
+        .collect();
+    assert_eq!(exits.len(), 1, "{info}");
+    assert!(patient.contains(&exits[0].track), "{info}");
+    let timeline_s = cfg.timeline_from_s + exits[0].time_us as f64 * 1e-6 - cfg.empty_s;
+    assert!(
+        (18.0..31.0).contains(&timeline_s),
+        "bed exit at {timeline_s} s: {info}"
+    );
 }
 
 #[test]

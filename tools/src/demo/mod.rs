@@ -57,6 +57,10 @@ pub struct DemoArgs {
     /// Model threads per unit.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    /// Refinement iterations per frame (the shipped weights are most accurate after 2-3 of
+    /// their 10; docs/eval/edge-top/results.md), as in deploy/unit.toml.example.
+    #[arg(long, default_value_t = 3)]
+    pub iterations: usize,
     /// Have the host record every frame, track and event to MCAP files here.
     #[arg(long)]
     pub record: Option<PathBuf>,
@@ -205,12 +209,14 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
     }
     let model = workspace_path(&args.model);
     std::env::set_var("CANDLE_NUM_THREADS", args.threads.max(1).to_string());
-    let estimator = Arc::new(Estimator::load(&model).with_context(|| {
+    let mut estimator = Estimator::load(&model).with_context(|| {
         format!(
             "loading the pose model {} (train one with `tools train`, or pass --model)",
             model.display()
         )
-    })?);
+    })?;
+    estimator.set_iterations(args.iterations);
+    let estimator = Arc::new(estimator);
     let mut ward = Ward::standard().context("building the ward")?;
     ward.actors.truncate(args.people);
     let ward = Arc::new(ward);
