@@ -1,0 +1,257 @@
+//! Fusion against the synthetic world's ground truth: two of the world's articulated people
+//! (their ITOP joints, gait and bodies) walk past each other under the ward's three
+//! overlapping ceiling units; each unit reports them with its own noise, occlusions, losses
+//! and a clock up to 200 ms off (host::sim::SimUnit), through the real ingest and fusion.
+//!
+//! Checked: the fused joints are more accurate than the best single unit's, no track is ever
+//! on both people, each person keeps one id through the overlaps and the crossing.
+
+use std::cmp::Reverse;
+use std::collections::{BTreeMap, BTreeSet, BinaryHeap};
+
+use host::fusion::{Fusion, FusionConfig, TrackState};
+use host::ingest::{Ingest, IngestConfig, Outcome};
+use host::sim::{addr_for, SimUnit, SimUnitConfig};
+use host::site::{Room, Site, UnitPlacement};
+use nalgebra::{Point2, Point3};
+use protocol::{Uplink, JOINT_COUNT};
+use tools::world::pose::Action;
+use tools::world::ward::{Doing, ScriptedActor, Stretch, Ward};
+
+fn mpjpe(a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| {
+            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+        })
+        .sum::<f64>()
+        / JOINT_COUNT as f64
+}
+
+/// (host time, order, unit, a datagram for the host or `None` for the unit's next capture).
+type Due = (u64, u64, usize, Option<Vec<u8>>);
+
+/// A walk from `from` to `to` (world floor x, z), then back, then standing.
+fn there_and_back(from: [f32; 2], to: [f32; 2]) -> Vec<Stretch> {
+    let (a, b) = (
+        Point3::new(from[0], 0.0, from[1]),
+        Point3::new(to[0], 0.0, to[1]),
+    );
+    // The world's gait covers about 1.18 m/s.
+    let leg = (b - a).norm() / 1.18;
+    vec![
+        Stretch {
+            start: 0.0,
+            end: leg,
+            doing: Doing::Walk { from: a, to: b },
+        },
+        Stretch {
+            start: leg,
+            end: 2.0 * leg,
+            doing: Doing::Walk { from: b, to: a },
+        },
+        Stretch {
+            start: 2.0 * leg,
+            end: Ward::PERIOD_S,
+            doing: Doing::Hold {
+                action: Action::Standing,
+                anchor: a,
+                heading: 0.0,
+            },
+        },
+    ]
+}
+
+#[test]
+fn world_people_crossing_under_three_units_fuse_better_than_any_single_view() {
+    let mut ward = Ward::standard().unwrap();
+    let bodies = [ward.actors[0].body, ward.actors[2].body];
+    // Along the room under units 1 and 2, 0.6 m apart, in opposite directions: they meet
+    // between the units, in the overlap.
+    ward.actors = vec![
+        ScriptedActor {
+            name: "a",
+            body: bodies[0],
+            bed_height: 0.55,
+            stretches: there_and_back([0.9, 1.8], [5.8, 1.8]),
+        },
+        ScriptedActor {
+            name: "b",
+            body: bodies[1],
+            bed_height: 0.55,
+            stretches: there_and_back([5.8, 2.4], [0.9, 2.4]),
+        },
+    ];
+    let to_host = Ward::host_from_world();
+    let offsets = [200_000i64, -200_000, 150_000];
+    let cfgs: Vec<SimUnitConfig> = ward
+        .units
+        .iter()
+        .enumerate()
+        .map(|(i, pose)| {
+            let p = to_host * Point3::from(pose.translation.vector);
+            let mut c = SimUnitConfig::new(i as u16 + 1, [p.x.into(), p.y.into(), p.z.into()]);
+            c.clock_offset_us = 10_000_000 + offsets[i];
+            c.drift_ppm = [20.0, -15.0, 5.0][i];
+            c.view_radius_m = 2.4;
+            c
+        })
+        .collect();
+    let site = Site {
+        name: "world-fusion".into(),
+        room: Room {
+            outline: vec![
+                Point2::new(0.0, 0.0),
+                Point2::new(5.8, 0.0),
+                Point2::new(5.8, 6.8),
+                Point2::new(0.0, 6.8),
+            ],
+            ceiling_m: 3.0,
+        },
+        units: cfgs
+            .iter()
+            .map(|c| UnitPlacement {
+                id: c.id,
+                name: format!("u{}", c.id.0),
+                camera_to_world: c.pose,
+                max_range_m: 6.0,
+                noise_scale: 1.0,
+            })
+            .collect(),
+        zones: Vec::new(),
+        events: Default::default(),
+        mqtt: None,
+    };
+    let keys = cfgs.iter().map(|c| (c.id, c.key.clone())).collect();
+    let mut ingest = Ingest::new(&keys, 3, IngestConfig::default());
+    let mut fusion = Fusion::new(&site, FusionConfig::default());
+    let mut units: Vec<SimUnit> = cfgs.into_iter().map(|c| SimUnit::new(c, 5)).collect();
+
+    // Host time 0 is scene time 0; the people appear after the ward's empty seconds.
+    let truth_at = |host_us: i64| -> Vec<[[f64; 3]; JOINT_COUNT]> {
+        ward.truth_at(host_us as f32 * 1e-6)
+            .iter()
+            .map(|g| {
+                g.joints.map(|j| {
+                    let q = to_host * j;
+                    [f64::from(q.x), f64::from(q.y), f64::from(q.z)]
+                })
+            })
+            .collect()
+    };
+    let mut q: BinaryHeap<Reverse<Due>> = BinaryHeap::new();
+    let mut order = 0u64;
+    for (i, u) in units.iter_mut().enumerate() {
+        let hello = u.hello();
+        q.push(Reverse((1_000, order, i, Some(u.seal(&hello)))));
+        order += 1;
+        q.push(Reverse((2_000 + 11_000 * i as u64, order, i, None)));
+        order += 1;
+    }
+    let end_us = ((Ward::EMPTY_S + 17.0) * 1e6) as u64;
+    let scored_from = ((Ward::EMPTY_S + 1.5) * 1e6) as i64;
+    let mut raw: BTreeMap<usize, (f64, u64)> = BTreeMap::new();
+    let (mut fused_sum, mut fused_n) = (0.0, 0u64);
+    let mut ids_of: BTreeMap<usize, BTreeSet<u64>> = BTreeMap::new();
+    let mut people_of: BTreeMap<u64, BTreeSet<usize>> = BTreeMap::new();
+    let mut max_units = 0;
+    let mut out = Vec::new();
+    let mut last_tick = 0u64;
+    while let Some(Reverse((t, _, i, dg))) = q.pop() {
+        if t > end_us {
+            break;
+        }
+        if t >= last_tick + 20_000 {
+            last_tick = t;
+            ingest.poll(t, &mut out);
+            fusion.tick(t as i64);
+        }
+        match dg {
+            None => {
+                let truth = truth_at(t as i64);
+                if let Some(sk) = units[i].capture(t, &truth) {
+                    let bytes = units[i].seal(&Uplink::Skeletons(sk));
+                    q.push(Reverse((t + 17_000, order, i, Some(bytes))));
+                    order += 1;
+                }
+                q.push(Reverse((t + 33_333, order, i, None)));
+                order += 1;
+            }
+            Some(bytes) => {
+                let Outcome::View(v) =
+                    ingest.handle(&bytes, addr_for(units[i].cfg.id), t, &mut out)
+                else {
+                    continue;
+                };
+                let truth = truth_at(v.capture_us);
+                let scored = v.capture_us > scored_from;
+                if scored {
+                    let pose = site.unit(v.unit).unwrap().camera_to_world;
+                    for p in &v.skeletons.people {
+                        let world = p.joints.to_metres().map(|c| {
+                            let w = pose
+                                * Point3::new(f64::from(c[0]), f64::from(c[1]), f64::from(c[2]));
+                            [w.x, w.y, w.z]
+                        });
+                        let e = raw.entry(i).or_insert((0.0, 0));
+                        e.0 += mpjpe(&world, &truth[usize::from(p.index)]);
+                        e.1 += 1;
+                    }
+                }
+                let update = fusion.update(&v);
+                if !scored {
+                    continue;
+                }
+                for tr in update
+                    .tracks
+                    .iter()
+                    .filter(|t| t.state == TrackState::Confirmed)
+                {
+                    max_units = max_units.max(tr.units.len());
+                    let (who, err) = truth
+                        .iter()
+                        .enumerate()
+                        .map(|(k, tj)| (k, mpjpe(&tr.joints, tj)))
+                        .min_by(|a, b| a.1.total_cmp(&b.1))
+                        .unwrap();
+                    fused_sum += err;
+                    fused_n += 1;
+                    ids_of.entry(who).or_default().insert(tr.id);
+                    people_of.entry(tr.id).or_default().insert(who);
+                }
+            }
+        }
+        // The host's requests reach the unit after 2 ms; its answers come back 2 ms later.
+        for o in out.drain(..) {
+            if let Some(k) = units.iter().position(|u| addr_for(u.cfg.id) == o.to) {
+                if let Some(reply) = units[k].answer(&o.bytes, t + 2_000, t + 2_080) {
+                    q.push(Reverse((t + 4_080, order, k, Some(reply))));
+                    order += 1;
+                }
+            }
+        }
+    }
+
+    let single: BTreeMap<usize, f64> = raw
+        .iter()
+        .map(|(u, (s, n))| (*u, s / (*n).max(1) as f64))
+        .collect();
+    let best = single.values().copied().fold(f64::INFINITY, f64::min);
+    let fused = fused_sum / fused_n.max(1) as f64;
+    let info = format!(
+        "fused {fused:.4} m over {fused_n}; single views {single:?}; ids {ids_of:?}; \
+         most units on a track {max_units}"
+    );
+    eprintln!("{info}");
+    assert!(fused_n > 500 && single.len() >= 2, "{info}");
+    assert!(fused < best, "{info}");
+    // The overlap was used: some updates carried two units' views.
+    assert!(max_units >= 2, "{info}");
+    for (id, who) in &people_of {
+        assert_eq!(who.len(), 1, "track {id} on both people: {info}");
+    }
+    assert_eq!(ids_of.len(), 2, "{info}");
+    for (who, ids) in &ids_of {
+        assert_eq!(ids.len(), 1, "person {who} had ids {ids:?}: {info}");
+    }
+}
