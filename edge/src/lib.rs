@@ -22,6 +22,7 @@ pub mod config;
 pub mod model;
 pub mod people;
 pub mod pipeline;
+pub mod pose_model;
 pub mod ps1080;
 pub mod queue;
 pub mod skeletons;

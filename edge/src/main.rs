@@ -9,7 +9,6 @@ use std::sync::Arc;
 
 use clap::Parser;
 use edge::config::UnitConfig;
-use edge::model::estimator::Estimator;
 use edge::people::background::Background;
 use edge::people::FinderConfig;
 use edge::pipeline::{run, PipelineConfig};
@@ -99,10 +98,9 @@ fn real_main() -> anyhow::Result<()> {
         .num_threads(cfg.model.threads)
         .build_global()
         .ok();
-    let mut estimator = Estimator::load(&cfg.model.path)?;
-    if let Some(n) = cfg.model.iterations {
-        estimator.set_iterations(n);
-    }
+    // `.rtw`: the random tree walk; otherwise REF weights.
+    let estimator = edge::pose_model::load(&cfg.model.path, cfg.model.iterations)
+        .map_err(|e| anyhow::anyhow!("model.path: {e}"))?;
     let background = cfg
         .people
         .background
@@ -112,10 +110,10 @@ fn real_main() -> anyhow::Result<()> {
         .transpose()?;
     if cli.check {
         println!(
-            "unit {} -> {host}: model {} ({}), sensor {} {} @ {} fps, background {}",
+            "unit {} -> {host}: model {} ({:?}), sensor {} {} @ {} fps, background {}",
             cfg.unit_id,
             cfg.model.path.display(),
-            estimator.meta().config.preset,
+            estimator.family(),
             cfg.sensor.kind,
             cfg.sensor.resolution,
             cfg.sensor.fps,
@@ -153,7 +151,12 @@ fn real_main() -> anyhow::Result<()> {
     if let Some(n) = cfg.people.learn_frames {
         pc.learn_frames = n;
     }
-    let report = run(xtion, &estimator, pc, Arc::new(AtomicBool::new(false)))?;
+    let report = run(
+        xtion,
+        estimator.as_ref(),
+        pc,
+        Arc::new(AtomicBool::new(false)),
+    )?;
     tracing::info!("stopped: {report:?}");
     Ok(())
 }

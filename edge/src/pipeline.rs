@@ -17,13 +17,13 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use protocol::{
-    Downlink, Hello, Intrinsics as WireIntrinsics, ModelFamily, ModelVersion, SemVer, SensorState,
-    Status, TimeResponse, UnitId, UnitKey, Uplink,
+    Downlink, Hello, Intrinsics as WireIntrinsics, ModelVersion, SemVer, SensorState, Status,
+    TimeResponse, UnitId, UnitKey, Uplink,
 };
 
-use crate::model::estimator::Estimator;
 use crate::people::background::Background;
 use crate::people::FinderConfig;
+use crate::pose_model::PoseModel;
 use crate::queue::{DropOldest, Pop};
 use crate::skeletons::{FrameConfig, FrameProcessor, Processed};
 use crate::source::{DepthFrame, DepthSource, SourceError};
@@ -194,7 +194,7 @@ fn board_temperature() -> Option<i16> {
 /// (sensor loss, host loss, bad frames) is handled and counted, not returned.
 pub fn run<S: DepthSource + Send + 'static>(
     source: S,
-    estimator: &Estimator,
+    estimator: &dyn PoseModel,
     cfg: PipelineConfig,
     stop: Arc<AtomicBool>,
 ) -> Result<PipelineReport, PipelineError> {
@@ -237,7 +237,7 @@ pub fn run<S: DepthSource + Send + 'static>(
                 patch: env!("CARGO_PKG_VERSION_PATCH").parse().unwrap_or(0),
             },
             model: ModelVersion {
-                family: ModelFamily::REF,
+                family: estimator.family(),
                 weights_digest: estimator.weights_digest(),
             },
             intrinsics: i,

@@ -13,10 +13,10 @@ use protocol::{
     Intrinsics as WireIntrinsics, Joints, Person, Skeletons, VisibilityMask, JOINT_COUNT,
 };
 
-use crate::model::estimator::Estimator;
 use crate::model::glimpse::Camera;
 use crate::people::background::{Background, BackgroundLearner};
 use crate::people::{FinderConfig, PeopleFinder};
+use crate::pose_model::PoseModel;
 use crate::source::DepthFrame;
 
 /// How frames become skeletons.
@@ -90,7 +90,7 @@ impl FrameProcessor {
     /// Processes one frame captured at unit time `capture_us`.
     pub fn process(
         &mut self,
-        estimator: &Estimator,
+        model: &dyn PoseModel,
         frame: &DepthFrame,
         capture_us: u64,
     ) -> Processed {
@@ -137,7 +137,7 @@ impl FrameProcessor {
         };
         let people: Vec<_> = people.into_iter().take(self.cfg.max_people).collect();
         let centroids: Vec<[f32; 3]> = people.iter().map(|p| p.centroid).collect();
-        let estimates = match estimator.estimate(&depth, w, h, camera, &centroids) {
+        let estimates = match model.estimate_people(&depth, w, h, camera, &people) {
             Ok(e) => e,
             Err(e) => {
                 tracing::error!("pose model: {e}");

@@ -306,3 +306,48 @@ fn trained_baselines_beat_the_mean_pose_on_the_synthetic_world() {
         );
     }
 }
+
+#[test]
+fn the_unit_runs_a_saved_tree_walk_as_its_pose_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let rtw = rtw_train::train(&two_part_set(12, 4), &small_rtw()).unwrap();
+    let path = dir.path().join("walk.rtw");
+    rtw.save(&path).unwrap();
+    let model = edge::pose_model::load(&path, Some(3)).unwrap();
+    assert_eq!(model.family(), protocol::ModelFamily::RANDOM_TREE_WALK);
+    assert_ne!(model.weights_digest(), 0);
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let (mut sum, mut n) = (0.0f32, 0);
+    for i in 0..4 {
+        let f = two_part_frame(&mut rng, i);
+        // The person as the unit's people finder hands it over: its pixels and centroid.
+        let pixels: Vec<usize> = (0..PIXELS).filter(|&k| f.segmentation[k] >= 0).collect();
+        let pd = edge::baseline::PersonDepth::new(&f.depth, WIDTH, PIXELS / WIDTH, |k| {
+            f.segmentation[k] >= 0
+        })
+        .unwrap();
+        let person = edge::people::Person {
+            centroid: pd.centroid(&Camera::ITOP),
+            area: 0.1,
+            bbox: (0, 0, 0, 0),
+            pixels,
+        };
+        let est = model
+            .estimate_people(&f.depth, WIDTH, PIXELS / WIDTH, Camera::ITOP, &[person])
+            .unwrap();
+        assert_eq!(est.len(), 1);
+        assert_eq!(est[0].visibility, [1.0; JOINTS]);
+        for (p, t) in est[0].joints.iter().zip(&f.real_world_coordinates) {
+            sum += (0..3).map(|a| (p[a] - t[a]).powi(2)).sum::<f32>().sqrt();
+            n += 1;
+        }
+    }
+    // The walk lands on the two parts' centres (known answers), as `rtw.estimate` does.
+    let mean = sum / n as f32;
+    assert!(mean < 0.12, "mean joint error {mean} m");
+    // A missing file is an error naming it, not a panic.
+    let err = edge::pose_model::load(&dir.path().join("none.rtw"), None)
+        .err()
+        .unwrap();
+    assert!(err.contains("none.rtw"), "{err}");
+}

@@ -20,7 +20,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context, Result};
-use edge::model::estimator::Estimator;
 use edge::pipeline::PipelineReport;
 use protocol::{UnitId, JOINT_COUNT};
 use serde_json::Value;
@@ -209,14 +208,15 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
     }
     let model = workspace_path(&args.model);
     std::env::set_var("CANDLE_NUM_THREADS", args.threads.max(1).to_string());
-    let mut estimator = Estimator::load(&model).with_context(|| {
-        format!(
-            "loading the pose model {} (train one with `tools train`, or pass --model)",
+    let estimator: Arc<dyn edge::pose_model::PoseModel> =
+        edge::pose_model::load(&model, Some(args.iterations))
+            .map_err(|e| {
+                anyhow::anyhow!(
+            "loading the pose model {} (train one with `tools train`, or pass --model): {e}",
             model.display()
         )
-    })?;
-    estimator.set_iterations(args.iterations);
-    let estimator = Arc::new(estimator);
+            })?
+            .into();
     let mut ward = Ward::standard().context("building the ward")?;
     ward.actors.truncate(args.people);
     let ward = Arc::new(ward);

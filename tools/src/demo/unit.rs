@@ -9,8 +9,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use edge::model::estimator::Estimator;
 use edge::pipeline::{run, PipelineConfig, PipelineReport};
+use edge::pose_model::PoseModel;
 use edge::ps1080::{DepthConstants, Xtion, XtionConfig};
 use protocol::{UnitId, UnitKey};
 
@@ -124,7 +124,7 @@ impl Unit {
         setup: UnitSetup,
         ward: Arc<Ward>,
         clock: SceneClock,
-        estimator: Arc<Estimator>,
+        estimator: Arc<dyn PoseModel>,
         stop: Arc<AtomicBool>,
     ) -> Result<Unit> {
         let cfg = SimConfig::default();
@@ -151,7 +151,7 @@ impl Unit {
             std::thread::Builder::new()
                 .name(format!("unit-{}", setup.id.0))
                 .spawn(move || {
-                    let r = run(xtion, &estimator, pc, stop).map_err(|e| e.to_string());
+                    let r = run(xtion, estimator.as_ref(), pc, stop).map_err(|e| e.to_string());
                     if let Ok(mut slot) = report.lock() {
                         *slot = Some(r);
                     }
