@@ -12,7 +12,7 @@ use protocol::ModelFamily;
 use crate::baseline::rtw::RtwModel;
 use crate::baseline::PersonDepth;
 use crate::model::config::JOINTS;
-use crate::model::estimator::{Estimate, Estimator};
+use crate::model::estimator::{file_digest, Estimate, Estimator};
 use crate::model::glimpse::Camera;
 use crate::people::Person;
 
@@ -77,15 +77,9 @@ impl TreeWalk {
     /// A missing, truncated or corrupt file, named.
     pub fn load(path: &Path) -> Result<Self, String> {
         let model = RtwModel::load(path).map_err(|e| e.to_string())?;
-        let digest = std::fs::read(path).map(|b| fnv1a(&b)).unwrap_or(0);
+        let digest = file_digest(path);
         Ok(TreeWalk { model, digest })
     }
-}
-
-fn fnv1a(bytes: &[u8]) -> u32 {
-    bytes.iter().fold(0x811c_9dc5u32, |h, &x| {
-        (h ^ u32::from(x)).wrapping_mul(0x0100_0193)
-    })
 }
 
 impl PoseModel for TreeWalk {

@@ -403,7 +403,8 @@ fn send(
     }
 }
 
-fn mpjpe(a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]) -> f64 {
+/// Mean per-joint position error of two skeletons, metres.
+pub fn mpjpe(a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]) -> f64 {
     a.iter()
         .zip(b)
         .map(|(p, q)| {

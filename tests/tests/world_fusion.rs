@@ -15,18 +15,9 @@ use host::sim::{addr_for, SimUnit, SimUnitConfig};
 use host::site::{Room, Site, UnitPlacement};
 use nalgebra::{Point2, Point3};
 use protocol::{Uplink, JOINT_COUNT};
+use tests::ward::mpjpe;
 use tools::world::pose::Action;
 use tools::world::ward::{Doing, ScriptedActor, Stretch, Ward};
-
-fn mpjpe(a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(p, q)| {
-            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
-        })
-        .sum::<f64>()
-        / JOINT_COUNT as f64
-}
 
 /// (host time, order, unit, a datagram for the host or `None` for the unit's next capture).
 type Due = (u64, u64, usize, Option<Vec<u8>>);

@@ -24,6 +24,18 @@ pub struct Estimate {
     pub visibility: [f32; JOINTS],
 }
 
+/// FNV-1a of a weights file, 0 if it cannot be read: lets the host tell builds apart (not a
+/// security check).
+pub fn file_digest(path: &Path) -> u32 {
+    std::fs::read(path)
+        .map(|b| {
+            b.iter().fold(0x811c_9dc5u32, |h, &x| {
+                (h ^ u32::from(x)).wrapping_mul(0x0100_0193)
+            })
+        })
+        .unwrap_or(0)
+}
+
 /// A loaded model ready to run.
 pub struct Estimator {
     net: RefNet,
@@ -47,14 +59,7 @@ impl Estimator {
         } else {
             weights::model_paths(base).0
         };
-        // FNV-1a of the weights file: lets the host tell builds apart (not a security check).
-        let digest = std::fs::read(&st)
-            .map(|b| {
-                b.iter().fold(0x811c_9dc5u32, |h, &x| {
-                    (h ^ u32::from(x)).wrapping_mul(0x0100_0193)
-                })
-            })
-            .unwrap_or(0);
+        let digest = file_digest(&st);
         let iterations = meta.config.effective_iterations();
         Ok(Estimator {
             net,

@@ -23,8 +23,7 @@ use super::rtw::{self as rtw_train, RtwTrainParams};
 use super::{load_frames, place, BaselineFrame};
 use crate::dataset::Split;
 use crate::eval::metric::{markdown_table, PartScores};
-use crate::eval::plot::{line_chart, Series};
-use crate::eval::run::{score, EvalReport};
+use crate::eval::run::{score, write_curve_plots, EvalReport};
 use crate::world::camera::View;
 
 /// `tools baseline ...`.
@@ -408,7 +407,7 @@ pub fn evaluate(a: &EvalArgs) -> Result<EvalReport> {
         serde_json::to_string_pretty(&report)?,
     )?;
     std::fs::write(a.out.join("results.md"), markdown(a, &report, &mean))?;
-    plots(&a.out, &report)?;
+    write_curve_plots(&a.out, &report)?;
     Ok(report)
 }
 
@@ -463,35 +462,4 @@ fn markdown(a: &EvalArgs, r: &EvalReport, mean_pose: &EvalReport) -> String {
         rayon::current_num_threads()
     ));
     s
-}
-
-fn plots(out: &Path, r: &EvalReport) -> Result<()> {
-    line_chart(
-        &out.join("pckh.png"),
-        "PCKh",
-        "fraction of the head segment",
-        "joints within (%)",
-        (0.0, 1.0),
-        (0.0, 100.0),
-        &[Series {
-            label: "this model",
-            points: r.pckh.iter().map(|&(f, v)| (f64::from(f), v)).collect(),
-        }],
-    )?;
-    line_chart(
-        &out.join("precision_vs_threshold.png"),
-        "Precision against the distance threshold",
-        "threshold (cm)",
-        "mean precision (%)",
-        (0.0, 20.0),
-        (0.0, 100.0),
-        &[Series {
-            label: "this model",
-            points: r
-                .precision_curve
-                .iter()
-                .map(|&(t, v)| (f64::from(t) * 100.0, v))
-                .collect(),
-        }],
-    )
 }

@@ -285,6 +285,38 @@ fn report_markdown(args: &EvalArgs, meta: &weights::ModelMeta, r: &EvalReport) -
 }
 
 fn write_plots(out: &Path, r: &EvalReport) -> Result<()> {
+    write_curve_plots(out, r)?;
+    let max_e = r
+        .error_per_iteration
+        .iter()
+        .copied()
+        .fold(0.0, f64::max)
+        .max(0.01);
+    line_chart(
+        &out.join("error_vs_iteration.png"),
+        "Mean joint error against iteration",
+        "iteration",
+        "mean error (cm)",
+        (0.0, (r.error_per_iteration.len().max(2) - 1) as f64),
+        (0.0, max_e * 110.0),
+        &[Series {
+            label: "this model",
+            points: r
+                .error_per_iteration
+                .iter()
+                .enumerate()
+                .map(|(t, &e)| (t as f64, e * 100.0))
+                .collect(),
+        }],
+    )
+}
+
+/// The PCKh and precision-against-threshold plots of `r` (`pckh.png`,
+/// `precision_vs_threshold.png`), shared by every method's evaluation.
+///
+/// # Errors
+/// A plot that cannot be written.
+pub fn write_curve_plots(out: &Path, r: &EvalReport) -> Result<()> {
     line_chart(
         &out.join("pckh.png"),
         "PCKh",
@@ -310,29 +342,6 @@ fn write_plots(out: &Path, r: &EvalReport) -> Result<()> {
                 .precision_curve
                 .iter()
                 .map(|&(t, v)| (f64::from(t) * 100.0, v))
-                .collect(),
-        }],
-    )?;
-    let max_e = r
-        .error_per_iteration
-        .iter()
-        .copied()
-        .fold(0.0, f64::max)
-        .max(0.01);
-    line_chart(
-        &out.join("error_vs_iteration.png"),
-        "Mean joint error against iteration",
-        "iteration",
-        "mean error (cm)",
-        (0.0, (r.error_per_iteration.len().max(2) - 1) as f64),
-        (0.0, max_e * 110.0),
-        &[Series {
-            label: "this model",
-            points: r
-                .error_per_iteration
-                .iter()
-                .enumerate()
-                .map(|(t, &e)| (t as f64, e * 100.0))
                 .collect(),
         }],
     )
