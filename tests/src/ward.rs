@@ -708,7 +708,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                             })
                         })
                         .collect();
-                    report.single_view.add(&score(&people, &seen));
+                    report.single_view.add(&score(&people, &[], &seen));
                     if debug {
                         for sk in &seen {
                             for (g, p) in in_view.iter().zip(&people) {
@@ -747,7 +747,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                     .collect();
                 report.max_confirmed_tracks = report.max_confirmed_tracks.max(confirmed.len());
                 let joints: Vec<_> = confirmed.iter().map(|t| t.joints).collect();
-                let sc = score(&people, &joints);
+                let sc = score(&people, &[], &joints);
                 report.fused.add(&sc);
                 let h = hosts_run as usize - 1;
                 if report.fused_by_host.len() <= h {

@@ -673,3 +673,29 @@ fn closing_never_hangs() {
     assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
     assert!(!x.is_open());
 }
+
+#[test]
+fn a_renderer_slower_than_the_frame_rate_loses_frames_as_a_real_device_would() {
+    // Real-time pacing: the device captures on its own clock. When making a frame takes 100 ms
+    // (three frame periods; the demo's renderer on a loaded machine), the frames due meanwhile
+    // are lost and the next one is the frame due now, stamped with its own capture time, so the
+    // scene stays at the capture time instead of falling further behind with every frame.
+    let slow = |i: u64, w: usize, h: usize| {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        ramp(i, w, h)
+    };
+    let sim = XtionSim::new(SimConfig::default(), slow);
+    let mut x = open(&sim, XtionConfig::default());
+    let times: Vec<u64> = (0..4)
+        .map(|_| x.next_frame().expect("a frame").device_time_us)
+        .collect();
+    for pair in times.windows(2) {
+        let gap = pair[1] - pair[0];
+        assert!(
+            gap >= 66_000,
+            "consecutive frames {gap} us apart: {times:?}"
+        );
+    }
+    assert!(sim.stats().overrun_frames >= 4, "{:?}", sim.stats());
+    x.close();
+}

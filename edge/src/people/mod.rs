@@ -109,12 +109,18 @@ impl PeopleFinder {
         let raw = foreground::mask(depth, bg, &c.margin, c.near, c.far);
         let mask = foreground::open3(&raw, width, height);
         let (labels, n) = components::label(&mask, depth, width, height);
-        let mut regions: Vec<Vec<usize>> = vec![Vec::new(); n];
-        for (p, &l) in labels.iter().enumerate() {
-            if l != u32::MAX {
-                regions[l as usize].push(p);
+        let regions = match &c.split {
+            Some(s) => split::merge_fragments(&labels, n, depth, &bg.depth, width, camera, s),
+            None => {
+                let mut regions: Vec<Vec<usize>> = vec![Vec::new(); n];
+                for (p, &l) in labels.iter().enumerate() {
+                    if l != u32::MAX {
+                        regions[l as usize].push(p);
+                    }
+                }
+                regions
             }
-        }
+        };
         let area_of = |px: &[usize]| -> f32 {
             px.iter()
                 .map(|&p| (depth[p] / camera.fx) * (depth[p] / camera.fy))
@@ -126,7 +132,7 @@ impl PeopleFinder {
                 continue;
             }
             let parts = match &c.split {
-                Some(s) => split::split(&region, depth, width, camera, s),
+                Some(s) => split::split(&region, depth, &bg.depth, width, camera, s),
                 None => vec![region],
             };
             for px in parts {

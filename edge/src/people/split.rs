@@ -4,8 +4,17 @@
 //! head's width across, standing out above the shoulders around it. Seeds are local depth
 //! minima of the region whose cap is large enough to be a head (a raised hand is nearer still
 //! but much smaller), that stand out from the ring around them (flat shoulders do not), and
-//! that lie further apart horizontally than two heads can; every pixel then goes to the nearest seed in the horizontal
-//! plane. A region with fewer than two seeds is left whole.
+//! that lie further apart horizontally than two heads can, and that stand high enough above the
+//! empty scene's surface beneath them to be the head of someone upright (standing or sitting): a
+//! person lying on a bed or on the floor has several such minima (head, chest, knees) but none
+//! stands high, and must stay one person. Every pixel then goes to the nearest seed in the
+//! horizontal plane. A region with fewer than two seeds is left whole.
+//!
+//! Before that, [`merge_fragments`] undoes what depth-continuous components do to one person
+//! seen from above: the thighs of someone seated lie a depth step below their shoulders, and a
+//! fallen person's bent legs or an arm may be cut off the body the same way. A small region
+//! with no upright head next to a larger region joins it (a whole person lying down is
+//! larger than any such fragment, so a patient in bed stays apart from the nurse beside her).
 
 use crate::model::glimpse::Camera;
 
@@ -20,6 +29,16 @@ pub struct SplitConfig {
     pub cap_depth: f32,
     /// Smallest cap area to count as a head, square metres.
     pub min_cap_area: f32,
+    /// Least height of a head above the background surface beneath it, metres (a seated
+    /// adult's head is about 1.2 m above the floor and 0.8 m above the seat; a lying person's
+    /// highest point is under 0.5 m above the mattress).
+    pub min_head_height: f32,
+    /// Largest headless fragment that joins the region it touches, square metres (thighs or
+    /// an arm: 0.05-0.15; the smallest adult lying down, 1.45 m x 0.25 m, is over 0.35).
+    pub max_fragment_area: f32,
+    /// How far apart in the image a fragment and its body may be, metres at the fragment's
+    /// depth.
+    pub fragment_reach: f32,
 }
 
 impl Default for SplitConfig {
@@ -29,15 +48,109 @@ impl Default for SplitConfig {
             cap_radius: 0.12,
             cap_depth: 0.20,
             min_cap_area: 0.012,
+            min_head_height: 0.7,
+            max_fragment_area: 0.2,
+            fragment_reach: 0.1,
         }
     }
 }
 
-/// Splits the region `pixels` (indices into the `w`-wide `depth`); returns one pixel list per
-/// person (the input unchanged when it is one person).
+/// Regions of a labelled foreground (`labels` from [`super::components::label`], `n` of them),
+/// with each headless fragment joined to a larger region near it: a fragment is a region whose
+/// highest point stands less than `cfg.min_head_height` above the background and whose surface
+/// area is under `cfg.max_fragment_area`; it joins the largest region that comes within
+/// `cfg.fragment_reach` of it in the image (a shin flat on the floor is no foreground, so a
+/// fallen person's raised knee can sit a few centimetres apart from the body). Returns the
+/// pixel lists of the regions left.
+pub fn merge_fragments(
+    labels: &[u32],
+    n: usize,
+    depth: &[f32],
+    background: &[f32],
+    w: usize,
+    camera: &Camera,
+    cfg: &SplitConfig,
+) -> Vec<Vec<usize>> {
+    let mut regions: Vec<Vec<usize>> = vec![Vec::new(); n];
+    let mut area = vec![0f32; n];
+    let mut top = vec![f32::NEG_INFINITY; n];
+    for (p, &l) in labels.iter().enumerate() {
+        if l == u32::MAX || l as usize >= n {
+            continue;
+        }
+        let r = l as usize;
+        regions[r].push(p);
+        let z = depth[p];
+        area[r] += (z / camera.fx) * (z / camera.fy);
+        if let Some(&b) = background.get(p) {
+            if b > 0.0 {
+                top[r] = top[r].max(b - z);
+            }
+        }
+    }
+    let h = labels.len() / w.max(1);
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    // Smallest fragments first, each into the largest region near it (after earlier joins).
+    let mut order: Vec<usize> = (0..n)
+        .filter(|&a| top[a] < cfg.min_head_height && area[a] <= cfg.max_fragment_area)
+        .collect();
+    order.sort_by(|&a, &b| area[a].total_cmp(&area[b]));
+    for a in order {
+        let mut near: Vec<usize> = Vec::new();
+        // Every second pixel of the fragment is enough to find its neighbours.
+        for &p in regions[a].iter().step_by(2) {
+            let (x, y) = ((p % w) as i64, (p / w) as i64);
+            let reach = (cfg.fragment_reach * camera.fx / depth[p].max(0.1)).ceil() as i64;
+            for yy in (y - reach).max(0)..=(y + reach).min(h as i64 - 1) {
+                for xx in (x - reach).max(0)..=(x + reach).min(w as i64 - 1) {
+                    let m = labels[yy as usize * w + xx as usize];
+                    if m != u32::MAX
+                        && m as usize != a
+                        && (m as usize) < n
+                        && !near.contains(&(m as usize))
+                    {
+                        near.push(m as usize);
+                    }
+                }
+            }
+        }
+        let mut best: Option<usize> = None;
+        for other in near {
+            let o = root(&mut parent, other);
+            if o != a && best.is_none_or(|b| area[o] > area[b]) {
+                best = Some(o);
+            }
+        }
+        if let Some(b) = best {
+            if root(&mut parent, a) == a && area[a] < area[b] {
+                parent[a] = b;
+                area[b] += area[a];
+                top[b] = top[b].max(top[a]);
+            }
+        }
+    }
+    let mut out: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for (i, px) in regions.into_iter().enumerate() {
+        out[root(&mut parent, i)].extend(px);
+    }
+    out.retain(|r| !r.is_empty());
+    out
+}
+
+/// Splits the region `pixels` (indices into the `w`-wide `depth`, and into `background`, the
+/// empty scene's depth, 0 = unknown); returns one pixel list per person (the input unchanged
+/// when it is one person).
 pub fn split(
     pixels: &[usize],
     depth: &[f32],
+    background: &[f32],
     w: usize,
     camera: &Camera,
     cfg: &SplitConfig,
@@ -78,6 +191,11 @@ pub fn split(
     for &c in &candidates {
         let s = pts[c];
         if seeds.iter().any(|q| horiz(q, &s) < cfg.head_separation) {
+            continue;
+        }
+        // Seen from the ceiling, the depth difference to the surface behind is the height.
+        let under = background.get(pixels[c]).copied().unwrap_or(0.0);
+        if under > 0.0 && under - depth[pixels[c]] < cfg.min_head_height {
             continue;
         }
         let (mut cap, mut cx, mut cy, mut cn) = (0f32, 0f32, 0f32, 0f32);
@@ -175,6 +293,135 @@ mod tests {
         (d, px, w)
     }
 
+    /// The empty scene under `d`: a floor 3 m from the sensor.
+    fn floor(d: &[f32]) -> Vec<f32> {
+        vec![3.0; d.len()]
+    }
+
+    /// A person lying on the floor seen from above: a 1.7 m long, 0.4 m wide body surface 0.2 m
+    /// above the floor with head, chest and knee bumps 0.3 m high, each further apart than two
+    /// heads, each a local minimum with a head-sized cap.
+    fn lying_person() -> (Vec<f32>, Vec<usize>, usize, Camera) {
+        let (w, h) = (160, 120);
+        let cam = Camera {
+            fx: 142.86,
+            fy: 142.86,
+            cx: 80.0,
+            cy: 60.0,
+        };
+        let mut d = vec![0f32; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                let p = cam.unproject(u as f32, v as f32, 2.8);
+                if p[0].abs() < 0.85 && p[1].abs() < 0.2 {
+                    let bump = [-0.7f32, 0.0, 0.6]
+                        .iter()
+                        .any(|bx| ((p[0] - bx).powi(2) + p[1].powi(2)).sqrt() < 0.11);
+                    d[v * w + u] = if bump { 2.7 } else { 2.8 };
+                }
+            }
+        }
+        let px = (0..d.len()).filter(|&i| d[i] > 0.0).collect();
+        (d, px, w, cam)
+    }
+
+    /// A depth image 2.9 m above the floor drawn from discs and boxes of given heights (each
+    /// `(x0, x1, y0, y1, radius, height)`: a box when radius is 0, else a disc at (x0, y0)),
+    /// the nearest surface winning; with the empty room behind it.
+    fn draw(
+        shapes: &[(f32, f32, f32, f32, f32, f32)],
+    ) -> (Vec<f32>, Vec<f32>, usize, usize, Camera) {
+        let (w, h) = (160, 120);
+        let cam = Camera {
+            fx: 142.86,
+            fy: 142.86,
+            cx: 80.0,
+            cy: 60.0,
+        };
+        let floor = 2.9;
+        let mut d = vec![floor; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                for &(x0, x1, y0, y1, r, height) in shapes {
+                    let z = floor - height;
+                    let p = cam.unproject(u as f32, v as f32, z);
+                    let inside = if r > 0.0 {
+                        ((p[0] - x0).powi(2) + (p[1] - y0).powi(2)).sqrt() < r
+                    } else {
+                        p[0] >= x0 && p[0] <= x1 && p[1] >= y0 && p[1] <= y1
+                    };
+                    if inside && z < d[v * w + u] {
+                        d[v * w + u] = z;
+                    }
+                }
+            }
+        }
+        (d, vec![floor; w * h], w, h, cam)
+    }
+
+    fn regions_of(
+        d: &[f32],
+        bg: &[f32],
+        w: usize,
+        h: usize,
+        cam: &Camera,
+    ) -> (usize, Vec<Vec<usize>>) {
+        let mask: Vec<bool> = d.iter().zip(bg).map(|(z, b)| *z < b - 0.1).collect();
+        let (labels, n) = super::super::components::label(&mask, d, w, h);
+        (
+            n,
+            merge_fragments(&labels, n, d, bg, w, cam, &SplitConfig::default()),
+        )
+    }
+
+    #[test]
+    fn a_seated_persons_thighs_join_their_body_but_two_people_stay_two() {
+        // Seated, from above: head 1.25 m and shoulders 1.1 m high, thighs 0.55 m high in front.
+        let seated = [
+            (0.0, 0.0, 0.0, 0.0, 0.1, 1.25),
+            (0.0, 0.0, 0.0, 0.0, 0.22, 1.1),
+            (0.15, 0.6, -0.15, 0.15, 0.0, 0.55),
+        ];
+        let (d, bg, w, h, cam) = draw(&seated);
+        let (n, regions) = regions_of(&d, &bg, w, h, &cam);
+        assert_eq!(n, 2, "the depth step cuts the thighs off");
+        assert_eq!(regions.len(), 1);
+        // A patient lying on a bed (0.75 m high, much larger than the nurse) beside a standing
+        // nurse touching her: two people, neither joins the other.
+        let ward = [
+            (-0.2, 1.5, -0.25, 0.25, 0.0, 0.75),
+            (-0.45, 0.0, 0.0, 0.0, 0.1, 1.6),
+            (-0.45, 0.0, 0.0, 0.0, 0.24, 1.5),
+        ];
+        let (d, bg, w, h, cam) = draw(&ward);
+        let (n, regions) = regions_of(&d, &bg, w, h, &cam);
+        assert_eq!(n, 2);
+        assert_eq!(regions.len(), 2);
+        // Fallen on the floor: the body 0.25 m high and a raised knee 5 cm beyond its end (the
+        // shin between is too low to be foreground): one person.
+        let fallen = [
+            (-0.6, 0.4, -0.2, 0.2, 0.0, 0.25),
+            (0.45, 0.7, -0.1, 0.1, 0.0, 0.35),
+        ];
+        let (d, bg, w, h, cam) = draw(&fallen);
+        let (n, regions) = regions_of(&d, &bg, w, h, &cam);
+        assert_eq!(n, 2);
+        assert_eq!(regions.len(), 1);
+    }
+
+    #[test]
+    fn a_person_lying_down_stays_one_region() {
+        let (d, px, w, cam) = lying_person();
+        let parts = split(&px, &d, &floor(&d), w, &cam, &SplitConfig::default());
+        assert_eq!(parts.len(), 1);
+        // Without the height rule the bumps would be taken for three heads.
+        let no_height = SplitConfig {
+            min_head_height: 0.0,
+            ..SplitConfig::default()
+        };
+        assert_eq!(split(&px, &d, &floor(&d), w, &cam, &no_height).len(), 3);
+    }
+
     #[test]
     fn two_touching_people_from_above_become_two_regions() {
         let (d, px, w) = two_people();
@@ -184,7 +431,7 @@ mod tests {
             cx: 80.0,
             cy: 60.0,
         };
-        let parts = split(&px, &d, w, &cam, &SplitConfig::default());
+        let parts = split(&px, &d, &floor(&d), w, &cam, &SplitConfig::default());
         assert_eq!(parts.len(), 2);
         let total: usize = parts.iter().map(Vec::len).sum();
         assert_eq!(total, px.len());
@@ -216,7 +463,7 @@ mod tests {
                 keep.push(v * w + u);
             }
         }
-        let parts = split(&keep, &d, w, &cam, &SplitConfig::default());
+        let parts = split(&keep, &d, &floor(&d), w, &cam, &SplitConfig::default());
         assert_eq!(parts.len(), 1);
     }
 }

@@ -6,6 +6,10 @@
 //! `host` binary, as on a real site) with its dashboard. The demo listens to the host's JSON
 //! stream and prints, every few seconds, the live accuracy of the fused tracks against the
 //! ward's ground truth, the units' sensor counters and the events the host raised.
+//!
+//! `DEMO_DEBUG=1` also prints, for every tracks message, where everyone in the room is (`!`:
+//! torso out of every unit's image) and each confirmed track's torso, units and hits (stderr):
+//! the way to see where a false track or a miss comes from.
 
 pub mod score;
 pub mod site;
@@ -323,6 +327,7 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
     let mut window_events: Vec<String> = Vec::new();
     let mut ids = BTreeMap::new();
     let started = Instant::now();
+    let debug = std::env::var_os("DEMO_DEBUG").is_some();
     let mut next_report = Duration::from_secs_f64(args.report_every.max(0.5));
     let mut buf = vec![0u8; 65536];
     let mut parts: BTreeMap<u64, Vec<Value>> = BTreeMap::new();
@@ -366,13 +371,60 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
                                 .filter_map(joints_of)
                                 .collect();
                             // Only people some unit can see can be tracked.
-                            let truth: Vec<_> = ward
+                            let (truth, unseen): (Vec<_>, Vec<_>) = ward
                                 .truth_at(t)
                                 .into_iter()
-                                .filter(|g| ward.in_view(&g.joints[TORSO], args.units, view_k))
-                                .collect();
+                                .partition(|g| ward.in_view(&g.joints[TORSO], args.units, view_k));
+                            if debug && (!truth.is_empty() || !confirmed.is_empty()) {
+                                let all = ward.truth_at(t);
+                                let th = truth_in_host(&all);
+                                let people: Vec<String> = th
+                                    .iter()
+                                    .zip(&all)
+                                    .map(|(j, g)| {
+                                        format!(
+                                            "({:.2},{:.2},{:.2}){}",
+                                            j[TORSO][0],
+                                            j[TORSO][1],
+                                            j[TORSO][2],
+                                            if ward.in_view(&g.joints[TORSO], args.units, view_k) {
+                                                ""
+                                            } else {
+                                                "!"
+                                            }
+                                        )
+                                    })
+                                    .collect();
+                                let tr: Vec<String> = tracks
+                                    .iter()
+                                    .filter(|t| {
+                                        t.get("state").and_then(Value::as_str) == Some("confirmed")
+                                    })
+                                    .filter_map(|t| {
+                                        let j = joints_of(t)?;
+                                        Some(format!(
+                                            "#{} ({:.2},{:.2},{:.2}) u{} h{}",
+                                            t.get("id")?,
+                                            j[TORSO][0],
+                                            j[TORSO][1],
+                                            j[TORSO][2],
+                                            t.get("units")?,
+                                            t.get("hits")?
+                                        ))
+                                    })
+                                    .collect();
+                                eprintln!(
+                                    "DBG t={t:.2} people {} tracks {}",
+                                    people.join(" "),
+                                    tr.join(" ")
+                                );
+                            }
                             if !truth.is_empty() || !confirmed.is_empty() {
-                                let s = score(&truth_in_host(&truth), &confirmed);
+                                let s = score(
+                                    &truth_in_host(&truth),
+                                    &truth_in_host(&unseen),
+                                    &confirmed,
+                                );
                                 window.add(&s);
                                 report.score.add(&s);
                             }
@@ -407,7 +459,16 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
                 .iter()
                 .map(|u| {
                     let s = u.sim.stats();
-                    format!("unit {}: {} frames", u.id.0, s.frames)
+                    if s.overrun_frames > 0 {
+                        // The simulator renders the ward on the same CPUs as the units' models:
+                        // frames it could not make in time are lost as a real device's would be.
+                        format!(
+                            "unit {}: {} frames ({} not rendered in time)",
+                            u.id.0, s.frames, s.overrun_frames
+                        )
+                    } else {
+                        format!("unit {}: {} frames", u.id.0, s.frames)
+                    }
                 })
                 .collect();
             println!(

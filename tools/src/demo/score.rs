@@ -3,7 +3,9 @@
 //! Each tracks message of the host's JSON stream is compared with the ward at the message's
 //! time: people and confirmed tracks are paired greedily by torso distance (closest first,
 //! within [`PAIR_M`]); a paired track scores its 15 joints (mean error, share within 10 cm),
-//! an unpaired person is a miss and an unpaired track a false track.
+//! an unpaired person is a miss and an unpaired track a false track. People whose torso is out
+//! of every unit's image take part in the pairing but are not scored: a unit may well see their
+//! head or legs at an image's edge, and a track on them is neither right nor false.
 
 use nalgebra::Point3;
 
@@ -73,10 +75,16 @@ fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
-/// Scores one message: `people` and `tracks` are joints in the host frame.
-pub fn score(people: &[[[f64; 3]; NUM_JOINTS]], tracks: &[[[f64; 3]; NUM_JOINTS]]) -> Score {
+/// Scores one message: `people` (in some unit's view), `unseen` (in the room, torso out of
+/// every view) and `tracks` are joints in the host frame.
+pub fn score(
+    people: &[[[f64; 3]; NUM_JOINTS]],
+    unseen: &[[[f64; 3]; NUM_JOINTS]],
+    tracks: &[[[f64; 3]; NUM_JOINTS]],
+) -> Score {
+    let everyone: Vec<&[[f64; 3]; NUM_JOINTS]> = people.iter().chain(unseen).collect();
     let mut cands: Vec<(f64, usize, usize)> = Vec::new();
-    for (i, p) in people.iter().enumerate() {
+    for (i, p) in everyone.iter().enumerate() {
         for (k, t) in tracks.iter().enumerate() {
             let d = dist(&p[joint::TORSO], &t[joint::TORSO]);
             if d <= PAIR_M {
@@ -85,7 +93,7 @@ pub fn score(people: &[[[f64; 3]; NUM_JOINTS]], tracks: &[[[f64; 3]; NUM_JOINTS]
         }
     }
     cands.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let (mut used_p, mut used_t) = (vec![false; people.len()], vec![false; tracks.len()]);
+    let (mut used_p, mut used_t) = (vec![false; everyone.len()], vec![false; tracks.len()]);
     let mut s = Score {
         messages: 1,
         ..Score::default()
@@ -96,6 +104,9 @@ pub fn score(people: &[[[f64; 3]; NUM_JOINTS]], tracks: &[[[f64; 3]; NUM_JOINTS]
         }
         used_p[i] = true;
         used_t[k] = true;
+        if i >= people.len() {
+            continue;
+        }
         s.pairs += 1;
         for (a, b) in people[i].iter().zip(&tracks[k]) {
             let e = dist(a, b);
@@ -106,7 +117,7 @@ pub fn score(people: &[[[f64; 3]; NUM_JOINTS]], tracks: &[[[f64; 3]; NUM_JOINTS]
             }
         }
     }
-    s.missed = used_p.iter().filter(|u| !**u).count() as u64;
+    s.missed = used_p[..people.len()].iter().filter(|u| !**u).count() as u64;
     s.false_tracks = used_t.iter().filter(|u| !**u).count() as u64;
     s
 }
@@ -129,8 +140,13 @@ mod tests {
         let mut near = body(0.05, 0.0);
         near[0][2] += 0.2; // the head 20 cm off
         let tracks = [body(2.0, 0.03), near, body(9.0, 9.0)];
-        let s = score(&people, &tracks);
+        let s = score(&people, &[], &tracks);
         assert_eq!((s.pairs, s.missed, s.false_tracks), (2, 1, 1));
+        // A person out of view at (9, 9): the track there is neither a pair nor false; one
+        // out of view with no track is no miss.
+        let s2 = score(&people, &[body(9.0, 9.2), body(20.0, 0.0)], &tracks);
+        assert_eq!((s2.pairs, s2.missed, s2.false_tracks), (2, 1, 0));
+        assert_eq!(s2.joints, s.joints);
         assert_eq!(s.joints, 30);
         // 29 joints within 10 cm, the head not.
         assert_eq!(s.within_10cm, 29);

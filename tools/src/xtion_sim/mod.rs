@@ -181,6 +181,9 @@ pub struct SimStats {
     pub connects: u64,
     /// Scene frames that had the wrong number of pixels.
     pub bad_scene_frames: u64,
+    /// Frames the device captured but lost because the host (or the renderer behind the
+    /// simulator) fell more than a frame behind the device's clock (realtime mode only).
+    pub overrun_frames: u64,
 }
 
 struct State {
@@ -602,6 +605,15 @@ impl UsbTransport for SimTransport {
                 s = self.inner.state();
                 continue;
             }
+            if s.cfg.realtime {
+                // The device's clock does not wait for the host: frames whose time has passed
+                // are lost, so the scene time of what is rendered stays the capture time.
+                let State { stream, stats, .. } = &mut *s;
+                if let Some(st) = stream.as_mut() {
+                    stats.overrun_frames += st.skip_overrun(now);
+                }
+            }
+            let index = s.stream.as_ref().map_or(index, |st| st.next_frame);
             let epoch = s.stream_epoch;
             drop(s);
             // Render without holding the device, so control transfers go on meanwhile.

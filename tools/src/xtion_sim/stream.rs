@@ -24,6 +24,8 @@ pub(crate) struct DepthStream {
     /// Index of the next frame to send, counted from the stream's start.
     pub next_frame: u64,
     packet_id: u16,
+    /// Packets the last frame took (what a frame lost in the device's FIFO would have used).
+    packets_per_frame: u16,
     started: Instant,
     /// Bytes sent but not yet read by the host.
     pub out: VecDeque<u8>,
@@ -48,6 +50,7 @@ impl DepthStream {
             table: ShiftTable::new(constants),
             next_frame: 0,
             packet_id: cfg.first_packet_id,
+            packets_per_frame: 0,
             started: now,
             out: VecDeque::new(),
         }
@@ -57,6 +60,22 @@ impl DepthStream {
     pub fn due(&self) -> Instant {
         let period = Duration::from_secs_f64(1.0 / f64::from(self.fps.max(1)));
         self.started + period.mul_f64(self.next_frame as f64)
+    }
+
+    /// Frames whose time has passed while the host was not reading: a real PS1080 keeps
+    /// capturing on its own clock and loses what its FIFO cannot hold, so the stream jumps to
+    /// the frame due now, and the packet ids jump by what the lost frames used. Returns the
+    /// number of frames lost. Only whole periods late count: one frame late is still sent.
+    pub fn skip_overrun(&mut self, now: Instant) -> u64 {
+        let period = 1.0 / f64::from(self.fps.max(1));
+        let due_now = (now.saturating_duration_since(self.started).as_secs_f64() / period) as u64;
+        let lost = due_now.saturating_sub(self.next_frame + 1);
+        if lost > 0 {
+            self.next_frame += lost;
+            let ids = (lost * u64::from(self.packets_per_frame)) % 65_536;
+            self.packet_id = self.packet_id.wrapping_add(ids as u16);
+        }
+        lost
     }
 
     /// Device ticks at the end of frame `index`.
@@ -111,6 +130,7 @@ impl DepthStream {
             chunks.resize(2, &[]);
         }
         let last = chunks.len() - 1;
+        self.packets_per_frame = u16::try_from(chunks.len()).unwrap_or(u16::MAX);
         let mut pkt = Vec::with_capacity(size + 12);
         for (i, chunk) in chunks.into_iter().enumerate() {
             let (kind, ts) = match i {
