@@ -16,6 +16,13 @@
 //! carries every stage reached so far. Lying back in the bed for `in_bed_s` re-arms it; the bed
 //! is free again once the occupant has gone from it. Visitors standing by the bed never lay in
 //! it and raise nothing.
+//!
+//! Tracking can break while the occupant gets up (the body changes shape fast between lying and
+//! sitting, and a model's estimate jumps with it): the occupant's track is lost and a new one
+//! starts at the bed. An exit must not be missed for that, so the occupancy passes to a track
+//! whose first update comes within `edge_m` of the bed while the occupant has been unseen for
+//! [`HANDOVER_AFTER_US`] and for at most [`HANDOVER_WITHIN_US`].
+//! A visitor tracked before the occupant vanished never takes it over.
 
 use nalgebra::Point2;
 use protocol::{Joint, JOINT_COUNT};
@@ -28,6 +35,11 @@ use crate::site::{BedExitLevel, BedExitSettings, Site, Zone, ZoneKind};
 const PAST_EDGE_M: f64 = 0.10;
 /// A bed exit's evidence starts this long before its first stage, us.
 const EVIDENCE_BEFORE_US: i64 = 3_000_000;
+/// The occupant unseen this long may hand the bed over to a new track, us (fusion calls a
+/// track lost after 0.6 s; a new track is confirmed within a few frames).
+pub const HANDOVER_AFTER_US: i64 = 300_000;
+/// ... and no longer than this, us.
+pub const HANDOVER_WITHIN_US: i64 = 5_000_000;
 
 const STAGES: [BedStage; 3] = [BedStage::Movement, BedStage::Rising, BedStage::OutOfBed];
 
@@ -45,6 +57,8 @@ enum Phase {
         alerted: bool,
         /// Lying back in the bed since (re-arms after an alert or a partial exit).
         lying_since: Option<i64>,
+        /// The occupant's last update, us.
+        seen: i64,
     },
 }
 
@@ -60,6 +74,8 @@ struct Bed {
 pub struct Beds {
     cfg: BedExitSettings,
     beds: Vec<Bed>,
+    /// The highest track id seen so far (ids are never reused and grow).
+    newest: TrackId,
 }
 
 /// Where a person is relative to one bed.
@@ -87,6 +103,7 @@ impl Beds {
                     })
                 })
                 .collect(),
+            newest: 0,
         }
     }
 
@@ -95,6 +112,8 @@ impl Beds {
         let now = t.time_us;
         let hold = us(self.cfg.hold_s);
         let in_bed = us(self.cfg.in_bed_s);
+        let newest_before = self.newest;
+        self.newest = self.newest.max(t.id);
         for bed in &mut self.beds {
             let p = posture(&bed.zone, t, &self.cfg);
             match &mut bed.phase {
@@ -114,6 +133,7 @@ impl Beds {
                                     reached: [None; 3],
                                     alerted: false,
                                     lying_since: Some(since),
+                                    seen: now,
                                 };
                             }
                         }
@@ -128,10 +148,23 @@ impl Beds {
                     reached,
                     alerted,
                     lying_since,
+                    seen,
                 } => {
                     if *occupant != t.id {
-                        continue;
+                        // A track seen here for the first time, the occupant gone meanwhile.
+                        let unseen = now - *seen;
+                        let first_seen = t.id > newest_before;
+                        let at_bed = outside_by(&bed.zone, t.floor_position()) < self.cfg.edge_m;
+                        if !(first_seen
+                            && at_bed
+                            && (HANDOVER_AFTER_US..=HANDOVER_WITHIN_US).contains(&unseen))
+                        {
+                            continue;
+                        }
+                        // The occupant's track broke: this new one at the bed is them.
+                        *occupant = t.id;
                     }
+                    *seen = now;
                     for (k, s) in STAGES.iter().enumerate() {
                         if p.stage.is_some_and(|ps| ps >= *s) {
                             let from = *since[k].get_or_insert(now);

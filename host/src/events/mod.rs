@@ -534,6 +534,65 @@ mod tests {
         assert!(ev.occupancy().iter().all(|(_, ids)| ids.is_empty()));
     }
 
+    /// `at` with the head at `head_m` (and no joint above it).
+    fn posed(id: TrackId, t_us: i64, p: [f64; 2], head_m: f64) -> FusedUpdate {
+        let mut u = at(id, t_us, p);
+        for j in &mut u.tracks[0].joints {
+            j[2] = j[2].min(head_m);
+        }
+        u.tracks[0].joints[Joint::Head.index()][2] = head_m;
+        u
+    }
+
+    fn bed_exits(out: &[Event]) -> Vec<TrackId> {
+        out.iter()
+            .filter(|e| e.kind.name() == "bed_exit")
+            .map(|e| e.track)
+            .collect()
+    }
+
+    #[test]
+    fn a_patient_whose_track_breaks_while_getting_up_still_raises_the_bed_exit() {
+        // bed-1 of the example site is x 0.2..2.2, y 0.2..1.2. The patient lies in it for 3 s
+        // (track 1), a visitor stands at its side (track 3); track 1 ends, and 0.5 s later a new
+        // track (4) starts standing at the bed's edge and walks off.
+        let lying = |ev: &mut Events, out: &mut Vec<Event>| {
+            for i in 0..90i64 {
+                let t = i * 33_333;
+                out.extend(ev.update(&posed(1, t, [1.2, 0.7], 0.7)));
+                out.extend(ev.update(&posed(3, t, [1.2, 1.4], 1.62)));
+            }
+        };
+        let getting_up = |ev: &mut Events, out: &mut Vec<Event>, id: TrackId, start_us: i64| {
+            for i in 0..45i64 {
+                let t = start_us + i * 33_333;
+                out.extend(ev.update(&posed(id, t, [1.2, 1.3 + 0.02 * i as f64], 1.62)));
+                out.extend(ev.update(&posed(3, t, [1.2, 1.4], 1.62)));
+            }
+        };
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        lying(&mut ev, &mut out);
+        getting_up(&mut ev, &mut out, 4, 3_500_000);
+        assert_eq!(bed_exits(&out), [4], "{out:#?}");
+
+        // Without a new track the visitor at the bedside, tracked all along, never takes over.
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        lying(&mut ev, &mut out);
+        for i in 0..90i64 {
+            out.extend(ev.update(&posed(3, 3_000_000 + i * 33_333, [1.2, 1.3], 1.62)));
+        }
+        assert!(bed_exits(&out).is_empty(), "{out:#?}");
+
+        // A new track long after the occupant vanished (8 s) is someone else.
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        lying(&mut ev, &mut out);
+        getting_up(&mut ev, &mut out, 4, 11_000_000);
+        assert!(bed_exits(&out).is_empty(), "{out:#?}");
+    }
+
     #[test]
     fn events_serialise_flat_with_their_kind() {
         let e = Event {
