@@ -7,10 +7,10 @@
 //! bind = "0.0.0.0:0"                        # optional
 //!
 //! [sensor]
-//! kind = "xtion"          # xtion (rusb)
-//! resolution = "qvga"     # qvga | vga (halved to QVGA for the model)
-//! fps = 30
-//! serial = "1234"         # optional: pick one Xtion of several
+//! kind = "xtion"          # xtion (the project's driver, rusb) | replay | openni2
+//! resolution = "qvga"     # xtion, openni2: qvga | vga (halved to QVGA for the model)
+//! fps = 30                # xtion, openni2: 25 | 30 | 60
+//! serial = "1234"         # xtion, optional: pick one Xtion of several
 //! view = "top"            # top (ceiling) | side (wall)
 //!
 //! [model]
@@ -23,8 +23,25 @@
 //! learn_frames = 30
 //! ```
 //!
-//! Every error names the key at fault (`sensor.fps: ...`), and a value given on the command
-//! line replaces the file's.
+//! The other sources (`docs/edge-sources.md`):
+//!
+//! ```toml
+//! [sensor]
+//! kind = "replay"
+//! path = "/var/lib/ceiling-pose/ward.cpdepth"  # an `edge record` file, or an ITOP
+//!                                              # *_depth_map.h5 (needs the `itop` feature)
+//! pace = "sensor"         # sensor (recorded rate; 30 fps for ITOP) | fast (as fast as used)
+//! loop = false            # start again at the end (default: stop, the unit exits)
+//!
+//! [sensor]
+//! kind = "openni2"        # needs the `openni2` feature and libOpenNI2
+//! uri = "1d27/0601@1/5"   # optional: a device URI or a .oni recording; absent = first device
+//! ```
+//!
+//! A replay takes its frame size, intrinsics and rate from the file (`resolution` and `fps`
+//! are not used). Every error names the key at fault (`sensor.fps: ...`), a key that belongs
+//! to another kind of sensor is an error too, and a value given on the command line replaces
+//! the file's.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -87,6 +104,106 @@ pub struct SensorConfig {
     /// `top` or `side`.
     #[serde(default = "default_view")]
     pub view: String,
+    /// Replay: the file to play.
+    #[serde(default)]
+    pub path: Option<PathBuf>,
+    /// Replay: `sensor` (default) or `fast`.
+    #[serde(default)]
+    pub pace: Option<String>,
+    /// Replay: start again at the end of the file.
+    #[serde(default, rename = "loop")]
+    pub looping: Option<bool>,
+    /// OpenNI2: device URI or `.oni` file; `None` = the first device.
+    #[serde(default)]
+    pub uri: Option<String>,
+}
+
+/// The source a checked `[sensor]` section describes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SensorKind {
+    /// The project's PS1080 driver.
+    Xtion,
+    /// A file.
+    Replay(crate::source::replay::ReplayConfig),
+    /// OpenNI2 (only built with the `openni2` feature): device URI or `.oni` file.
+    OpenNi2 {
+        /// `None` = the first device.
+        uri: Option<String>,
+    },
+}
+
+impl SensorConfig {
+    /// Checks the kind and the keys that belong to it.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming the key.
+    pub fn kind(&self) -> Result<SensorKind, ConfigError> {
+        use crate::source::replay::{Pace, ReplayConfig};
+        let only = |key: &'static str, set: bool, kind: &str| {
+            if set {
+                Err(invalid(
+                    key,
+                    format!("only used with kind = {kind:?} (kind is {:?})", self.kind),
+                ))
+            } else {
+                Ok(())
+            }
+        };
+        let replay_keys = |s: &Self| -> Result<(), ConfigError> {
+            only("sensor.path", s.path.is_some(), "replay")?;
+            only("sensor.pace", s.pace.is_some(), "replay")?;
+            only("sensor.loop", s.looping.is_some(), "replay")
+        };
+        match self.kind.as_str() {
+            "xtion" => {
+                replay_keys(self)?;
+                only("sensor.uri", self.uri.is_some(), "openni2")?;
+                Ok(SensorKind::Xtion)
+            }
+            "replay" => {
+                only("sensor.serial", self.serial.is_some(), "xtion")?;
+                only("sensor.uri", self.uri.is_some(), "openni2")?;
+                let path = self.path.clone().ok_or_else(|| {
+                    invalid(
+                        "sensor.path",
+                        "missing: kind = \"replay\" needs the file to play",
+                    )
+                })?;
+                let pace = match self.pace.as_deref() {
+                    None => Pace::Sensor,
+                    Some(p) => Pace::parse(p).ok_or_else(|| {
+                        invalid(
+                            "sensor.pace",
+                            format!("{p:?}: expected \"sensor\" or \"fast\""),
+                        )
+                    })?,
+                };
+                Ok(SensorKind::Replay(ReplayConfig {
+                    path,
+                    pace,
+                    looping: self.looping.unwrap_or(false),
+                }))
+            }
+            "openni2" => {
+                replay_keys(self)?;
+                only("sensor.serial", self.serial.is_some(), "xtion")?;
+                if !cfg!(feature = "openni2") {
+                    return Err(invalid(
+                        "sensor.kind",
+                        "\"openni2\": this edge was built without the `openni2` feature \
+                         (cargo build -p edge --features openni2, needs libopenni2-dev)",
+                    ));
+                }
+                Ok(SensorKind::OpenNi2 {
+                    uri: self.uri.clone(),
+                })
+            }
+            other => Err(invalid(
+                "sensor.kind",
+                format!("{other:?}: expected \"xtion\", \"replay\" or \"openni2\""),
+            )),
+        }
+    }
 }
 
 /// Model section.
@@ -198,12 +315,7 @@ impl UnitConfig {
             .bind
             .parse()
             .map_err(|e| invalid("bind", format!("{:?} is not ip:port ({e})", self.bind)))?;
-        if self.sensor.kind != "xtion" {
-            return Err(invalid(
-                "sensor.kind",
-                format!("{:?}: expected \"xtion\"", self.sensor.kind),
-            ));
-        }
+        self.sensor.kind()?;
         if !matches!(self.sensor.resolution.as_str(), "qvga" | "vga") {
             return Err(invalid(
                 "sensor.resolution",
@@ -304,6 +416,65 @@ path = "weights/edge-top"
             .unwrap_err()
             .to_string();
         assert!(e.contains("unit_id"), "{e}");
+    }
+
+    #[test]
+    fn replay_and_openni2_sections_are_checked() {
+        use crate::source::replay::Pace;
+        let replay = GOOD.replace(
+            "fps = 30",
+            "kind = \"replay\"\npath = \"/data/r.cpdepth\"\npace = \"fast\"\nloop = true",
+        );
+        let c = UnitConfig::parse(&replay, "unit.toml").unwrap();
+        c.check().unwrap();
+        match c.sensor.kind().unwrap() {
+            SensorKind::Replay(r) => {
+                assert_eq!(r.path, PathBuf::from("/data/r.cpdepth"));
+                assert_eq!((r.pace, r.looping), (Pace::Fast, true));
+            }
+            k => panic!("{k:?}"),
+        }
+        let defaults = GOOD.replace("fps = 30", "kind = \"replay\"\npath = \"x.h5\"");
+        let c = UnitConfig::parse(&defaults, "unit.toml").unwrap();
+        match c.sensor.kind().unwrap() {
+            SensorKind::Replay(r) => assert_eq!((r.pace, r.looping), (Pace::Sensor, false)),
+            k => panic!("{k:?}"),
+        }
+        let cases = [
+            (GOOD.replace("fps = 30", "kind = \"replay\""), "sensor.path"),
+            (
+                replay.replace("pace = \"fast\"", "pace = \"slow\""),
+                "sensor.pace",
+            ),
+            (GOOD.replace("fps = 30", "path = \"x\""), "sensor.path"),
+            (GOOD.replace("fps = 30", "loop = true"), "sensor.loop"),
+            (GOOD.replace("fps = 30", "uri = \"x\""), "sensor.uri"),
+            (
+                replay.replace("loop = true", "serial = \"1\""),
+                "sensor.serial",
+            ),
+            (GOOD.replace("fps = 30", "kind = \"kinect\""), "sensor.kind"),
+        ];
+        for (text, key) in cases {
+            let e = UnitConfig::parse(&text, "unit.toml")
+                .unwrap()
+                .check()
+                .unwrap_err();
+            assert!(e.to_string().starts_with(key), "{e}");
+        }
+        let oni = GOOD.replace("fps = 30", "kind = \"openni2\"\nuri = \"a.oni\"");
+        let c = UnitConfig::parse(&oni, "unit.toml").unwrap();
+        if cfg!(feature = "openni2") {
+            assert_eq!(
+                c.sensor.kind().unwrap(),
+                SensorKind::OpenNi2 {
+                    uri: Some("a.oni".into())
+                }
+            );
+        } else {
+            let e = c.check().unwrap_err().to_string();
+            assert!(e.starts_with("sensor.kind") && e.contains("openni2"), "{e}");
+        }
     }
 
     #[test]

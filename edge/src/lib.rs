@@ -12,10 +12,13 @@
 //! unit runs exactly the code that training and evaluation in `tools` exercise. The wire format
 //! itself belongs to the `protocol` crate; this crate never depends on `tools` or `host`.
 //!
-//! Implemented so far: [`source`] (the `DepthSource` trait), [`ps1080`] (the Xtion driver over
+//! Modules along that path: [`source`] (the `DepthSource` trait, recordings and replays, the
+//! OpenNI2 backend behind the `openni2` feature), [`ps1080`] (the Xtion driver over
 //! `UsbTransport`, with `rusb` for real hardware), [`people`] (background, foreground, one
-//! region per person) and [`model`] (the REF network, its training-time pieces and weights).
-//! The capture-to-uplink pipeline arrives with the edge-runtime issue.
+//! region per person), [`model`] and [`baseline`] behind [`pose_model`] (the REF network or the
+//! random tree walk), [`skeletons`] (one frame's people to a `Skeletons` message), [`uplink`]
+//! and [`pipeline`] (capture thread, drop-oldest [`queue`], sealed UDP, clock exchange);
+//! [`config`] is the unit's TOML file.
 
 pub mod baseline;
 pub mod config;

@@ -1,50 +1,93 @@
 //! `edge`: the ceiling unit's program. Reads its TOML configuration (values on the command
-//! line win), opens the Xtion over USB, loads the pose model and streams sealed skeleton
-//! frames to the host until it is stopped.
+//! line win), opens the configured depth source (the Xtion over USB, a replay, OpenNI2; see
+//! `docs/edge-sources.md`), and then:
+//!
+//! * `edge run` (also with no subcommand): loads the pose model and streams sealed skeleton
+//!   frames to the host until it is stopped or a replay ends;
+//! * `edge record --out FILE (--frames N | --seconds S)`: writes the source's depth frames to
+//!   a recording (`edge::source::recording`) on the unit's own disk, for `kind = "replay"`
+//!   later. The recording stays on the unit: nothing is sent anywhere, no image ever leaves it.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
+use std::time::Duration;
 
-use clap::Parser;
+use clap::{Parser, Subcommand};
 use edge::config::UnitConfig;
 use edge::people::background::Background;
 use edge::people::FinderConfig;
 use edge::pipeline::{run, PipelineConfig};
-use edge::ps1080::params::Resolution;
-use edge::ps1080::{RusbConnector, Xtion, XtionConfig};
+use edge::source::recording::{record, RecordLimit};
 use protocol::UnitId;
 
 #[derive(Debug, Parser)]
 #[command(
     version,
-    about = "ceiling-pose unit: Xtion -> people -> pose model -> sealed UDP"
+    about = "ceiling-pose unit: depth source -> people -> pose model -> sealed UDP"
 )]
 struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Stream skeletons to the host (the default).
+    Run,
+    /// Record depth frames from the configured source to a file on this unit's disk (it stays
+    /// there: no image ever leaves the unit).
+    Record {
+        /// The recording to write (replaced if it exists).
+        #[arg(long)]
+        out: PathBuf,
+        /// Stop after this many frames.
+        #[arg(long, conflicts_with = "seconds", required_unless_present = "seconds")]
+        frames: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+struct Common {
     /// Configuration file.
-    #[arg(long, default_value = "/etc/ceiling-pose/unit.toml")]
+    #[arg(long, global = true, default_value = "/etc/ceiling-pose/unit.toml")]
     config: PathBuf,
     /// Overrides `unit_id`.
-    #[arg(long)]
+    #[arg(long, global = true)]
     unit_id: Option<u16>,
     /// Overrides `host`.
-    #[arg(long)]
+    #[arg(long, global = true)]
     host: Option<String>,
     /// Overrides `model.path`.
-    #[arg(long)]
+    #[arg(long, global = true)]
     model: Option<PathBuf>,
     /// Overrides `model.threads`.
-    #[arg(long)]
+    #[arg(long, global = true)]
     threads: Option<usize>,
     /// Overrides `sensor.serial`.
-    #[arg(long)]
+    #[arg(long, global = true)]
     serial: Option<String>,
     /// Overrides `people.background`.
-    #[arg(long)]
+    #[arg(long, global = true)]
     background: Option<PathBuf>,
+    /// Replays this file instead of the configured sensor (sets `sensor.kind = "replay"` and
+    /// `sensor.path`).
+    #[arg(long, global = true)]
+    replay: Option<PathBuf>,
+    /// Overrides `sensor.pace` (replay): sensor or fast.
+    #[arg(long, global = true)]
+    pace: Option<String>,
+    /// Overrides `sensor.uri` (openni2).
+    #[arg(long, global = true)]
+    uri: Option<String>,
     /// Check the configuration, key and model, then exit.
-    #[arg(long)]
+    #[arg(long, global = true)]
     check: bool,
 }
 
@@ -65,7 +108,8 @@ fn main() -> ExitCode {
 }
 
 fn real_main() -> anyhow::Result<()> {
-    let cli = Cli::parse();
+    let Cli { command, common } = Cli::parse();
+    let cli = common;
     let mut cfg = UnitConfig::load(&cli.config)?;
     if let Some(v) = cli.unit_id {
         cfg.unit_id = v;
@@ -85,7 +129,27 @@ fn real_main() -> anyhow::Result<()> {
     if let Some(v) = cli.background {
         cfg.people.background = Some(v);
     }
+    if let Some(v) = cli.replay {
+        cfg.sensor.kind = "replay".into();
+        cfg.sensor.path = Some(v);
+        cfg.sensor.serial = None;
+        cfg.sensor.uri = None;
+    }
+    if let Some(v) = cli.pace {
+        cfg.sensor.pace = Some(v);
+    }
+    if let Some(v) = cli.uri {
+        cfg.sensor.uri = Some(v);
+    }
     let (host, bind) = cfg.check()?;
+    if let Some(Command::Record {
+        out,
+        frames,
+        seconds,
+    }) = command
+    {
+        return record_to(&cfg, &out, frames, seconds, cli.check);
+    }
     let key = cfg.key()?;
     // candle's f32 matmuls and convolutions run on rayon; its quantised matmuls on a pool of its
     // own sized by CANDLE_NUM_THREADS (default: every core, which on a loaded board made Q8_0
@@ -110,13 +174,11 @@ fn real_main() -> anyhow::Result<()> {
         .transpose()?;
     if cli.check {
         println!(
-            "unit {} -> {host}: model {} ({:?}), sensor {} {} @ {} fps, background {}",
+            "unit {} -> {host}: model {} ({:?}), sensor {}, background {}",
             cfg.unit_id,
             cfg.model.path.display(),
             estimator.family(),
-            cfg.sensor.kind,
-            cfg.sensor.resolution,
-            cfg.sensor.fps,
+            describe_sensor(&cfg),
             if background.is_some() {
                 "loaded"
             } else {
@@ -125,22 +187,7 @@ fn real_main() -> anyhow::Result<()> {
         );
         return Ok(());
     }
-    let connector = match &cfg.sensor.serial {
-        Some(s) => RusbConnector::with_serial(s.clone())?,
-        None => RusbConnector::new()?,
-    };
-    let xtion = Xtion::open(
-        connector,
-        XtionConfig {
-            resolution: if cfg.sensor.resolution == "vga" {
-                Resolution::Vga
-            } else {
-                Resolution::Qvga
-            },
-            fps: u16::from(cfg.sensor.fps),
-            ..XtionConfig::default()
-        },
-    )?;
+    let source = edge::source::open(&cfg.sensor)?;
     let mut pc = PipelineConfig::new(UnitId(cfg.unit_id), key, host);
     pc.bind = bind;
     pc.nominal_fps = cfg.sensor.fps;
@@ -152,11 +199,76 @@ fn real_main() -> anyhow::Result<()> {
         pc.learn_frames = n;
     }
     let report = run(
-        xtion,
+        source,
         estimator.as_ref(),
         pc,
         Arc::new(AtomicBool::new(false)),
     )?;
     tracing::info!("stopped: {report:?}");
+    Ok(())
+}
+
+fn describe_sensor(cfg: &UnitConfig) -> String {
+    let s = &cfg.sensor;
+    match s.kind.as_str() {
+        "replay" => format!(
+            "replay {} (pace {}{})",
+            s.path
+                .as_deref()
+                .unwrap_or(std::path::Path::new("?"))
+                .display(),
+            s.pace.as_deref().unwrap_or("sensor"),
+            if s.looping == Some(true) {
+                ", looping"
+            } else {
+                ""
+            }
+        ),
+        "openni2" => format!(
+            "openni2 {} {} @ {} fps",
+            s.uri.as_deref().unwrap_or("(first device)"),
+            s.resolution,
+            s.fps
+        ),
+        _ => format!("{} {} @ {} fps", s.kind, s.resolution, s.fps),
+    }
+}
+
+/// `edge record`: the configured source to a recording on this unit's disk.
+fn record_to(
+    cfg: &UnitConfig,
+    out: &std::path::Path,
+    frames: Option<u64>,
+    seconds: Option<f64>,
+    check_only: bool,
+) -> anyhow::Result<()> {
+    let limit = match (frames, seconds) {
+        (Some(n), _) => RecordLimit::Frames(n),
+        (None, Some(s)) if s.is_finite() && s > 0.0 => {
+            RecordLimit::Duration(Duration::from_secs_f64(s))
+        }
+        (None, s) => anyhow::bail!("--seconds {s:?}: expected a positive number of seconds"),
+    };
+    if check_only {
+        println!(
+            "record {limit:?} from {} to {}",
+            describe_sensor(cfg),
+            out.display()
+        );
+        return Ok(());
+    }
+    let mut source = edge::source::open(&cfg.sensor)?;
+    let summary = record(source.as_mut(), out, limit).map_err(|e| anyhow::anyhow!(e))?;
+    println!(
+        "recorded {} frames ({} bytes) to {}{}",
+        summary.frames,
+        summary.bytes,
+        out.display(),
+        if summary.source_ended {
+            " (the source ended)"
+        } else {
+            ""
+        }
+    );
     Ok(())
 }

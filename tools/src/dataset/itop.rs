@@ -20,6 +20,11 @@
 //! files, is a [`DatasetError`] naming the file, the dataset and what was expected. Nothing
 //! here panics on bad input.
 //!
+//! The depth-map file's part of the reader (opening, `data` and `id`, the dtype checks and
+//! their errors) is `edge::source::itop` (edge's `itop` feature): the unit replays ITOP files
+//! with it, and this module builds the labelled set on it, converting its errors into
+//! [`DatasetError`]s with the same file, dataset and words.
+//!
 //! Non-zero `is_valid` and `visible_joints` values read as `true`. The writer chunks the large
 //! datasets one frame per chunk (fast random access for training) and compresses them with
 //! HDF5's shuffle and deflate filters (see [`WriteOptions`]).
@@ -27,10 +32,12 @@
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
-use half::f16;
-use hdf5::types::{
-    FixedAscii, FixedUnicode, FloatSize, TypeDescriptor, VarLenAscii, VarLenUnicode,
+use edge::source::itop::{
+    check, open_file, read_err, read_floats, read_ints, read_strings, Checked, Class, DepthMapFile,
+    Expect, ItopError, DATA, ID,
 };
+use half::f16;
+use hdf5::types::FixedAscii;
 use ndarray::{s, Array1, Array2, Array3};
 
 use super::{set_paths, DatasetError, Split, HEIGHT, PIXELS, WIDTH};
@@ -38,7 +45,7 @@ use crate::world::body::NUM_JOINTS;
 use crate::world::camera::View;
 
 /// Longest `id` string the reader accepts, bytes.
-pub const MAX_ID_LEN: usize = 64;
+pub use edge::source::itop::MAX_ID_LEN;
 /// Length of the ids the writer writes (`PP_FFFFF`).
 pub const ID_LEN: usize = 8;
 
@@ -92,59 +99,24 @@ pub fn parse_id(id: &str) -> Option<(u8, u32)> {
     Some((p.parse().ok()?, f.parse().ok()?))
 }
 
-/// What class of values a dataset must hold.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Class {
-    Float,
-    Int,
-    /// Integer or float (floats are rounded).
-    Number,
-    Str,
-}
-
-impl Class {
-    fn describe(self) -> &'static str {
-        match self {
-            Class::Float => "float (16, 32 or 64-bit)",
-            Class::Int => "integer or boolean",
-            Class::Number => "integer or float",
-            Class::Str => "string (fixed or variable length)",
-        }
-    }
-
-    fn accepts(self, d: &TypeDescriptor) -> bool {
-        use TypeDescriptor as T;
-        let float = matches!(d, T::Float(_));
-        let int = matches!(d, T::Integer(_) | T::Unsigned(_) | T::Boolean);
-        match self {
-            Class::Float => float,
-            Class::Int => int,
-            Class::Number => float || int,
-            Class::Str => matches!(
-                d,
-                T::FixedAscii(_) | T::FixedUnicode(_) | T::VarLenAscii | T::VarLenUnicode
-            ),
+impl From<ItopError> for DatasetError {
+    fn from(e: ItopError) -> Self {
+        match e {
+            ItopError::File { file, problem } => DatasetError::File { file, problem },
+            ItopError::Dataset {
+                file,
+                dataset,
+                problem,
+            } => DatasetError::Dataset {
+                file,
+                dataset,
+                problem,
+            },
+            ItopError::Invalid(m) => DatasetError::Invalid(m),
         }
     }
 }
 
-/// A dataset the layout requires: name, class and shape after the frame axis.
-struct Expect {
-    name: &'static str,
-    class: Class,
-    tail: &'static [usize],
-}
-
-const DATA: Expect = Expect {
-    name: "data",
-    class: Class::Float,
-    tail: &[HEIGHT, WIDTH],
-};
-const ID: Expect = Expect {
-    name: "id",
-    class: Class::Str,
-    tail: &[],
-};
 const IS_VALID: Expect = Expect {
     name: "is_valid",
     class: Class::Int,
@@ -171,176 +143,6 @@ const SEGMENTATION: Expect = Expect {
     tail: &[HEIGHT, WIDTH],
 };
 
-fn shape_text(tail: &[usize]) -> String {
-    let mut s = String::from("(N");
-    for d in tail {
-        s.push_str(&format!(", {d}"));
-    }
-    s.push(')');
-    s
-}
-
-fn open_file(path: &Path) -> Result<hdf5::File, DatasetError> {
-    if !path.exists() {
-        let mut gz = path.as_os_str().to_owned();
-        gz.push(".gz");
-        let hint = if Path::new(&gz).exists() {
-            " (a .gz of it is there: ITOP is distributed gzipped, gunzip it first)"
-        } else {
-            ""
-        };
-        return Err(DatasetError::file(
-            path,
-            format!("file not found{hint}; expected an ITOP HDF5 file"),
-        ));
-    }
-    hdf5::File::open(path).map_err(|e| {
-        DatasetError::file(
-            path,
-            format!("cannot open as HDF5 (truncated, still gzipped or not an HDF5 file?): {e}"),
-        )
-    })
-}
-
-/// An opened, checked dataset: its handle, dtype and frame count.
-struct Checked {
-    ds: hdf5::Dataset,
-    dtype: TypeDescriptor,
-    frames: usize,
-}
-
-fn check(file: &hdf5::File, path: &Path, e: &Expect) -> Result<Checked, DatasetError> {
-    let want = format!(
-        "expected a {} array of shape {}",
-        e.class.describe(),
-        shape_text(e.tail)
-    );
-    let ds = file
-        .dataset(e.name)
-        .map_err(|_| DatasetError::dataset(path, e.name, format!("missing; {want}")))?;
-    let dtype = ds.dtype().and_then(|t| t.to_descriptor()).map_err(|err| {
-        DatasetError::dataset(path, e.name, format!("unreadable dtype ({err}); {want}"))
-    })?;
-    if !e.class.accepts(&dtype) {
-        return Err(DatasetError::dataset(
-            path,
-            e.name,
-            format!("wrong dtype {dtype}; {want}"),
-        ));
-    }
-    if let TypeDescriptor::FixedAscii(n) | TypeDescriptor::FixedUnicode(n) = dtype {
-        if n > MAX_ID_LEN {
-            return Err(DatasetError::dataset(
-                path,
-                e.name,
-                format!("strings of {n} bytes; expected at most {MAX_ID_LEN}"),
-            ));
-        }
-    }
-    let shape = ds
-        .space()
-        .map(|s| s.shape())
-        .map_err(|err| DatasetError::dataset(path, e.name, format!("unreadable shape ({err})")))?;
-    if shape.len() != e.tail.len() + 1 || shape[1..] != *e.tail {
-        return Err(DatasetError::dataset(
-            path,
-            e.name,
-            format!("wrong shape {shape:?}; {want}"),
-        ));
-    }
-    Ok(Checked {
-        ds,
-        dtype,
-        frames: shape[0],
-    })
-}
-
-fn read_err(path: &Path, name: &str, e: hdf5::Error) -> DatasetError {
-    DatasetError::dataset(
-        path,
-        name,
-        format!("read failed (truncated or corrupt file?): {e}"),
-    )
-}
-
-fn read_strings(c: &Checked, path: &Path, name: &str) -> Result<Vec<String>, DatasetError> {
-    let r = |e| read_err(path, name, e);
-    Ok(match c.dtype {
-        TypeDescriptor::FixedAscii(_) => {
-            c.ds.read_raw::<FixedAscii<MAX_ID_LEN>>()
-                .map_err(r)?
-                .iter()
-                .map(|s| s.as_str().to_string())
-                .collect()
-        }
-        TypeDescriptor::FixedUnicode(_) => {
-            c.ds.read_raw::<FixedUnicode<MAX_ID_LEN>>()
-                .map_err(r)?
-                .iter()
-                .map(|s| s.as_str().to_string())
-                .collect()
-        }
-        TypeDescriptor::VarLenAscii => {
-            c.ds.read_raw::<VarLenAscii>()
-                .map_err(r)?
-                .iter()
-                .map(|s| s.as_str().to_string())
-                .collect()
-        }
-        _ => {
-            c.ds.read_raw::<VarLenUnicode>()
-                .map_err(r)?
-                .iter()
-                .map(|s| s.as_str().to_string())
-                .collect()
-        }
-    })
-}
-
-/// Reads a whole integer (or boolean, or, for [`Class::Number`], float) dataset as i64.
-fn read_ints(c: &Checked, path: &Path, name: &str) -> Result<Vec<i64>, DatasetError> {
-    let r = |e| read_err(path, name, e);
-    Ok(match c.dtype {
-        TypeDescriptor::Boolean => {
-            c.ds.read_raw::<bool>()
-                .map_err(r)?
-                .into_iter()
-                .map(i64::from)
-                .collect()
-        }
-        TypeDescriptor::Float(_) => {
-            let v = c.ds.read_raw::<f64>().map_err(r)?;
-            let mut out = Vec::with_capacity(v.len());
-            for x in v {
-                if !x.is_finite() || x.abs() > 1e9 {
-                    return Err(DatasetError::dataset(
-                        path,
-                        name,
-                        format!("value {x} is not a pixel coordinate"),
-                    ));
-                }
-                out.push(x.round() as i64);
-            }
-            out
-        }
-        _ => c.ds.read_raw::<i64>().map_err(r)?,
-    })
-}
-
-fn read_floats(c: &Checked, path: &Path, name: &str) -> Result<Vec<f32>, DatasetError> {
-    let r = |e| read_err(path, name, e);
-    Ok(match c.dtype {
-        TypeDescriptor::Float(FloatSize::U2) => {
-            c.ds.read_raw::<f16>()
-                .map_err(r)?
-                .into_iter()
-                .map(f16::to_f32)
-                .collect()
-        }
-        _ => c.ds.read_raw::<f32>().map_err(r)?,
-    })
-}
-
 /// Labels of one frame, without the segmentation (see [`ItopReader::labels`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameLabels {
@@ -365,8 +167,9 @@ pub struct FrameLabels {
 pub struct ItopReader {
     depth_path: PathBuf,
     labels_path: PathBuf,
-    data: hdf5::Dataset,
-    data_f16: bool,
+    /// The depth-map file, opened and checked by the unit's own reader (edge's `itop`
+    /// feature), so training, evaluation and the unit's replay read depth the same way.
+    depth: DepthMapFile,
     segmentation: hdf5::Dataset,
     labels: Vec<FrameLabels>,
 }
@@ -380,10 +183,9 @@ impl ItopReader {
 
     /// Opens a depth-map file and its labels file.
     pub fn open(depth_path: &Path, labels_path: &Path) -> Result<Self, DatasetError> {
-        let df = open_file(depth_path)?;
+        let depth = DepthMapFile::open(depth_path)?;
         let lf = open_file(labels_path)?;
-        let data = check(&df, depth_path, &DATA)?;
-        let n = data.frames;
+        let n = depth.len();
         let same_count = |c: &Checked, path: &Path, name: &str| {
             if c.frames == n {
                 Ok(())
@@ -399,8 +201,6 @@ impl ItopReader {
                 ))
             }
         };
-        let depth_id = check(&df, depth_path, &ID)?;
-        same_count(&depth_id, depth_path, ID.name)?;
         let mut label_sets = Vec::new();
         for e in [&ID, &IS_VALID, &VISIBLE, &IMAGE, &WORLD, &SEGMENTATION] {
             let c = check(&lf, labels_path, e)?;
@@ -410,7 +210,7 @@ impl ItopReader {
         let [lid, valid, vis, img, world, seg]: [Checked; 6] = label_sets
             .try_into()
             .map_err(|_| DatasetError::Invalid("internal: label dataset count".into()))?;
-        let ids = read_strings(&depth_id, depth_path, ID.name)?;
+        let ids = depth.ids().to_vec();
         let label_ids = read_strings(&lid, labels_path, ID.name)?;
         if let Some(i) = (0..n).find(|&i| ids[i] != label_ids[i]) {
             return Err(DatasetError::dataset(
@@ -468,8 +268,7 @@ impl ItopReader {
         Ok(Self {
             depth_path: depth_path.to_path_buf(),
             labels_path: labels_path.to_path_buf(),
-            data_f16: data.dtype == TypeDescriptor::Float(FloatSize::U2),
-            data: data.ds,
+            depth,
             segmentation: seg.ds,
             labels,
         })
@@ -492,7 +291,7 @@ impl ItopReader {
 
     /// Whether the depth file stores `data` as float16 (as ITOP does).
     pub fn depth_is_f16(&self) -> bool {
-        self.data_f16
+        self.depth.depth_is_f16()
     }
 
     fn check_range(&self, r: &Range<usize>) -> Result<(), DatasetError> {
@@ -511,19 +310,7 @@ impl ItopReader {
     /// Depth maps of frames `range` as f32 metres, row-major, `PIXELS` per frame.
     pub fn read_depth(&self, range: Range<usize>) -> Result<Vec<f32>, DatasetError> {
         self.check_range(&range)?;
-        if range.is_empty() {
-            return Ok(Vec::new());
-        }
-        let sel = s![range.start..range.end, .., ..];
-        let r = |e| read_err(&self.depth_path, DATA.name, e);
-        let v: Vec<f32> = if self.data_f16 {
-            let a: Array3<f16> = self.data.read_slice(sel).map_err(r)?;
-            a.iter().map(|x| x.to_f32()).collect()
-        } else {
-            let a: Array3<f32> = self.data.read_slice(sel).map_err(r)?;
-            a.iter().copied().collect()
-        };
-        Ok(v)
+        Ok(self.depth.read_depth(range)?)
     }
 
     /// Segmentations of frames `range`, row-major, `PIXELS` per frame.
@@ -831,4 +618,114 @@ pub fn write_set(
     w.append(frames)?;
     w.finish()?;
     Ok(set_paths(dir, view, split))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use edge::source::itop::{metres_to_mm, INTRINSICS};
+    use edge::source::replay::{Pace, ReplayConfig, ReplaySource};
+    use edge::source::{DepthSource, SourceError};
+
+    fn frame(k: usize) -> ItopFrame {
+        ItopFrame {
+            id: format_id(4, k as u32),
+            // 0 (no reading) every 13th pixel, otherwise 0.5..4.5 m, a different ramp per frame.
+            depth: (0..PIXELS)
+                .map(|i| {
+                    if i % 13 == 0 {
+                        0.0
+                    } else {
+                        0.5 + 4.0 * (((i * 7 + k * 1009) % 4001) as f32 / 4000.0)
+                    }
+                })
+                .collect(),
+            is_valid: true,
+            visible_joints: [true; NUM_JOINTS],
+            image_coordinates: [[160, 120]; NUM_JOINTS],
+            real_world_coordinates: [[0.0, 0.0, 2.0]; NUM_JOINTS],
+            segmentation: vec![-1; PIXELS],
+        }
+    }
+
+    #[test]
+    fn an_itop_file_from_the_writer_replays_through_the_unit_in_millimetres() {
+        let dir = tempfile::tempdir().unwrap();
+        let frames: Vec<ItopFrame> = (0..5).map(frame).collect();
+        let (depth_path, _) = write_set(
+            dir.path(),
+            View::Top,
+            Split::Test,
+            &frames,
+            WriteOptions::default(),
+        )
+        .unwrap();
+        let mut r = ReplaySource::open(ReplayConfig {
+            path: depth_path.clone(),
+            pace: Pace::Fast,
+            looping: false,
+        })
+        .unwrap();
+        assert_eq!(r.format(), (WIDTH, HEIGHT, INTRINSICS));
+        for (k, f) in frames.iter().enumerate() {
+            let got = r.next_frame().unwrap();
+            assert_eq!((got.width, got.height), (WIDTH, HEIGHT));
+            assert_eq!(got.frame_number, k as u64);
+            assert_eq!(got.device_time_us, (k as f64 * 1e6 / 30.0).round() as u64);
+            // The file holds float16 metres; the unit gets them rounded to the millimetre.
+            for (i, (&z, &mm)) in f.depth.iter().zip(&got.depth_mm).enumerate() {
+                let stored = f16::from_f32(z).to_f32();
+                assert_eq!(mm, metres_to_mm(stored), "frame {k} pixel {i}");
+                assert_eq!(mm, (f64::from(stored) * 1000.0).round() as u16);
+                // float16 spacing is at most 3.9 mm below 8 m: within 2.5 mm of the original.
+                assert!(
+                    (f64::from(mm) - f64::from(z) * 1000.0).abs() <= 2.5,
+                    "{z} -> {mm}"
+                );
+                if z == 0.0 {
+                    assert_eq!(mm, 0);
+                }
+            }
+        }
+        assert!(matches!(r.next_frame(), Err(SourceError::Ended)));
+        // The tools reader gets the same metres the replay converted.
+        let reader = ItopReader::open_dir(dir.path(), View::Top, Split::Test).unwrap();
+        assert!(reader.depth_is_f16());
+        let metres = reader.read_depth(0..1).unwrap();
+        assert_eq!(metres[1], f16::from_f32(frames[0].depth[1]).to_f32());
+    }
+
+    #[test]
+    fn a_truncated_itop_file_fails_the_replay_with_its_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let frames: Vec<ItopFrame> = (0..12).map(frame).collect();
+        let (depth_path, _) = write_set(
+            dir.path(),
+            View::Top,
+            Split::Test,
+            &frames,
+            WriteOptions::default(),
+        )
+        .unwrap();
+        let bytes = std::fs::read(&depth_path).unwrap();
+        std::fs::write(&depth_path, &bytes[..bytes.len() / 2]).unwrap();
+        let opened = ReplaySource::open(ReplayConfig {
+            path: depth_path.clone(),
+            pace: Pace::Fast,
+            looping: false,
+        });
+        // HDF5 keeps its index at the end: a cut file usually fails at opening, otherwise at
+        // the first frame it cannot read. Either way the error names the file.
+        let msg = match opened {
+            Err(e) => e.to_string(),
+            Ok(mut r) => loop {
+                match r.next_frame() {
+                    Ok(_) => continue,
+                    Err(SourceError::Ended) => panic!("a truncated file replayed to its end"),
+                    Err(e) => break e.to_string(),
+                }
+            },
+        };
+        assert!(msg.contains("ITOP_top_test_depth_map.h5"), "{msg}");
+    }
 }

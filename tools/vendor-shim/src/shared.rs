@@ -8,7 +8,8 @@
 
 use tools::xtion_sim::{FaultConfig, SimConfig};
 
-/// Environment variable: a comma-separated fault list, e.g. `seed=7,lost=0.002,corrupt=0.001`.
+/// Environment variable: a comma-separated fault list, e.g. `seed=7,lost=0.002,corrupt=0.001`,
+/// and `disconnect=N` to unplug the device after N frames.
 pub const ENV_FAULTS: &str = "XTION_SHIM_FAULTS";
 /// Environment variable: `0` renders frames as fast as the host reads (default: paced at the
 /// stream's frame rate, as the device does).
@@ -44,7 +45,7 @@ pub fn sim_config(get: impl Fn(&str) -> Option<String>) -> SimConfig {
     cfg
 }
 
-/// Parses `seed=7,lost=0.002,corrupt=0.001,garbage=0.01`.
+/// Parses `seed=7,lost=0.002,corrupt=0.001,garbage=0.01,disconnect=40`.
 pub fn faults(spec: &str) -> FaultConfig {
     let mut f = FaultConfig::default();
     for item in spec.split(',') {
@@ -57,6 +58,7 @@ pub fn faults(spec: &str) -> FaultConfig {
             "lost" => f.lost_packets = v.parse().unwrap_or(0.0),
             "corrupt" => f.corrupt_packets = v.parse().unwrap_or(0.0),
             "garbage" => f.garbage = v.parse().unwrap_or(0.0),
+            "disconnect" => f.disconnect_after_frames = v.parse().ok(),
             _ => {}
         }
     }

@@ -1,6 +1,8 @@
 //! The libudev C ABI that `libPS1080.so` imports: an enumeration of the `usb` subsystem that
 //! finds the simulated Xtion with the sysattrs a real one has, its `udev_device` (sysattrs,
-//! device node), and a monitor whose file descriptor never becomes readable (no hot-plug).
+//! device node), and a monitor whose file descriptor becomes readable only when the simulated
+//! device is unplugged (`XTION_SHIM_FAULTS=disconnect=N`, or `XtionSim::unplug`): it then
+//! delivers one `remove` event for the device, as udev does on a real unplug.
 //!
 //! The vendor driver enumerates with `udev_enumerate_add_match_subsystem("usb")` and
 //! `udev_enumerate_add_match_sysattr` on `idVendor`, `idProduct`, `busnum` and `devnum` (value
@@ -12,6 +14,8 @@
 
 use std::ffi::{c_char, c_int, CStr, CString};
 use std::ptr;
+use std::sync::{Mutex, Once, PoisonError};
+use std::time::Duration;
 
 use edge::ps1080::usb::VENDOR_ID;
 
@@ -40,6 +44,56 @@ pub struct Enumerate {
 pub struct UdevDevice {
     attrs: Vec<(CString, CString)>,
     devnode: CString,
+    /// `remove` for a device from the monitor; none for an enumerated one.
+    action: Option<CString>,
+}
+
+fn the_device(action: Option<&str>) -> *mut UdevDevice {
+    let attrs = sysattrs()
+        .iter()
+        .map(|(k, v)| (cstring(k), cstring(v)))
+        .collect();
+    Box::into_raw(Box::new(UdevDevice {
+        attrs,
+        devnode: cstring(DEVNODE),
+        action: action.map(cstring),
+    }))
+}
+
+/// Write ends of the live monitors' pipes: one byte per pending `remove` event. Written and
+/// closed under the lock, so no write reaches a descriptor number reused after a close.
+static MONITOR_WRITERS: Mutex<Vec<c_int>> = Mutex::new(Vec::new());
+
+/// Watches the simulated device and queues a `remove` event on every monitor when it leaves
+/// the bus (once per unplug). Started with the first monitor.
+fn watch_for_unplug() {
+    static STARTED: Once = Once::new();
+    STARTED.call_once(|| {
+        let spawned = std::thread::Builder::new()
+            .name("shim-udev".into())
+            .spawn(|| {
+                let mut was_present = shim().present();
+                loop {
+                    std::thread::sleep(Duration::from_millis(20));
+                    let present = shim().present();
+                    if was_present && !present {
+                        let fds = MONITOR_WRITERS
+                            .lock()
+                            .unwrap_or_else(PoisonError::into_inner);
+                        shim().log(|| format!("udev remove event to {} monitor(s)", fds.len()));
+                        for &fd in fds.iter() {
+                            // SAFETY: `fd` is an open pipe write end (closed only under this
+                            // lock), the buffer one byte.
+                            unsafe { libc::write(fd, b"r".as_ptr().cast(), 1) };
+                        }
+                    }
+                    was_present = present;
+                }
+            });
+        if spawned.is_err() {
+            shim().log(|| "udev: cannot start the unplug watcher".into());
+        }
+    });
 }
 
 /// `struct udev_monitor`: a pipe whose read end is handed out as the netlink fd.
@@ -282,14 +336,7 @@ pub unsafe extern "C" fn udev_device_new_from_syspath(
         if unsafe { text(syspath) }.as_deref() != Some(SYSPATH) {
             return ptr::null_mut();
         }
-        let attrs = sysattrs()
-            .iter()
-            .map(|(k, v)| (cstring(k), cstring(v)))
-            .collect();
-        Box::into_raw(Box::new(UdevDevice {
-            attrs,
-            devnode: cstring(DEVNODE),
-        }))
+        the_device(None)
     })
 }
 
@@ -337,12 +384,19 @@ pub unsafe extern "C" fn udev_device_get_devnode(dev: *mut UdevDevice) -> *const
     })
 }
 
-/// `const char *udev_device_get_action(struct udev_device *dev)`: enumerated devices have none.
+/// `const char *udev_device_get_action(struct udev_device *dev)`: `remove` for the monitor's
+/// event, none for enumerated devices.
+///
+/// # Safety
+/// `dev` is null or a live device.
 #[no_mangle]
-pub extern "C" fn udev_device_get_action(_dev: *mut UdevDevice) -> *const c_char {
+pub unsafe extern "C" fn udev_device_get_action(dev: *mut UdevDevice) -> *const c_char {
     guard(ptr::null(), || {
         shim().called("udev_device_get_action");
-        ptr::null()
+        // SAFETY: per the contract.
+        unsafe { dev.as_ref() }
+            .and_then(|d| d.action.as_ref())
+            .map_or(ptr::null(), |a| a.as_ptr())
     })
 }
 
@@ -375,6 +429,11 @@ pub extern "C" fn udev_monitor_new_from_netlink(
         if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC | libc::O_NONBLOCK) } != 0 {
             return ptr::null_mut();
         }
+        MONITOR_WRITERS
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .push(fds[1]);
+        watch_for_unplug();
         Box::into_raw(Box::new(Monitor { fds }))
     })
 }
@@ -409,8 +468,8 @@ pub extern "C" fn udev_monitor_enable_receiving(_m: *mut Monitor) -> c_int {
     })
 }
 
-/// `int udev_monitor_get_fd(struct udev_monitor *m)`: the pipe's read end (never written, so a
-/// `select()` on it just times out).
+/// `int udev_monitor_get_fd(struct udev_monitor *m)`: the pipe's read end (written only on an
+/// unplug, so until then a `select()` on it just times out).
 ///
 /// # Safety
 /// `m` is null or a live monitor.
@@ -423,12 +482,28 @@ pub unsafe extern "C" fn udev_monitor_get_fd(m: *mut Monitor) -> c_int {
     })
 }
 
-/// `struct udev_device *udev_monitor_receive_device(struct udev_monitor *m)`: no events.
+/// `struct udev_device *udev_monitor_receive_device(struct udev_monitor *m)`: the pending
+/// `remove` event, if the device was unplugged; NULL otherwise (as libudev's non-blocking
+/// receive with nothing queued).
+///
+/// # Safety
+/// `m` is null or a live monitor.
 #[no_mangle]
-pub extern "C" fn udev_monitor_receive_device(_m: *mut Monitor) -> *mut UdevDevice {
+pub unsafe extern "C" fn udev_monitor_receive_device(m: *mut Monitor) -> *mut UdevDevice {
     guard(ptr::null_mut(), || {
         shim().called("udev_monitor_receive_device");
-        ptr::null_mut()
+        // SAFETY: per the contract.
+        let Some(m) = (unsafe { m.as_ref() }) else {
+            return ptr::null_mut();
+        };
+        let mut b = [0u8; 1];
+        // SAFETY: the monitor's own non-blocking read end, a one-byte buffer.
+        if unsafe { libc::read(m.fds[0], b.as_mut_ptr().cast(), 1) } == 1 {
+            shim().log(|| "udev monitor: remove".into());
+            the_device(Some("remove"))
+        } else {
+            ptr::null_mut()
+        }
     })
 }
 
@@ -443,6 +518,10 @@ pub unsafe extern "C" fn udev_monitor_unref(m: *mut Monitor) -> *mut Monitor {
         if !m.is_null() {
             // SAFETY: per the contract, a box from udev_monitor_new_from_netlink given back.
             let b = unsafe { Box::from_raw(m) };
+            let mut writers = MONITOR_WRITERS
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner);
+            writers.retain(|&fd| fd != b.fds[1]);
             for fd in b.fds {
                 // SAFETY: both descriptors are the pipe's, owned by this monitor.
                 unsafe { libc::close(fd) };

@@ -1,10 +1,29 @@
-//! Depth sources: the [`DepthSource`] trait every producer of depth frames implements (the
-//! Xtion driver, replays, simulators), the [`DepthFrame`] they produce and their typed errors.
+//! Depth sources: the [`DepthSource`] trait every producer of depth frames implements, the
+//! [`DepthFrame`] they produce, their typed errors, and the sources the unit can be configured
+//! with (`[sensor] kind`, `docs/edge-sources.md`):
 //!
-//! The unit's pipeline only ever sees this trait, so it runs the same on a live sensor, on the
-//! loopback simulator and on recordings.
+//! | kind | module | what |
+//! |---|---|---|
+//! | `xtion` | [`crate::ps1080`] | the project's PS1080 driver over USB (rusb) |
+//! | `replay` | [`replay`] | the unit's own recordings ([`recording`]) and, with the `itop` feature, ITOP depth maps ([`itop`]) |
+//! | `openni2` | `openni2` (feature `openni2`) | any OpenNI2 device or `.oni` recording, through libOpenNI2 |
+//!
+//! (The fourth source, the loopback simulator in `tools`, is an `xtion` on a simulated USB bus.)
+//! [`open`] turns a checked `[sensor]` section into a source. The unit's pipeline only ever sees
+//! the trait, so it runs the same on a live sensor, on the loopback simulator and on
+//! recordings.
 
 use std::time::{Duration, Instant};
+
+#[cfg(feature = "itop")]
+pub mod itop;
+#[cfg(feature = "openni2")]
+pub mod openni2;
+pub mod recording;
+pub mod replay;
+
+mod open;
+pub use open::open;
 
 /// Pinhole intrinsics of a depth image (pixels; u is the column, v the row).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,6 +111,18 @@ pub trait DepthSource {
     /// [`SourceError::Disconnected`] while the device is still absent, others as
     /// [`DepthSource::next_frame`].
     fn reopen(&mut self) -> Result<(), SourceError>;
+}
+
+/// A boxed source is a source, so [`open`] can hand the pipeline whichever kind the
+/// configuration names.
+impl<S: DepthSource + ?Sized> DepthSource for Box<S> {
+    fn next_frame(&mut self) -> Result<DepthFrame, SourceError> {
+        (**self).next_frame()
+    }
+
+    fn reopen(&mut self) -> Result<(), SourceError> {
+        (**self).reopen()
+    }
 }
 
 #[cfg(test)]
