@@ -1,7 +1,7 @@
 //! `tools bench edge`: the unit's path per frame, stage by stage, on the threads rayon is given
 //! (`RAYON_NUM_THREADS=1` for the one-core goal): USB decode (PS1080 packets of a QVGA 11-bit
-//! frame to millimetres), people finding, the pose model with T = 10 for one person, and
-//! encoding + sealing the `Skeletons` frame. Inputs are synthetic-world ceiling frames sent
+//! frame to millimetres), people finding, the pose model with T = 10 and T = 3 (as the units run
+//! the shipped weights) for one person, and encoding + sealing the `Skeletons` frame. Inputs are synthetic-world ceiling frames sent
 //! through the simulator's packetiser. Median of the repetitions.
 
 use std::time::Instant;
@@ -13,7 +13,7 @@ use edge::model::config::Config;
 use edge::model::gguf::{self, Quant};
 use edge::model::glimpse::DepthFrame;
 use edge::model::ref_net::RefNet;
-use edge::model::refine::{place_mean_pose, refine};
+use edge::model::refine::{place_mean_pose, refine_for};
 use edge::model::weights::ModelMeta;
 use edge::people::background::BackgroundLearner;
 use edge::people::{FinderConfig, PeopleFinder};
@@ -140,22 +140,27 @@ pub fn run(reps: usize) -> Result<()> {
         gguf::quantize(&base, &out, q)?;
         nets.push((name, gguf::load(&out, &dev)?.1));
     }
+    // T = 10 as trained, and T = 3 as the units run the shipped weights (deploy/unit.toml.example,
+    // chosen on the validation set: docs/results.md).
     let mut model_rows = Vec::new();
     let mut last = [[0f32; 3]; 15];
-    for (name, net) in &nets {
-        let mut model_ms = Vec::new();
-        for f in &frames {
-            let df = DepthFrame::new(f, k.width, k.height, camera).map_err(anyhow::Error::msg)?;
-            let init = place_mean_pose(&mean, centroid);
-            let t = Instant::now();
-            let r = refine(net, &[&df], &[init], &dev)?;
-            let p: Vec<Vec<Vec<f32>>> = r.poses[r.poses.len() - 1].to_vec3()?;
-            model_ms.push(t.elapsed().as_secs_f64() * 1000.0);
-            for (o, j) in last.iter_mut().zip(&p[0]) {
-                o.copy_from_slice(j);
+    for iterations in [10, 3] {
+        for (name, net) in &nets {
+            let mut model_ms = Vec::new();
+            for f in &frames {
+                let df =
+                    DepthFrame::new(f, k.width, k.height, camera).map_err(anyhow::Error::msg)?;
+                let init = place_mean_pose(&mean, centroid);
+                let t = Instant::now();
+                let r = refine_for(net, &[&df], &[init], &dev, iterations)?;
+                let p: Vec<Vec<Vec<f32>>> = r.poses[r.poses.len() - 1].to_vec3()?;
+                model_ms.push(t.elapsed().as_secs_f64() * 1000.0);
+                for (o, j) in last.iter_mut().zip(&p[0]) {
+                    o.copy_from_slice(j);
+                }
             }
+            model_rows.push((iterations, *name, median(model_ms)));
         }
-        model_rows.push((*name, median(model_ms)));
     }
 
     let key = UnitKey::from_hex(&"11".repeat(32)).ok_or_else(|| anyhow::anyhow!("key"))?;
@@ -187,15 +192,18 @@ pub fn run(reps: usize) -> Result<()> {
     println!("| stage | ms/frame |\n|---|---:|");
     println!("| USB decode (QVGA 11-bit packets -> mm) | {decode:.2} |");
     println!("| people finding | {people:.2} |");
-    for (name, ms) in &model_rows {
-        println!("| pose model, T = 10, one person, dense+LSTM {name} | {ms:.2} |");
+    for (t, name, ms) in &model_rows {
+        println!("| pose model, T = {t}, one person, dense+LSTM {name} | {ms:.2} |");
     }
     println!("| encode + seal Skeletons | {seal:.3} |");
-    let f32_ms = model_rows.first().map_or(f64::NAN, |r| r.1);
-    for (name, ms) in &model_rows {
+    for (t, name, ms) in &model_rows {
+        let f32_ms = model_rows
+            .iter()
+            .find(|r| r.0 == *t)
+            .map_or(f64::NAN, |r| r.2);
         let total = decode + people + ms + seal;
         println!(
-            "| **total, {name}** | **{total:.2}** ({:.0} % of the 33.3 ms frame period; model {:.2}x of f32) |",
+            "| **total, T = {t}, {name}** | **{total:.2}** ({:.0} % of the 33.3 ms frame period; model {:.2}x of f32 at T = {t}) |",
             100.0 * total / 33.333,
             ms / f32_ms
         );
