@@ -5,6 +5,7 @@
 //! - the loopback simulator of the Xtion at the USB level;
 //! - training, evaluation, quantisation and benchmarks of the pose models in `edge`;
 //! - the paper's tree baselines, RTW and the Shotton forest (`baseline`);
+//! - the paper's comparison tables on the synthetic benchmark (`report`, `tools report`);
 //! - the demo that runs a simulated site (`tools demo`).
 //!
 //! The `tools` binary (`src/main.rs`) is the command-line front end to all of it.
@@ -13,6 +14,7 @@ pub mod bench;
 pub mod dataset;
 pub mod demo;
 pub mod eval;
+pub mod report;
 pub mod train;
 pub mod wire_demo;
 pub mod world;

@@ -52,6 +52,9 @@ enum Command {
     },
     /// Score a model on an ITOP-format test set with the ITOP protocol (table, curves, .npy).
     Eval(tools::eval::run::EvalArgs),
+    /// The paper's comparison tables on the synthetic benchmark: trains what the manifest
+    /// lacks, scores and times every method, writes docs/results.md and its figures.
+    Report(tools::report::ReportArgs),
     /// Train or score the paper's tree baselines (RTW, Shotton forest).
     #[command(subcommand)]
     Baseline(tools::baseline::cli::BaselineCommand),
@@ -218,6 +221,15 @@ fn main() -> Result<()> {
         } => tools::wire_demo::print(frames, clock_offset_ms.saturating_mul(1000)),
         Command::Train(args) => tools::train::cli::run(args),
         Command::Baseline(cmd) => tools::baseline::cli::run(cmd),
+        Command::Report(args) => {
+            tools::report::run::report(&args)?;
+            println!(
+                "wrote {} (figures in {})",
+                args.out.display(),
+                args.figures.display()
+            );
+            Ok(())
+        }
         Command::Quantize {
             weights,
             out,

@@ -27,6 +27,24 @@ pub fn line_chart(
     y_range: (f64, f64),
     series: &[Series],
 ) -> Result<()> {
+    let indexed: Vec<(usize, &Series)> = series.iter().enumerate().collect();
+    line_chart_indexed(path, title, x_label, y_label, x_range, y_range, &indexed)
+}
+
+/// As [`line_chart`], each series with its palette index, so that a method keeps its colour
+/// across charts that show different subsets of the methods.
+///
+/// # Errors
+/// As [`line_chart`].
+pub fn line_chart_indexed(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    x_range: (f64, f64),
+    y_range: (f64, f64),
+    series: &[(usize, &Series)],
+) -> Result<()> {
     let root = BitMapBackend::new(path, (720, 480)).into_drawing_area();
     let draw = || -> Result<(), Box<dyn std::error::Error>> {
         root.fill(&WHITE)?;
@@ -41,7 +59,7 @@ pub fn line_chart(
             .x_desc(x_label)
             .y_desc(y_label)
             .draw()?;
-        for (i, s) in series.iter().enumerate() {
+        for &(i, s) in series {
             let color = Palette99::pick(i).to_rgba();
             chart
                 .draw_series(LineSeries::new(
