@@ -259,16 +259,21 @@ pub fn split(
 mod tests {
     use super::*;
 
-    /// Two "people" seen from above at 1.6 m to their heads: each a disc of shoulders 1.8 m away
-    /// with a head disc on top, touching each other.
-    fn two_people() -> (Vec<f32>, Vec<usize>, usize) {
-        let (w, h) = (160, 120);
-        let cam = Camera {
+    /// A QQVGA-sized camera (160 x 120, f = 142.86 px).
+    fn cam() -> Camera {
+        Camera {
             fx: 142.86,
             fy: 142.86,
             cx: 80.0,
             cy: 60.0,
-        };
+        }
+    }
+
+    /// Two "people" seen from above at 1.6 m to their heads: each a disc of shoulders 1.8 m away
+    /// with a head disc on top, touching each other.
+    fn two_people() -> (Vec<f32>, Vec<usize>, usize) {
+        let (w, h) = (160, 120);
+        let cam = cam();
         let mut d = vec![0f32; w * h];
         let mut px = Vec::new();
         for (cx, cy) in [(-0.25f32, 0.0f32), (0.25, 0.0)] {
@@ -303,12 +308,7 @@ mod tests {
     /// heads, each a local minimum with a head-sized cap.
     fn lying_person() -> (Vec<f32>, Vec<usize>, usize, Camera) {
         let (w, h) = (160, 120);
-        let cam = Camera {
-            fx: 142.86,
-            fy: 142.86,
-            cx: 80.0,
-            cy: 60.0,
-        };
+        let cam = cam();
         let mut d = vec![0f32; w * h];
         for v in 0..h {
             for u in 0..w {
@@ -332,12 +332,7 @@ mod tests {
         shapes: &[(f32, f32, f32, f32, f32, f32)],
     ) -> (Vec<f32>, Vec<f32>, usize, usize, Camera) {
         let (w, h) = (160, 120);
-        let cam = Camera {
-            fx: 142.86,
-            fy: 142.86,
-            cx: 80.0,
-            cy: 60.0,
-        };
+        let cam = cam();
         let floor = 2.9;
         let mut d = vec![floor; w * h];
         for v in 0..h {
@@ -425,12 +420,7 @@ mod tests {
     #[test]
     fn two_touching_people_from_above_become_two_regions() {
         let (d, px, w) = two_people();
-        let cam = Camera {
-            fx: 142.86,
-            fy: 142.86,
-            cx: 80.0,
-            cy: 60.0,
-        };
+        let cam = cam();
         let parts = split(&px, &d, &floor(&d), w, &cam, &SplitConfig::default());
         assert_eq!(parts.len(), 2);
         let total: usize = parts.iter().map(Vec::len).sum();
@@ -447,12 +437,7 @@ mod tests {
     #[test]
     fn a_raised_hand_does_not_split_a_person() {
         let (mut d, _, w) = two_people();
-        let cam = Camera {
-            fx: 142.86,
-            fy: 142.86,
-            cx: 80.0,
-            cy: 60.0,
-        };
+        let cam = cam();
         // Keep only the left person and give them a small raised hand 0.45 m from the head,
         // further than two heads' separation.
         let mut keep: Vec<usize> = (0..d.len()).filter(|&i| d[i] > 0.0 && i % w < 80).collect();

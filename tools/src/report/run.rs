@@ -546,23 +546,30 @@ fn time_ref(model: &Path, inputs: &[(Vec<f32>, [f32; 3])]) -> Result<Speed> {
         .iter()
         .map(|(_, c)| place_mean_pose(&meta.mean_pose, *c))
         .collect();
-    let mut total = 0.0;
-    for (i, (f, init)) in frames.iter().zip(&inits).enumerate() {
-        let t0 = Instant::now();
-        let r = refine(&net, &[f], std::slice::from_ref(init), &dev)?;
+    timed_frames(frames.len(), |i| {
+        let r = refine(&net, &[&frames[i]], std::slice::from_ref(&inits[i]), &dev)?;
         let last = r.poses.last().context("no iteration output")?;
         let _: Vec<Vec<Vec<f32>>> = last.to_vec3()?;
+        Ok(())
+    })
+}
+
+/// Mean ms per call of `run(i)` for `i` in `0..n`, the first call a warm-up left out.
+fn timed_frames(n: usize, mut run: impl FnMut(usize) -> Result<()>) -> Result<Speed> {
+    if n < 2 {
+        bail!("timing needs at least 2 frames");
+    }
+    let mut total = 0.0;
+    for i in 0..n {
+        let t0 = Instant::now();
+        run(i)?;
         if i > 0 {
             total += t0.elapsed().as_secs_f64();
         }
     }
-    let timed = frames.len().saturating_sub(1);
-    if timed == 0 {
-        bail!("timing needs at least 2 frames");
-    }
     Ok(Speed {
-        ms_per_frame: 1000.0 * total / timed as f64,
-        frames: timed,
+        ms_per_frame: 1000.0 * total / (n - 1) as f64,
+        frames: n - 1,
     })
 }
 
@@ -577,22 +584,9 @@ fn time_baseline(
     let m = Loaded::load(method, model)
         .with_context(|| format!("loading model {}", model.display()))?;
     let frames = load_frames(data, view_of(view), Split::Test, Some(n))?;
-    let mut total = 0.0;
-    for (i, f) in frames.iter().enumerate() {
-        let t0 = Instant::now();
-        let p = m.estimate(f, i as u64)?;
-        std::hint::black_box(p);
-        if i > 0 {
-            total += t0.elapsed().as_secs_f64();
-        }
-    }
-    let timed = frames.len().saturating_sub(1);
-    if timed == 0 {
-        bail!("timing needs at least 2 frames");
-    }
-    Ok(Speed {
-        ms_per_frame: 1000.0 * total / timed as f64,
-        frames: timed,
+    timed_frames(frames.len(), |i| {
+        std::hint::black_box(m.estimate(&frames[i], i as u64)?);
+        Ok(())
     })
 }
 

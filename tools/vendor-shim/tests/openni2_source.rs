@@ -12,6 +12,8 @@
 //!
 //! Needs `libopenni2-0`, `libopenni2-dev` (`.ci/apt-packages`).
 
+mod common;
+
 #[path = "../src/shared.rs"]
 #[allow(dead_code)]
 mod shared;
@@ -26,29 +28,13 @@ use edge::source::recording::{RecordingHeader, RecordingReader, RecordingWriter,
 use edge::source::{DepthFrame, DepthSource, Intrinsics, SourceError};
 use tools::xtion_sim::SimConfig;
 
+use common::{profile_dir, shim_path, PS1080_DRIVER};
+
 const ENV_CHILD: &str = "EDGE_OPENNI2_CHILD";
 const ENV_DIR: &str = "EDGE_OPENNI2_DIR";
-const PS1080_DRIVER: &str = "/usr/lib/x86_64-linux-gnu/OpenNI2/Drivers/libPS1080.so.0";
 const FPS: u16 = 30;
 const LIVE_FRAMES: usize = 20;
 const ONI_FRAMES: usize = 12;
-
-fn profile_dir() -> PathBuf {
-    let exe = std::env::current_exe().expect("test binary path");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>/deps/<test>")
-        .to_path_buf()
-}
-
-fn shim_path() -> PathBuf {
-    let dir = profile_dir();
-    [dir.join("deps"), dir.clone()]
-        .iter()
-        .map(|d| d.join("libvendor_shim.so"))
-        .find(|p| p.exists())
-        .unwrap_or_else(|| panic!("libvendor_shim.so is not in {}", dir.display()))
-}
 
 fn config(uri: Option<String>) -> OpenNi2Config {
     OpenNi2Config {

@@ -11,6 +11,8 @@
 //!
 //! Needs `libopenni2-0`, `libopenni2-dev` and `g++` (`.ci/apt-packages`).
 
+mod common;
+
 #[path = "../src/shared.rs"]
 #[allow(dead_code)]
 mod shared;
@@ -30,27 +32,7 @@ use edge::ps1080::{DepthConstants, Resolution, ShiftTable, Xtion, XtionConfig};
 use edge::source::DepthSource;
 use tools::xtion_sim::{SimConfig, XtionSim};
 
-/// The vendor driver's location in Debian's `libopenni2-0`.
-const PS1080_DRIVER: &str = "/usr/lib/x86_64-linux-gnu/OpenNI2/Drivers/libPS1080.so.0";
-
-/// `target/<profile>/`, where cargo put the shim next to this test's `deps/` folder.
-fn profile_dir() -> PathBuf {
-    let exe = std::env::current_exe().expect("test binary path");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>/deps/<test>")
-        .to_path_buf()
-}
-
-/// The shim: cargo builds it (in `deps/`) as the library of this test's package.
-fn shim_path() -> PathBuf {
-    let dir = profile_dir();
-    [dir.join("deps"), dir.clone()]
-        .iter()
-        .map(|d| d.join("libvendor_shim.so"))
-        .find(|p| p.exists())
-        .unwrap_or_else(|| panic!("libvendor_shim.so is not in {}", dir.display()))
-}
+use common::{profile_dir, shim_path, PS1080_DRIVER};
 
 /// Compiles the OpenNI2 client once per test binary.
 fn client() -> PathBuf {
