@@ -19,6 +19,44 @@ use protocol::{
 };
 
 use crate::ingest::Outgoing;
+use crate::site::{Room, Site, UnitPlacement};
+
+/// A site for simulated units: a `width` x `depth` m room (corner at the origin) under a
+/// `ceiling_m` ceiling, each unit placed at its configured pose (6 m range, normal noise), no
+/// zones or events. The scenes and tests of the host and the workspace share it.
+pub fn site_for(
+    name: &str,
+    width: f64,
+    depth: f64,
+    ceiling_m: f64,
+    units: &[SimUnitConfig],
+) -> Site {
+    Site {
+        name: name.into(),
+        room: Room {
+            outline: vec![
+                nalgebra::Point2::new(0.0, 0.0),
+                nalgebra::Point2::new(width, 0.0),
+                nalgebra::Point2::new(width, depth),
+                nalgebra::Point2::new(0.0, depth),
+            ],
+            ceiling_m,
+        },
+        units: units
+            .iter()
+            .map(|u| UnitPlacement {
+                id: u.id,
+                name: format!("u{}", u.id.0),
+                camera_to_world: u.pose,
+                max_range_m: 6.0,
+                noise_scale: 1.0,
+            })
+            .collect(),
+        zones: Vec::new(),
+        events: Default::default(),
+        mqtt: None,
+    }
+}
 
 /// A small deterministic generator (splitmix64), so scenes are the same on every run.
 #[derive(Debug, Clone)]

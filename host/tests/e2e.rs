@@ -9,9 +9,7 @@ use std::time::Duration;
 use host::fusion::{Fusion, FusionConfig, TrackState};
 use host::ingest::{DropReason, Ingest, IngestConfig};
 use host::service::{self, HostClock, Outputs, ServiceConfig};
-use host::sim::{SimUnit, SimUnitConfig, Walker};
-use host::site::{Room, Site, UnitPlacement};
-use nalgebra::Point2;
+use host::sim::{site_for, SimUnit, SimUnitConfig, Walker};
 use protocol::{Sealer, UnitId, UnitKey, Uplink, JOINT_COUNT};
 use tokio::net::UdpSocket;
 
@@ -64,31 +62,7 @@ async fn three_units_and_an_attacker_over_loopback() {
         c.drop_frame = 0.0;
         c.miss_person = 0.0;
     }
-    let site = Site {
-        name: "e2e".into(),
-        room: Room {
-            outline: vec![
-                Point2::new(0.0, 0.0),
-                Point2::new(5.0, 0.0),
-                Point2::new(5.0, 5.0),
-                Point2::new(0.0, 5.0),
-            ],
-            ceiling_m: 2.8,
-        },
-        units: cfgs
-            .iter()
-            .map(|c| UnitPlacement {
-                id: c.id,
-                name: format!("u{}", c.id.0),
-                camera_to_world: c.pose,
-                max_range_m: 6.0,
-                noise_scale: 1.0,
-            })
-            .collect(),
-        zones: Vec::new(),
-        events: Default::default(),
-        mqtt: None,
-    };
+    let site = site_for("e2e", 5.0, 5.0, 2.8, &cfgs);
     let keys: BTreeMap<UnitId, UnitKey> = cfgs.iter().map(|c| (c.id, c.key.clone())).collect();
     let socket = UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let host_addr = socket.local_addr().unwrap();

@@ -7,9 +7,9 @@ use std::net::SocketAddr;
 
 use host::fusion::{Fusion, FusionConfig, Lifecycle, TrackState};
 use host::ingest::{Ingest, IngestConfig, Outcome, Outgoing, ViewFrame};
-use host::sim::{SimHost, SimUnit, SimUnitConfig, Walker, World};
-use host::site::{Room, Site, UnitPlacement};
-use nalgebra::{Point2, Point3};
+use host::sim::{site_for, SimHost, SimUnit, SimUnitConfig, Walker, World};
+use host::site::Site;
+use nalgebra::Point3;
 use protocol::{Joint, Joints, Person, Skeletons, UnitId, VisibilityMask, JOINT_COUNT};
 
 // The world starts at host time 1 s (a unit clock 200 ms behind the host must not be
@@ -17,31 +17,7 @@ use protocol::{Joint, Joints, Person, Skeletons, UnitId, VisibilityMask, JOINT_C
 const WARMUP_US: i64 = 2_500_000;
 
 fn site_of(units: &[SimUnitConfig]) -> Site {
-    Site {
-        name: "test".into(),
-        room: Room {
-            outline: vec![
-                Point2::new(0.0, 0.0),
-                Point2::new(9.0, 0.0),
-                Point2::new(9.0, 4.0),
-                Point2::new(0.0, 4.0),
-            ],
-            ceiling_m: 2.8,
-        },
-        units: units
-            .iter()
-            .map(|u| UnitPlacement {
-                id: u.id,
-                name: format!("u{}", u.id.0),
-                camera_to_world: u.pose,
-                max_range_m: 6.0,
-                noise_scale: 1.0,
-            })
-            .collect(),
-        zones: Vec::new(),
-        events: Default::default(),
-        mqtt: None,
-    }
+    site_for("test", 9.0, 4.0, 2.8, units)
 }
 
 fn mpjpe(a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]) -> f64 {

@@ -11,9 +11,8 @@ use std::collections::{BTreeMap, BTreeSet, BinaryHeap};
 
 use host::fusion::{Fusion, FusionConfig, TrackState};
 use host::ingest::{Ingest, IngestConfig, Outcome};
-use host::sim::{addr_for, SimUnit, SimUnitConfig};
-use host::site::{Room, Site, UnitPlacement};
-use nalgebra::{Point2, Point3};
+use host::sim::{addr_for, site_for, SimUnit, SimUnitConfig};
+use nalgebra::Point3;
 use protocol::{Uplink, JOINT_COUNT};
 use tests::ward::mpjpe;
 use tools::world::pose::Action;
@@ -88,31 +87,7 @@ fn world_people_crossing_under_three_units_fuse_better_than_any_single_view() {
             c
         })
         .collect();
-    let site = Site {
-        name: "world-fusion".into(),
-        room: Room {
-            outline: vec![
-                Point2::new(0.0, 0.0),
-                Point2::new(5.8, 0.0),
-                Point2::new(5.8, 6.8),
-                Point2::new(0.0, 6.8),
-            ],
-            ceiling_m: 3.0,
-        },
-        units: cfgs
-            .iter()
-            .map(|c| UnitPlacement {
-                id: c.id,
-                name: format!("u{}", c.id.0),
-                camera_to_world: c.pose,
-                max_range_m: 6.0,
-                noise_scale: 1.0,
-            })
-            .collect(),
-        zones: Vec::new(),
-        events: Default::default(),
-        mqtt: None,
-    };
+    let site = site_for("world-fusion", 5.8, 6.8, 3.0, &cfgs);
     let keys = cfgs.iter().map(|c| (c.id, c.key.clone())).collect();
     let mut ingest = Ingest::new(&keys, 3, IngestConfig::default());
     let mut fusion = Fusion::new(&site, FusionConfig::default());
