@@ -43,40 +43,83 @@ pub fn mask(depth: &[f32], bg: &Background, margin: &Margin, near: f32, far: f32
 }
 
 /// 3x3 erosion followed by 3x3 dilation: removes isolated pixels and thin noise lines while
-/// keeping blobs' shapes.
+/// keeping blobs' shapes. Outside the image counts as background.
 pub fn open3(m: &[bool], w: usize, h: usize) -> Vec<bool> {
-    let pass = |src: &[bool], keep_if_all: bool| -> Vec<bool> {
-        let mut out = vec![false; src.len()];
-        for y in 0..h {
-            for x in 0..w {
-                let mut all = true;
-                let mut any = false;
-                for dy in [-1i64, 0, 1] {
-                    for dx in [-1i64, 0, 1] {
-                        let (yy, xx) = (y as i64 + dy, x as i64 + dx);
-                        let v = yy >= 0
-                            && xx >= 0
-                            && (yy as usize) < h
-                            && (xx as usize) < w
-                            && src[yy as usize * w + xx as usize];
-                        all &= v;
-                        any |= v;
-                    }
-                }
-                out[y * w + x] = if keep_if_all { all } else { any };
-            }
-        }
-        out
-    };
-    let eroded = pass(m, true);
-    let dilated = pass(&eroded, false);
+    let eroded = box3(m, w, h, |a, b| a && b);
+    let dilated = box3(&eroded, w, h, |a, b| a || b);
     // Dilation may grow into pixels that were not foreground: keep the original support.
     dilated.iter().zip(m).map(|(&d, &o)| d && o).collect()
+}
+
+/// `op` over each pixel's 3x3 neighbourhood (outside the image is `false`), as a row pass
+/// then a column pass: the square is separable, so 4 operations a pixel instead of 8.
+fn box3(src: &[bool], w: usize, h: usize, op: impl Fn(bool, bool) -> bool) -> Vec<bool> {
+    let mut rows = vec![false; src.len()];
+    for (o, s) in rows.chunks_mut(w).zip(src.chunks(w)) {
+        for x in 0..w {
+            let left = x > 0 && s[x - 1];
+            let right = x + 1 < w && s[x + 1];
+            o[x] = op(op(left, s[x]), right);
+        }
+    }
+    let mut out = vec![false; src.len()];
+    for y in 0..h {
+        for x in 0..w {
+            let up = y > 0 && rows[(y - 1) * w + x];
+            let down = y + 1 < h && rows[(y + 1) * w + x];
+            out[y * w + x] = op(op(up, rows[y * w + x]), down);
+        }
+    }
+    out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The separable opening equals the 3x3 definition on random masks.
+    #[test]
+    fn the_separable_opening_is_the_3x3_one() {
+        let (w, h) = (13, 9);
+        let brute = |src: &[bool], all: bool| -> Vec<bool> {
+            let mut out = vec![false; src.len()];
+            for y in 0..h as i64 {
+                for x in 0..w as i64 {
+                    let mut vals = Vec::new();
+                    for dy in -1..=1 {
+                        for dx in -1..=1 {
+                            let (yy, xx) = (y + dy, x + dx);
+                            let inside = yy >= 0 && xx >= 0 && yy < h as i64 && xx < w as i64;
+                            vals.push(inside && src[(yy * w as i64 + xx) as usize]);
+                        }
+                    }
+                    out[(y * w as i64 + x) as usize] = if all {
+                        vals.iter().all(|&v| v)
+                    } else {
+                        vals.iter().any(|&v| v)
+                    };
+                }
+            }
+            out
+        };
+        let mut state = 12345u64;
+        for density in [30u64, 60, 85] {
+            let m: Vec<bool> = (0..w * h)
+                .map(|_| {
+                    state = state
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    (state >> 33) % 100 < density
+                })
+                .collect();
+            let expect: Vec<bool> = brute(&brute(&m, true), false)
+                .iter()
+                .zip(&m)
+                .map(|(&d, &o)| d && o)
+                .collect();
+            assert_eq!(open3(&m, w, h), expect, "density {density} %");
+        }
+    }
 
     #[test]
     fn nearer_than_the_margin_is_foreground_and_speckle_goes() {

@@ -164,7 +164,13 @@ pub fn split(
         .collect();
     let area = |z: f32| (z / camera.fx) * (z / camera.fy);
     // Candidates: pixels that are nearest within their 7x7 neighbourhood inside the region.
-    let inside: std::collections::HashSet<usize> = pixels.iter().copied().collect();
+    // Region membership as an image-sized mask: 49 lookups a pixel, so no hashing.
+    let mut inside = vec![false; depth.len()];
+    for &p in pixels {
+        if let Some(m) = inside.get_mut(p) {
+            *m = true;
+        }
+    }
     let mut candidates: Vec<usize> = (0..pixels.len())
         .filter(|&i| {
             let p = pixels[i];
@@ -177,7 +183,7 @@ pub fn split(
                         continue;
                     }
                     let q = yy as usize * w + xx as usize;
-                    if inside.contains(&q) && depth[q] < z {
+                    if inside.get(q).copied().unwrap_or(false) && depth[q] < z {
                         return false;
                     }
                 }
