@@ -1,69 +1,124 @@
 //! The f32 inner loops of the sampler: the forward projection and theta's gradient, which
 //! together are about half of a training step and a quarter of inference.
 //!
-//! Same arithmetic, in the same order, as the generic code in the parent module (which stays
-//! as the f64 oracle and handles the samples near the volume's edge), with what the generic
-//! `Float` version cannot do cheaply: floors by integer casts, bounds tests only at the two
-//! ends of each ray's interior run, theta's gradient accumulated in registers, and rays taken
-//! eight pixels at a time so the interpolation runs lane-parallel (`tools bench model`: 0.84x
-//! the time per frame of the one-ray loops at T = 10). The tests check the lanes bit for bit
-//! against single rays and both against the generic code.
+//! Same arithmetic as the generic code in the parent module (which stays as the f64 oracle),
+//! with what the generic `Float` version cannot do cheaply:
+//! - the volume gets a one-voxel border of zeros ([`Padded`]), so a sample whose footprint is
+//!   partly outside reads its eight corners like any other (outside corners read 0, the
+//!   generic rule) instead of testing each corner; a third of a training step's samples lie
+//!   there once theta leaves the identity (the first and last depth samples of every ray);
+//! - floors by integer casts, bounds tests only at the two ends of each ray's run of samples
+//!   that touch the volume (each coordinate is monotone along the ray);
+//! - rays taken eight pixels at a time so the interpolation runs lane-parallel;
+//! - theta's gradient accumulated in registers.
+//!
+//! Samples wholly inside give the generic code's interior arithmetic bit for bit; samples at
+//! the edge agree with its corner-weight sums to rounding. The tests check the lanes bit for
+//! bit against single rays and both against the generic code.
 
-use super::{corner_values, corners, Geometry};
+use super::Geometry;
 
-/// Whether coordinate `v` has the whole trilinear footprint inside an axis of `n >= 2` voxels
-/// (`0 <= v <= n - 1`); NaN is outside.
-#[inline(always)]
-fn inside(v: f32, n: usize) -> bool {
-    v >= 0.0 && v <= (n - 1) as f32
+/// A copy of one item's volume with a border of zeros one voxel wide on every side.
+struct Padded {
+    v: Vec<f32>,
+    /// Strides of y and z in the padded volume.
+    sy: usize,
+    sz: usize,
 }
 
-/// Voxel cell and fraction of an [`inside`] coordinate; the exact upper edge uses the cell
-/// below with fraction 1, as the generic `interior` does.
-#[inline(always)]
-fn cell(v: f32, n: usize) -> (usize, f32) {
-    // v >= 0, so truncation is the floor.
-    let i = (v as usize).min(n - 2);
-    (i, v - i as f32)
-}
-
-/// The samples of one ray along depth: voxel coordinates `b + r * zt` for each `zt`.
-struct Ray<'a> {
-    b: [f32; 3],
-    r: [f32; 3],
-    zs: &'a [f32],
-}
-
-impl Ray<'_> {
-    #[inline(always)]
-    fn at(&self, k: usize) -> (f32, f32, f32) {
-        let zt = self.zs[k];
-        (
-            self.b[0] + self.r[0] * zt,
-            self.b[1] + self.r[1] * zt,
-            self.b[2] + self.r[2] * zt,
-        )
-    }
-
-    #[inline(always)]
-    fn interior(&self, g: &Geometry, k: usize) -> bool {
-        let (x, y, z) = self.at(k);
-        inside(x, g.w) && inside(y, g.h) && inside(z, g.d)
-    }
-
-    /// The run `lo..hi` of samples whose footprint is wholly inside the volume. Each coordinate
-    /// is monotone in `zt` (and rounding is monotone), so the interior samples of a ray are
-    /// one run: only its two ends need the bounds tests, not every sample.
-    fn interior_run(&self, g: &Geometry) -> (usize, usize) {
-        let n = self.zs.len();
-        match (0..n).find(|&k| self.interior(g, k)) {
-            Some(lo) => {
-                let hi = (lo..n).rev().find(|&k| self.interior(g, k)).unwrap_or(lo);
-                (lo, hi + 1)
+impl Padded {
+    fn new(v: &[f32], g: &Geometry) -> Padded {
+        let (pw, ph) = (g.w + 2, g.h + 2);
+        let mut p = vec![0f32; pw * ph * (g.d + 2)];
+        for (k, plane) in v.chunks(g.h * g.w).enumerate() {
+            for (y, row) in plane.chunks(g.w).enumerate() {
+                let at = ((k + 1) * ph + y + 1) * pw + 1;
+                p[at..at + g.w].copy_from_slice(row);
             }
-            None => (n, n),
+        }
+        Padded {
+            v: p,
+            sy: pw,
+            sz: pw * ph,
         }
     }
+
+    /// The 8 corner values at padded cell `base`, in the order (x, y, z) = 000, 100, 010,
+    /// 110, 001, 101, 011, 111.
+    #[inline(always)]
+    fn corners(&self, base: usize) -> [f32; 8] {
+        let (sy, sz) = (self.sy, self.sz);
+        // One bounds check for the whole footprint.
+        let s = &self.v[base..base + sz + sy + 2];
+        [
+            s[0],
+            s[1],
+            s[sy],
+            s[sy + 1],
+            s[sz],
+            s[sz + 1],
+            s[sz + sy],
+            s[sz + sy + 1],
+        ]
+    }
+}
+
+/// Whether the footprint of coordinate `v` touches an axis of `n >= 2` voxels
+/// (`-1 <= v <= n`); NaN does not.
+#[inline(always)]
+fn touches(v: f32, n: usize) -> bool {
+    v >= -1.0 && v <= n as f32
+}
+
+/// Padded cell and fraction of a touching coordinate: the floor's cell, except that the exact
+/// upper edge `n - 1` uses the cell below with fraction 1, as the generic `interior` does.
+#[inline(always)]
+fn cell(v: f32, n: usize) -> (usize, f32) {
+    let (n, last) = (n as i32, (n - 1) as f32);
+    // v >= 0 in the middle case, so truncation is the floor there. Integer selects rather
+    // than branches, and one float-to-integer conversion.
+    let i = (v.max(0.0) as i32).min(n - 2);
+    let c = if v < 0.0 {
+        0
+    } else if v > last {
+        n
+    } else {
+        i + 1
+    };
+    (c as usize, v - (c - 1) as f32)
+}
+
+/// Padded cell index and fractions of a touching sample.
+#[inline(always)]
+fn locate(g: &Geometry, p: &Padded, (x, y, z): (f32, f32, f32)) -> (usize, [f32; 3]) {
+    let ((xi, fx), (yi, fy), (zi, fz)) = (cell(x, g.w), cell(y, g.h), cell(z, g.d));
+    (zi * p.sz + yi * p.sy + xi, [fx, fy, fz])
+}
+
+/// Trilinear value from the fractions and the corner values.
+#[inline(always)]
+fn lerp3([fx, fy, fz]: [f32; 3], c: [f32; 8]) -> f32 {
+    let c00 = c[0] + (c[1] - c[0]) * fx;
+    let c10 = c[2] + (c[3] - c[2]) * fx;
+    let c01 = c[4] + (c[5] - c[4]) * fx;
+    let c11 = c[6] + (c[7] - c[6]) * fx;
+    let c0 = c00 + (c10 - c00) * fy;
+    let c1 = c01 + (c11 - c01) * fy;
+    c0 + (c1 - c0) * fz
+}
+
+/// dU/d(voxel coordinates) from the fractions and the corner values.
+#[inline(always)]
+fn lerp3_grad([fx, fy, fz]: [f32; 3], c: [f32; 8]) -> [f32; 3] {
+    let (gx, gy, gz) = (1.0 - fx, 1.0 - fy, 1.0 - fz);
+    [
+        gz * (gy * (c[1] - c[0]) + fy * (c[3] - c[2]))
+            + fz * (gy * (c[5] - c[4]) + fy * (c[7] - c[6])),
+        gz * (gx * (c[2] - c[0]) + fx * (c[3] - c[1]))
+            + fz * (gx * (c[6] - c[4]) + fx * (c[7] - c[5])),
+        gy * (gx * (c[4] - c[0]) + fx * (c[5] - c[1]))
+            + fy * (gx * (c[6] - c[2]) + fx * (c[7] - c[3])),
+    ]
 }
 
 /// theta's rows folded with the normalised-to-voxel scale: `voxel_r = row_r . (x, y, z, 1)`.
@@ -95,180 +150,227 @@ pub(super) fn applies(g: &Geometry) -> bool {
     g.d >= 2 && g.h >= 2 && g.w >= 2
 }
 
-/// Pixels of a row sampled together: the interior samples' arithmetic runs lane by lane on
-/// fixed-size arrays, which the compiler vectorises; only the corner reads stay scalar.
-const LANES: usize = 8;
+/// The samples of one ray along depth: voxel coordinates `b + r * zt` for each `zt`.
+struct Ray<'a> {
+    b: [f32; 3],
+    r: [f32; 3],
+    zs: &'a [f32],
+}
 
-/// U of one item into `u` (H*W), from its volume `v` (D*H*W) and theta `th` (12).
-pub(super) fn forward_item(v: &[f32], th: &[f32], g: &Geometry, u: &mut [f32]) {
-    let [rx, ry, rz] = folded_rows(g, th);
-    let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
-    let r = [rx[2], ry[2], rz[2]];
-    let ray = |xt: f32, yt: f32| Ray {
+impl Ray<'_> {
+    #[inline(always)]
+    fn at(&self, k: usize) -> (f32, f32, f32) {
+        let zt = self.zs[k];
+        (
+            self.b[0] + self.r[0] * zt,
+            self.b[1] + self.r[1] * zt,
+            self.b[2] + self.r[2] * zt,
+        )
+    }
+
+    #[inline(always)]
+    fn touches(&self, g: &Geometry, k: usize) -> bool {
+        let (x, y, z) = self.at(k);
+        touches(x, g.w) && touches(y, g.h) && touches(z, g.d)
+    }
+
+    /// The run `lo..hi` of samples whose footprint touches the volume; the others read only
+    /// outside corners and add 0. Each coordinate is monotone in `zt` (and rounding is
+    /// monotone), so the touching samples of a ray are one run: only its two ends need the
+    /// bounds tests, not every sample.
+    fn run(&self, g: &Geometry) -> (usize, usize) {
+        let n = self.zs.len();
+        match (0..n).find(|&k| self.touches(g, k)) {
+            Some(lo) => {
+                let hi = (lo..n).rev().find(|&k| self.touches(g, k)).unwrap_or(lo);
+                (lo, hi + 1)
+            }
+            None => (n, n),
+        }
+    }
+}
+
+/// Builds the ray of output pixel (`xt`, `yt`).
+fn ray_of<'a>(rows: &[[f32; 4]; 3], zs: &'a [f32], xt: f32, yt: f32) -> Ray<'a> {
+    let [rx, ry, rz] = rows;
+    Ray {
         b: [
             rx[0] * xt + rx[1] * yt + rx[3],
             ry[0] * xt + ry[1] * yt + ry[3],
             rz[0] * xt + rz[1] * yt + rz[3],
         ],
-        r,
-        zs: &zs,
-    };
-    for (i, &yt) in ys.iter().enumerate() {
-        let row = &mut u[i * g.w..(i + 1) * g.w];
-        let mut j = 0;
-        while j + LANES <= g.w {
-            let rays: [Ray; LANES] = std::array::from_fn(|l| ray(xs[j + l], yt));
-            row[j..j + LANES].copy_from_slice(&project_lanes(v, g, &rays));
-            j += LANES;
-        }
-        for (o, &xt) in row[j..].iter_mut().zip(&xs[j..]) {
-            *o = project_ray(v, g, &ray(xt, yt));
-        }
+        r: [rx[2], ry[2], rz[2]],
+        zs,
     }
 }
 
-/// Trilinear value of an interior sample.
-#[inline(always)]
-fn interior_sample(v: &[f32], g: &Geometry, (x, y, z): (f32, f32, f32)) -> f32 {
-    let ((xi, fx), (yi, fy), (zi, fz)) = (cell(x, g.w), cell(y, g.h), cell(z, g.d));
-    let c = corner_values(v, g, (zi * g.h + yi) * g.w + xi);
-    let c00 = c[0] + (c[1] - c[0]) * fx;
-    let c10 = c[2] + (c[3] - c[2]) * fx;
-    let c01 = c[4] + (c[5] - c[4]) * fx;
-    let c11 = c[6] + (c[7] - c[6]) * fx;
-    let c0 = c00 + (c10 - c00) * fy;
-    let c1 = c01 + (c11 - c01) * fy;
-    c0 + (c1 - c0) * fz
-}
+/// Pixels of a row sampled together: the arithmetic runs lane by lane on fixed-size arrays,
+/// which the compiler vectorises; only the corner reads stay scalar.
+const LANES: usize = 8;
 
-/// The sum along one ray, in sample order (the generic code's order of summation).
-fn project_ray(v: &[f32], g: &Geometry, ray: &Ray) -> f32 {
-    let (lo, hi) = ray.interior_run(g);
-    let mut acc = 0f32;
-    for k in 0..ray.zs.len() {
-        acc += if (lo..hi).contains(&k) {
-            interior_sample(v, g, ray.at(k))
-        } else {
-            edge_sample(v, g, ray.at(k))
-        };
-    }
-    acc
-}
-
-/// [`project_ray`] for `LANES` rays at once, with the same arithmetic in the same order per
-/// ray: the samples interior on every ray go lane-parallel, the rest one by one.
-fn project_lanes(v: &[f32], g: &Geometry, rays: &[Ray; LANES]) -> [f32; LANES] {
-    let runs: [(usize, usize); LANES] = std::array::from_fn(|l| rays[l].interior_run(g));
-    let lo = runs.iter().map(|r| r.0).max().unwrap_or(0);
-    let hi = runs.iter().map(|r| r.1).min().unwrap_or(0);
-    let mut acc = [0f32; LANES];
-    for (k, &zt) in rays[0].zs.iter().enumerate() {
-        if k < lo || k >= hi {
-            for (l, a) in acc.iter_mut().enumerate() {
-                *a += if (runs[l].0..runs[l].1).contains(&k) {
-                    interior_sample(v, g, rays[l].at(k))
-                } else {
-                    edge_sample(v, g, rays[l].at(k))
-                };
-            }
-            continue;
-        }
-        let (f, c) = gather_lanes(v, g, rays, zt);
-        for l in 0..LANES {
-            let (fx, fy, fz) = (f[0][l], f[1][l], f[2][l]);
-            let c00 = c[0][l] + (c[1][l] - c[0][l]) * fx;
-            let c10 = c[2][l] + (c[3][l] - c[2][l]) * fx;
-            let c01 = c[4][l] + (c[5][l] - c[4][l]) * fx;
-            let c11 = c[6][l] + (c[7][l] - c[6][l]) * fx;
-            let c0 = c00 + (c10 - c00) * fy;
-            let c1 = c01 + (c11 - c01) * fy;
-            acc[l] += c0 + (c1 - c0) * fz;
-        }
-    }
-    acc
-}
-
-/// The fractions (x, y, z) and the 8 corner values, lane by lane, of the samples at `zt` of
-/// rays that are all interior there.
+/// The fractions (x, y, z) and the 8 corner values, lane by lane (one array per quantity, so
+/// the arithmetic on them vectorises), of the samples at `zt` of rays that all touch the
+/// volume there.
 #[inline(always)]
 fn gather_lanes(
-    v: &[f32],
+    p: &Padded,
     g: &Geometry,
     rays: &[Ray; LANES],
     zt: f32,
 ) -> ([[f32; LANES]; 3], [[f32; LANES]; 8]) {
-    let (sy, sz) = (g.w, g.h * g.w);
     let mut f = [[0f32; LANES]; 3];
     let mut base = [0usize; LANES];
     for l in 0..LANES {
         let ray = &rays[l];
-        let (x, y, z) = (
+        let at = (
             ray.b[0] + ray.r[0] * zt,
             ray.b[1] + ray.r[1] * zt,
             ray.b[2] + ray.r[2] * zt,
         );
-        let ((xi, fx), (yi, fy), (zi, fz)) = (cell(x, g.w), cell(y, g.h), cell(z, g.d));
-        base[l] = (zi * g.h + yi) * g.w + xi;
+        let (b, [fx, fy, fz]) = locate(g, p, at);
+        base[l] = b;
         f[0][l] = fx;
         f[1][l] = fy;
         f[2][l] = fz;
     }
     let mut c = [[0f32; LANES]; 8];
     for l in 0..LANES {
-        // One bounds check for the whole footprint.
-        let s = &v[base[l]..base[l] + sz + sy + 2];
-        c[0][l] = s[0];
-        c[1][l] = s[1];
-        c[2][l] = s[sy];
-        c[3][l] = s[sy + 1];
-        c[4][l] = s[sz];
-        c[5][l] = s[sz + 1];
-        c[6][l] = s[sz + sy];
-        c[7][l] = s[sz + sy + 1];
+        let v = p.corners(base[l]);
+        for n in 0..8 {
+            c[n][l] = v[n];
+        }
     }
     (f, c)
 }
 
-/// A sample whose footprint is partly (or wholly) outside the volume: outside corners read 0.
-fn edge_sample(v: &[f32], g: &Geometry, (x, y, z): (f32, f32, f32)) -> f32 {
-    let c = corners(g, x, y, z);
-    let mut s = 0f32;
-    for n in 0..8 {
-        if let Some(ix) = c.idx[n] {
-            s += v[ix] * c.w[n];
-        }
-    }
-    s
+/// Lane `l` of [`gather_lanes`]' output.
+#[inline(always)]
+fn lane(f: &[[f32; LANES]; 3], c: &[[f32; LANES]; 8], l: usize) -> ([f32; 3], [f32; 8]) {
+    (
+        [f[0][l], f[1][l], f[2][l]],
+        [
+            c[0][l], c[1][l], c[2][l], c[3][l], c[4][l], c[5][l], c[6][l], c[7][l],
+        ],
+    )
 }
 
-/// dU/d(voxel coordinates) of a sample whose footprint is partly outside the volume.
-fn edge_sample_grad(v: &[f32], g: &Geometry, (x, y, z): (f32, f32, f32)) -> [f32; 3] {
-    let c = corners(g, x, y, z);
-    let mut dc = [0f32; 3];
-    for n in 0..8 {
-        if let Some(ix) = c.idx[n] {
-            for (d, w) in dc.iter_mut().zip(c.dw[n]) {
-                *d += v[ix] * w;
+/// U of one item into `u` (H*W), from its volume `v` (D*H*W) and theta `th` (12).
+pub(super) fn forward_item(v: &[f32], th: &[f32], g: &Geometry, u: &mut [f32]) {
+    let p = Padded::new(v, g);
+    let rows = folded_rows(g, th);
+    let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
+    for (i, &yt) in ys.iter().enumerate() {
+        let row = &mut u[i * g.w..(i + 1) * g.w];
+        let mut j = 0;
+        while j + LANES <= g.w {
+            let rays: [Ray; LANES] = std::array::from_fn(|l| ray_of(&rows, &zs, xs[j + l], yt));
+            row[j..j + LANES].copy_from_slice(&project_lanes(&p, g, &rays));
+            j += LANES;
+        }
+        for (o, &xt) in row[j..].iter_mut().zip(&xs[j..]) {
+            *o = project_ray(&p, g, &ray_of(&rows, &zs, xt, yt));
+        }
+    }
+}
+
+/// Value of sample `k` of a ray whose touching run is `run`.
+#[inline(always)]
+fn sample(p: &Padded, g: &Geometry, ray: &Ray, k: usize, run: (usize, usize)) -> f32 {
+    if (run.0..run.1).contains(&k) {
+        let (base, f) = locate(g, p, ray.at(k));
+        lerp3(f, p.corners(base))
+    } else {
+        0.0
+    }
+}
+
+/// The sum along one ray, in sample order (the generic code's order of summation).
+fn project_ray(p: &Padded, g: &Geometry, ray: &Ray) -> f32 {
+    let run = ray.run(g);
+    (0..ray.zs.len()).fold(0f32, |acc, k| acc + sample(p, g, ray, k, run))
+}
+
+/// [`project_ray`] for `LANES` rays at once, with the same arithmetic in the same order per
+/// ray: the samples that touch the volume on every ray go lane-parallel, the rest one by one.
+fn project_lanes(p: &Padded, g: &Geometry, rays: &[Ray; LANES]) -> [f32; LANES] {
+    let runs: [(usize, usize); LANES] = std::array::from_fn(|l| rays[l].run(g));
+    let lo = runs.iter().map(|r| r.0).max().unwrap_or(0);
+    let hi = runs.iter().map(|r| r.1).min().unwrap_or(0);
+    let mut acc = [0f32; LANES];
+    for (k, &zt) in rays[0].zs.iter().enumerate() {
+        if k < lo || k >= hi {
+            for (l, a) in acc.iter_mut().enumerate() {
+                *a += sample(p, g, &rays[l], k, runs[l]);
+            }
+            continue;
+        }
+        let (f, c) = gather_lanes(p, g, rays, zt);
+        for (l, a) in acc.iter_mut().enumerate() {
+            let (fl, cl) = lane(&f, &c, l);
+            *a += lerp3(fl, cl);
+        }
+    }
+    acc
+}
+
+/// dU/d(voxel coordinates) of sample `k` of a ray whose touching run is `run`.
+#[inline(always)]
+fn sample_grad(p: &Padded, g: &Geometry, ray: &Ray, k: usize, run: (usize, usize)) -> [f32; 3] {
+    if (run.0..run.1).contains(&k) {
+        let (base, f) = locate(g, p, ray.at(k));
+        lerp3_grad(f, p.corners(base))
+    } else {
+        [0.0; 3]
+    }
+}
+
+/// Per ray: sum_k dcoord_k and sum_k dcoord_k * z_k, in sample order.
+fn ray_grads(p: &Padded, g: &Geometry, ray: &Ray) -> ([f32; 3], [f32; 3]) {
+    let run = ray.run(g);
+    let mut d_sum = [0f32; 3];
+    let mut dz_sum = [0f32; 3];
+    for (k, &zt) in ray.zs.iter().enumerate() {
+        let dc = sample_grad(p, g, ray, k, run);
+        for r in 0..3 {
+            d_sum[r] += dc[r];
+            dz_sum[r] += dc[r] * zt;
+        }
+    }
+    (d_sum, dz_sum)
+}
+
+/// [`ray_grads`] for `LANES` rays at once, with the same arithmetic in the same order per ray.
+fn ray_grads_lanes(p: &Padded, g: &Geometry, rays: &[Ray; LANES]) -> [([f32; 3], [f32; 3]); LANES] {
+    let runs: [(usize, usize); LANES] = std::array::from_fn(|l| rays[l].run(g));
+    let lo = runs.iter().map(|r| r.0).max().unwrap_or(0);
+    let hi = runs.iter().map(|r| r.1).min().unwrap_or(0);
+    let mut d_sum = [[0f32; 3]; LANES];
+    let mut dz_sum = [[0f32; 3]; LANES];
+    for (k, &zt) in rays[0].zs.iter().enumerate() {
+        let dc: [[f32; 3]; LANES] = if k < lo || k >= hi {
+            std::array::from_fn(|l| sample_grad(p, g, &rays[l], k, runs[l]))
+        } else {
+            let (f, c) = gather_lanes(p, g, rays, zt);
+            std::array::from_fn(|l| {
+                let (fl, cl) = lane(&f, &c, l);
+                lerp3_grad(fl, cl)
+            })
+        };
+        for l in 0..LANES {
+            for r in 0..3 {
+                d_sum[l][r] += dc[l][r];
+                dz_sum[l][r] += dc[l][r] * zt;
             }
         }
     }
-    dc
+    std::array::from_fn(|l| (d_sum[l], dz_sum[l]))
 }
 
 /// theta's gradient (12) of one item whose volume is data, given dL/dU `gu` (H*W).
 pub(super) fn theta_grad_item(v: &[f32], th: &[f32], gu: &[f32], g: &Geometry, gt: &mut [f32]) {
-    let [rx, ry, rz] = folded_rows(g, th);
+    let p = Padded::new(v, g);
+    let rows = folded_rows(g, th);
     let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
-    let r = [rx[2], ry[2], rz[2]];
-    let ray = |xt: f32, yt: f32| Ray {
-        b: [
-            rx[0] * xt + rx[1] * yt + rx[3],
-            ry[0] * xt + ry[1] * yt + ry[3],
-            rz[0] * xt + rz[1] * yt + rz[3],
-        ],
-        r,
-        zs: &zs,
-    };
     // sum over samples of up * dvoxel_r/dtheta_rc: dvoxel_r = scale_r * t_c.
     let mut acc = [[0f32; 4]; 3];
     let mut add = |up: f32, xt: f32, yt: f32, (d_sum, dz_sum): ([f32; 3], [f32; 3])| {
@@ -286,8 +388,8 @@ pub(super) fn theta_grad_item(v: &[f32], th: &[f32], gu: &[f32], g: &Geometry, g
         while j + LANES <= g.w {
             let ups = &row[j..j + LANES];
             if ups.iter().any(|&up| up != 0.0) {
-                let rays: [Ray; LANES] = std::array::from_fn(|l| ray(xs[j + l], yt));
-                let sums = ray_grads_lanes(v, g, &rays);
+                let rays: [Ray; LANES] = std::array::from_fn(|l| ray_of(&rows, &zs, xs[j + l], yt));
+                let sums = ray_grads_lanes(&p, g, &rays);
                 // Pixels in order, skipping dL/dU = 0 as the one-ray code does.
                 for (l, &up) in ups.iter().enumerate() {
                     if up != 0.0 {
@@ -299,7 +401,7 @@ pub(super) fn theta_grad_item(v: &[f32], th: &[f32], gu: &[f32], g: &Geometry, g
         }
         for (&up, &xt) in row[j..].iter().zip(&xs[j..]) {
             if up != 0.0 {
-                add(up, xt, yt, ray_grads(v, g, &ray(xt, yt)));
+                add(up, xt, yt, ray_grads(&p, g, &ray_of(&rows, &zs, xt, yt)));
             }
         }
     }
@@ -315,143 +417,99 @@ pub(super) fn theta_grad_item(v: &[f32], th: &[f32], gu: &[f32], g: &Geometry, g
     }
 }
 
-/// dU/d(voxel coordinates) of an interior sample, from its fractions and corner values.
-#[inline(always)]
-fn interior_grad((fx, fy, fz): (f32, f32, f32), c: [f32; 8]) -> [f32; 3] {
-    let (gx, gy, gz) = (1.0 - fx, 1.0 - fy, 1.0 - fz);
-    [
-        gz * (gy * (c[1] - c[0]) + fy * (c[3] - c[2]))
-            + fz * (gy * (c[5] - c[4]) + fy * (c[7] - c[6])),
-        gz * (gx * (c[2] - c[0]) + fx * (c[3] - c[1]))
-            + fz * (gx * (c[6] - c[4]) + fx * (c[7] - c[5])),
-        gy * (gx * (c[4] - c[0]) + fx * (c[5] - c[1]))
-            + fy * (gx * (c[6] - c[2]) + fx * (c[7] - c[3])),
-    ]
-}
-
-/// dU/d(voxel coordinates) of any sample of a ray.
-#[inline(always)]
-fn sample_grad(v: &[f32], g: &Geometry, ray: &Ray, k: usize, run: (usize, usize)) -> [f32; 3] {
-    let (x, y, z) = ray.at(k);
-    if (run.0..run.1).contains(&k) {
-        let ((xi, fx), (yi, fy), (zi, fz)) = (cell(x, g.w), cell(y, g.h), cell(z, g.d));
-        interior_grad(
-            (fx, fy, fz),
-            corner_values(v, g, (zi * g.h + yi) * g.w + xi),
-        )
-    } else {
-        edge_sample_grad(v, g, (x, y, z))
-    }
-}
-
-/// Per ray: sum_k dcoord_k and sum_k dcoord_k * z_k, in sample order.
-fn ray_grads(v: &[f32], g: &Geometry, ray: &Ray) -> ([f32; 3], [f32; 3]) {
-    let run = ray.interior_run(g);
-    let mut d_sum = [0f32; 3];
-    let mut dz_sum = [0f32; 3];
-    for (k, &zt) in ray.zs.iter().enumerate() {
-        let dc = sample_grad(v, g, ray, k, run);
-        for r in 0..3 {
-            d_sum[r] += dc[r];
-            dz_sum[r] += dc[r] * zt;
-        }
-    }
-    (d_sum, dz_sum)
-}
-
-/// [`ray_grads`] for `LANES` rays at once, with the same arithmetic in the same order per ray.
-fn ray_grads_lanes(v: &[f32], g: &Geometry, rays: &[Ray; LANES]) -> [([f32; 3], [f32; 3]); LANES] {
-    let runs: [(usize, usize); LANES] = std::array::from_fn(|l| rays[l].interior_run(g));
-    let lo = runs.iter().map(|r| r.0).max().unwrap_or(0);
-    let hi = runs.iter().map(|r| r.1).min().unwrap_or(0);
-    let mut d_sum = [[0f32; LANES]; 3];
-    let mut dz_sum = [[0f32; LANES]; 3];
-    for (k, &zt) in rays[0].zs.iter().enumerate() {
-        let mut dc = [[0f32; LANES]; 3];
-        if k < lo || k >= hi {
-            for l in 0..LANES {
-                let d = sample_grad(v, g, &rays[l], k, runs[l]);
-                for r in 0..3 {
-                    dc[r][l] = d[r];
-                }
-            }
-        } else {
-            let (f, c) = gather_lanes(v, g, rays, zt);
-            for l in 0..LANES {
-                let d = interior_grad(
-                    (f[0][l], f[1][l], f[2][l]),
-                    std::array::from_fn(|n| c[n][l]),
-                );
-                for r in 0..3 {
-                    dc[r][l] = d[r];
-                }
-            }
-        }
-        for r in 0..3 {
-            for l in 0..LANES {
-                d_sum[r][l] += dc[r][l];
-                dz_sum[r][l] += dc[r][l] * zt;
-            }
-        }
-    }
-    std::array::from_fn(|l| {
-        (
-            std::array::from_fn(|r| d_sum[r][l]),
-            std::array::from_fn(|r| dz_sum[r][l]),
-        )
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn volume(g: &Geometry) -> Vec<f32> {
+        (0..g.voxels())
+            .map(|i| ((i * 7919) % 1000) as f32 / 1000.0)
+            .collect()
+    }
+
+    const THETAS: [[f32; 12]; 3] = [
+        [1.0, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0.],
+        [
+            0.9, 0.2, -0.1, 0.05, -0.15, 1.1, 0.1, -0.2, 0.1, 0.05, 0.8, 0.1,
+        ],
+        [
+            1.3, -0.4, 0.3, 0.6, 0.2, 0.7, -0.3, 0.4, -0.2, 0.3, 1.2, -0.5,
+        ],
+    ];
 
     /// The lane-parallel rows give exactly the one-ray-at-a-time sums, for rays wholly inside,
     /// partly outside and outside the volume.
     #[test]
     fn lanes_equal_single_rays_bit_for_bit() {
         let g = Geometry { d: 8, h: 9, w: 19 };
-        let v: Vec<f32> = (0..g.voxels())
-            .map(|i| ((i * 7919) % 1000) as f32 / 1000.0)
-            .collect();
-        for th in [
-            [1.0f32, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0.],
-            [
-                0.9, 0.2, -0.1, 0.05, -0.15, 1.1, 0.1, -0.2, 0.1, 0.05, 0.8, 0.1,
-            ],
-            [
-                1.3, -0.4, 0.3, 0.6, 0.2, 0.7, -0.3, 0.4, -0.2, 0.3, 1.2, -0.5,
-            ],
-        ] {
+        let v = volume(&g);
+        let p = Padded::new(&v, &g);
+        for th in THETAS {
             let mut u = vec![0f32; g.h * g.w];
             forward_item(&v, &th, &g, &mut u);
-            let [rx, ry, rz] = folded_rows(&g, &th);
+            let rows = folded_rows(&g, &th);
             let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
             for (i, &yt) in ys.iter().enumerate() {
                 for (j, &xt) in xs.iter().enumerate() {
-                    let ray = Ray {
-                        b: [
-                            rx[0] * xt + rx[1] * yt + rx[3],
-                            ry[0] * xt + ry[1] * yt + ry[3],
-                            rz[0] * xt + rz[1] * yt + rz[3],
-                        ],
-                        r: [rx[2], ry[2], rz[2]],
-                        zs: &zs,
-                    };
-                    let one = project_ray(&v, &g, &ray);
+                    let one = project_ray(&p, &g, &ray_of(&rows, &zs, xt, yt));
                     assert_eq!(u[i * g.w + j].to_bits(), one.to_bits(), "pixel ({i}, {j})");
                 }
             }
         }
     }
 
+    /// The padded volume's samples are the generic corner-weight sums (outside corners read
+    /// 0), bit for bit inside and to rounding at the edge, and wholly outside samples add 0.
+    #[test]
+    fn padded_samples_are_the_generic_corner_sums() {
+        let g = Geometry { d: 5, h: 6, w: 7 };
+        let v = volume(&g);
+        let p = Padded::new(&v, &g);
+        let (mut edge, mut inside) = (0, 0);
+        for n in 0..4000 {
+            // Coordinates from -1.5 to n + 0.5 on each axis, lattice points included.
+            let t = |m: usize, s: usize| ((n * s) % 40) as f32 / 40.0 * (m as f32 + 2.0) - 1.5;
+            let (x, y, z) = (t(g.w, 7), t(g.h, 11), t(g.d, 13));
+            let c = super::super::corners(&g, x, y, z);
+            let mut expect = 0f32;
+            for k in 0..8 {
+                if let Some(ix) = c.idx[k] {
+                    expect += v[ix] * c.w[k];
+                }
+            }
+            let touching = touches(x, g.w) && touches(y, g.h) && touches(z, g.d);
+            let got = if touching {
+                let (base, f) = locate(&g, &p, (x, y, z));
+                lerp3(f, p.corners(base))
+            } else {
+                0.0
+            };
+            let interior = super::super::interior(&g, x, y, z).is_some();
+            if interior {
+                inside += 1;
+                let (b, fx, fy, fz) = super::super::interior(&g, x, y, z).unwrap();
+                let want = lerp3([fx, fy, fz], super::super::corner_values(&v, &g, b));
+                assert_eq!(got.to_bits(), want.to_bits(), "({x}, {y}, {z})");
+            } else {
+                edge += 1;
+            }
+            assert!(
+                (got - expect).abs() <= 1e-6,
+                "({x}, {y}, {z}): {got} vs {expect}"
+            );
+        }
+        assert!(
+            edge > 1000 && inside > 500,
+            "{edge} edge and {inside} interior samples"
+        );
+    }
+
     /// The lane-parallel gradient equals the one-pixel-at-a-time loop bit for bit.
     #[test]
     fn lane_gradients_equal_single_rays_bit_for_bit() {
         let g = Geometry { d: 8, h: 9, w: 19 };
-        let v: Vec<f32> = (0..g.voxels())
-            .map(|i| ((i * 7919) % 1000) as f32 / 1000.0)
-            .collect();
+        let v = volume(&g);
+        let p = Padded::new(&v, &g);
         let gu: Vec<f32> = (0..g.h * g.w)
             .map(|i| {
                 if i % 5 == 0 {
@@ -461,48 +519,38 @@ mod tests {
                 }
             })
             .collect();
-        let th = [
-            0.9f32, 0.2, -0.1, 0.05, -0.15, 1.1, 0.1, -0.2, 0.1, 0.05, 0.8, 0.1,
-        ];
-        let mut gt = [0f32; 12];
-        theta_grad_item(&v, &th, &gu, &g, &mut gt);
-        // The same sums one pixel at a time.
-        let [rx, ry, rz] = folded_rows(&g, &th);
-        let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
-        let mut acc = [[0f32; 4]; 3];
-        for (i, &yt) in ys.iter().enumerate() {
-            for (j, &xt) in xs.iter().enumerate() {
-                let up = gu[i * g.w + j];
-                if up == 0.0 {
-                    continue;
-                }
-                let ray = Ray {
-                    b: [
-                        rx[0] * xt + rx[1] * yt + rx[3],
-                        ry[0] * xt + ry[1] * yt + ry[3],
-                        rz[0] * xt + rz[1] * yt + rz[3],
-                    ],
-                    r: [rx[2], ry[2], rz[2]],
-                    zs: &zs,
-                };
-                let (d_sum, dz_sum) = ray_grads(&v, &g, &ray);
-                for r in 0..3 {
-                    let s = up * d_sum[r];
-                    acc[r][0] += s * xt;
-                    acc[r][1] += s * yt;
-                    acc[r][2] += up * dz_sum[r];
-                    acc[r][3] += s;
+        for th in THETAS {
+            let mut gt = [0f32; 12];
+            theta_grad_item(&v, &th, &gu, &g, &mut gt);
+            // The same sums one pixel at a time.
+            let rows = folded_rows(&g, &th);
+            let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
+            let mut acc = [[0f32; 4]; 3];
+            for (i, &yt) in ys.iter().enumerate() {
+                for (j, &xt) in xs.iter().enumerate() {
+                    let up = gu[i * g.w + j];
+                    if up == 0.0 {
+                        continue;
+                    }
+                    let (d_sum, dz_sum) = ray_grads(&p, &g, &ray_of(&rows, &zs, xt, yt));
+                    for r in 0..3 {
+                        let s = up * d_sum[r];
+                        acc[r][0] += s * xt;
+                        acc[r][1] += s * yt;
+                        acc[r][2] += up * dz_sum[r];
+                        acc[r][3] += s;
+                    }
                 }
             }
-        }
-        let scale = [
-            Geometry::half_extent::<f32>(g.w),
-            Geometry::half_extent::<f32>(g.h),
-            Geometry::half_extent::<f32>(g.d),
-        ];
-        for r in 0..3 {
-            for c in 0..4 {
-                assert_eq!(gt[4 * r + c].to_bits(), (acc[r][c] * scale[r]).to_bits());
+            let scale = [
+                Geometry::half_extent::<f32>(g.w),
+                Geometry::half_extent::<f32>(g.h),
+                Geometry::half_extent::<f32>(g.d),
+            ];
+            for r in 0..3 {
+                for c in 0..4 {
+                    assert_eq!(gt[4 * r + c].to_bits(), (acc[r][c] * scale[r]).to_bits());
+                }
             }
         }
     }
