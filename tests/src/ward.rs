@@ -365,15 +365,27 @@ fn flip_byte(bytes: &mut [u8], rng: &mut ChaCha8Rng) {
 }
 
 /// Sends `bytes` over a link with `net`'s faults.
-fn send(
-    q: &mut Queue,
-    rng: &mut ChaCha8Rng,
-    net: &NetFaults,
-    t: u64,
-    mut make: impl FnMut(Vec<u8>) -> Ev,
-    bytes: Vec<u8>,
-) {
-    let to_host = matches!(make(Vec::new()), Ev::ToHost { .. });
+/// Where a datagram goes.
+#[derive(Clone, Copy)]
+enum Dest {
+    /// To the host, from the unit at this address.
+    Host { from: SocketAddr },
+    /// To unit `i`.
+    Unit(usize),
+}
+
+impl Dest {
+    fn event(self, bytes: Vec<u8>) -> Ev {
+        match self {
+            Dest::Host { from } => Ev::ToHost { from, bytes },
+            Dest::Unit(unit) => Ev::ToUnit { unit, bytes },
+        }
+    }
+}
+
+fn send(q: &mut Queue, rng: &mut ChaCha8Rng, net: &NetFaults, t: u64, dest: Dest, bytes: Vec<u8>) {
+    // The network statistics count what the host is sent.
+    let to_host = matches!(dest, Dest::Host { .. });
     let mut count = |f: fn(&mut NetStats) -> &mut u64| {
         if to_host {
             *f(&mut q.net) += 1;
@@ -399,7 +411,7 @@ fn send(
             }
         }
         let delay = 2_000 + rng.random_range(0..net.jitter_us.max(1));
-        q.push(t + delay, make(b));
+        q.push(t + delay, dest.event(b));
     }
 }
 
@@ -532,10 +544,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
             &mut rng,
             &u.net,
             0,
-            |b| Ev::ToHost {
-                from: addr_of(i),
-                bytes: b,
-            },
+            Dest::Host { from: addr_of(i) },
             bytes,
         );
         // Units are not in phase with each other.
@@ -611,10 +620,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                     &mut rng,
                     &net,
                     t + cfg.processing_us,
-                    |b| Ev::ToHost {
-                        from: addr_of(i),
-                        bytes: b,
-                    },
+                    Dest::Host { from: addr_of(i) },
                     bytes,
                 );
             }
@@ -640,10 +646,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                     &mut rng,
                     &net,
                     t,
-                    |b| Ev::ToHost {
-                        from: addr_of(i),
-                        bytes: b,
-                    },
+                    Dest::Host { from: addr_of(i) },
                     bytes,
                 );
             }
@@ -789,9 +792,8 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                     &mut rng,
                     &net,
                     t + 100,
-                    |b| Ev::ToHost {
+                    Dest::Host {
                         from: addr_of(unit),
-                        bytes: b,
                     },
                     bytes,
                 );
@@ -873,14 +875,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
         for o in out.drain(..) {
             if let Some(i) = (0..units.len()).find(|&i| addr_of(i) == o.to) {
                 let net = units[i].net;
-                send(
-                    &mut q,
-                    &mut rng,
-                    &net,
-                    t,
-                    |b| Ev::ToUnit { unit: i, bytes: b },
-                    o.bytes,
-                );
+                send(&mut q, &mut rng, &net, t, Dest::Unit(i), o.bytes);
             }
         }
     }
