@@ -219,7 +219,7 @@ fn train_baseline(
     );
     if a.out.is_file() && side.is_file() {
         let s: BaselineSidecar = read_json(&side)?;
-        if s.args != recipe.args || s.method != method || s.view != view {
+        if !same_args(&s.args, &recipe.args) || s.method != method || s.view != view {
             bail!(
                 "[{}]: {} holds a {} {} model trained with {:?}, not the recipe's {:?}; remove it \
                  or use another --work",
@@ -281,6 +281,38 @@ fn train_baseline(
         },
         wall,
     ))
+}
+
+/// The command line as a reader would type it: the program by its file name (`tools`), not
+/// the build directory it happened to run from.
+fn invocation(args: impl Iterator<Item = String>) -> String {
+    args.enumerate()
+        .map(|(i, a)| {
+            if i == 0 {
+                Path::new(&a)
+                    .file_name()
+                    .map_or(a.clone(), |n| n.to_string_lossy().into_owned())
+            } else {
+                a
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Whether two recipes' flags are the same, where a value naming an existing file or directory
+/// matches any other spelling of it (relative or absolute, through links): the manifest's paths
+/// are relative to where the report runs, a stored recipe may have spelled them otherwise.
+fn same_args(stored: &[String], recipe: &[String]) -> bool {
+    let same_path = |a: &str, b: &str| match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    stored.len() == recipe.len()
+        && stored
+            .iter()
+            .zip(recipe)
+            .all(|(a, b)| a == b || same_path(a, b))
 }
 
 fn run_step(dir: &Path) -> Option<(u64, u64)> {
@@ -983,7 +1015,7 @@ pub fn report(args: &ReportArgs) -> Result<String> {
         limit: args.limit,
         methods,
         figures,
-        command: std::env::args().collect::<Vec<_>>().join(" "),
+        command: invocation(std::env::args()),
         started,
         seconds: t_start.elapsed().as_secs_f64(),
         train_seconds,
@@ -1001,4 +1033,56 @@ pub fn report(args: &ReportArgs) -> Result<String> {
     }
     std::fs::write(&args.out, &text).with_context(|| format!("writing {}", args.out.display()))?;
     Ok(text)
+}
+
+#[cfg(test)]
+mod recipe_tests {
+    use super::{invocation, same_args};
+
+    #[test]
+    fn the_command_names_the_program_not_its_build_directory() {
+        let args = ["/work/target/release/tools", "report", "--work", "/tmp/w"];
+        assert_eq!(
+            invocation(args.iter().map(|s| s.to_string())),
+            "tools report --work /tmp/w"
+        );
+    }
+
+    #[test]
+    fn a_path_matches_its_other_spellings_and_nothing_else() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("data");
+        std::fs::create_dir(&data).unwrap();
+        std::fs::create_dir(dir.path().join("other")).unwrap();
+        let link = dir.path().join("link");
+        std::os::unix::fs::symlink(&data, &link).unwrap();
+        let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+        let abs = data.to_str().unwrap();
+        let dotted = format!("{}/../data", data.to_str().unwrap());
+        let via_link = link.to_str().unwrap();
+        let other = dir.path().join("other");
+        assert!(same_args(&s(&["--data", abs]), &s(&["--data", &dotted])));
+        assert!(same_args(&s(&["--data", abs]), &s(&["--data", via_link])));
+        assert!(!same_args(
+            &s(&["--data", abs]),
+            &s(&["--data", other.to_str().unwrap()])
+        ));
+        // Values that are not paths must be equal; a missing path matches only itself.
+        assert!(!same_args(
+            &s(&["--frames", "500"]),
+            &s(&["--frames", "501"])
+        ));
+        assert!(same_args(
+            &s(&["--data", "/no/such"]),
+            &s(&["--data", "/no/such"])
+        ));
+        assert!(!same_args(
+            &s(&["--data", "/no/such"]),
+            &s(&["--data", "/no/such2"])
+        ));
+        assert!(!same_args(
+            &s(&["--seed", "1"]),
+            &s(&["--seed", "1", "--x"])
+        ));
+    }
 }
