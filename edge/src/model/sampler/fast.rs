@@ -16,7 +16,7 @@
 //! the edge agree with its corner-weight sums to rounding. The tests check the lanes bit for
 //! bit against single rays and both against the generic code.
 
-use super::Geometry;
+use super::{lerp3, Geometry};
 
 /// A copy of one item's volume with a border of zeros one voxel wide on every side.
 struct Padded {
@@ -93,18 +93,6 @@ fn cell(v: f32, n: usize) -> (usize, f32) {
 fn locate(g: &Geometry, p: &Padded, (x, y, z): (f32, f32, f32)) -> (usize, [f32; 3]) {
     let ((xi, fx), (yi, fy), (zi, fz)) = (cell(x, g.w), cell(y, g.h), cell(z, g.d));
     (zi * p.sz + yi * p.sy + xi, [fx, fy, fz])
-}
-
-/// Trilinear value from the fractions and the corner values.
-#[inline(always)]
-fn lerp3([fx, fy, fz]: [f32; 3], c: [f32; 8]) -> f32 {
-    let c00 = c[0] + (c[1] - c[0]) * fx;
-    let c10 = c[2] + (c[3] - c[2]) * fx;
-    let c01 = c[4] + (c[5] - c[4]) * fx;
-    let c11 = c[6] + (c[7] - c[6]) * fx;
-    let c0 = c00 + (c10 - c00) * fy;
-    let c1 = c01 + (c11 - c01) * fy;
-    c0 + (c1 - c0) * fz
 }
 
 /// dU/d(voxel coordinates) from the fractions and the corner values.
@@ -405,16 +393,18 @@ pub(super) fn theta_grad_item(v: &[f32], th: &[f32], gu: &[f32], g: &Geometry, g
             }
         }
     }
+    gt.copy_from_slice(&unfold(g, &acc));
+}
+
+/// theta's gradient from the sums over samples in voxel units: each row times its axis'
+/// normalised-to-voxel scale (the chain rule through [`folded_rows`]).
+fn unfold(g: &Geometry, acc: &[[f32; 4]; 3]) -> [f32; 12] {
     let scale = [
         Geometry::half_extent::<f32>(g.w),
         Geometry::half_extent::<f32>(g.h),
         Geometry::half_extent::<f32>(g.d),
     ];
-    for r in 0..3 {
-        for c in 0..4 {
-            gt[4 * r + c] = acc[r][c] * scale[r];
-        }
-    }
+    std::array::from_fn(|i| acc[i / 4][i % 4] * scale[i / 4])
 }
 
 #[cfg(test)]
@@ -542,16 +532,8 @@ mod tests {
                     }
                 }
             }
-            let scale = [
-                Geometry::half_extent::<f32>(g.w),
-                Geometry::half_extent::<f32>(g.h),
-                Geometry::half_extent::<f32>(g.d),
-            ];
-            for r in 0..3 {
-                for c in 0..4 {
-                    assert_eq!(gt[4 * r + c].to_bits(), (acc[r][c] * scale[r]).to_bits());
-                }
-            }
+            let want = unfold(&g, &acc);
+            assert_eq!(gt.map(f32::to_bits), want.map(f32::to_bits));
         }
     }
 }

@@ -222,6 +222,19 @@ fn corner_indices(g: &Geometry, base: usize) -> [usize; 8] {
     ]
 }
 
+/// Trilinear value from the fractions (x, y, z) and the corner values in
+/// [`corner_indices`] order.
+#[inline(always)]
+fn lerp3<F: Float>([fx, fy, fz]: [F; 3], c: [F; 8]) -> F {
+    let c00 = c[0] + (c[1] - c[0]) * fx;
+    let c10 = c[2] + (c[3] - c[2]) * fx;
+    let c01 = c[4] + (c[5] - c[4]) * fx;
+    let c11 = c[6] + (c[7] - c[6]) * fx;
+    let c0 = c00 + (c10 - c00) * fy;
+    let c1 = c01 + (c11 - c01) * fy;
+    c0 + (c1 - c0) * fz
+}
+
 /// The 8 corner values of an interior sample, in [`corner_indices`] order.
 #[inline(always)]
 fn corner_values<F: Float>(v: &[F], g: &Geometry, base: usize) -> [F; 8] {
@@ -237,14 +250,7 @@ fn forward<F: Float + Send + Sync>(vol: &[F], theta: &[F], b: usize, g: Geometry
         .for_each(|((u, v), th)| {
             for_each_sample(&g, th, |p, _, (x, y, z)| {
                 if let Some((base, fx, fy, fz)) = interior(&g, x, y, z) {
-                    let c = corner_values(v, &g, base);
-                    let c00 = c[0] + (c[1] - c[0]) * fx;
-                    let c10 = c[2] + (c[3] - c[2]) * fx;
-                    let c01 = c[4] + (c[5] - c[4]) * fx;
-                    let c11 = c[6] + (c[7] - c[6]) * fx;
-                    let c0 = c00 + (c10 - c00) * fy;
-                    let c1 = c01 + (c11 - c01) * fy;
-                    u[p] = u[p] + c0 + (c1 - c0) * fz;
+                    u[p] = u[p] + lerp3([fx, fy, fz], corner_values(v, &g, base));
                     return;
                 }
                 let c = corners(&g, x, y, z);
