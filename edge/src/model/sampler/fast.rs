@@ -16,7 +16,7 @@
 //! the edge agree with its corner-weight sums to rounding. The tests check the lanes bit for
 //! bit against single rays and both against the generic code.
 
-use super::{lerp3, Geometry};
+use super::{lerp3, lerp3_grad, Geometry};
 
 /// A copy of one item's volume with a border of zeros one voxel wide on every side.
 struct Padded {
@@ -93,20 +93,6 @@ fn cell(v: f32, n: usize) -> (usize, f32) {
 fn locate(g: &Geometry, p: &Padded, (x, y, z): (f32, f32, f32)) -> (usize, [f32; 3]) {
     let ((xi, fx), (yi, fy), (zi, fz)) = (cell(x, g.w), cell(y, g.h), cell(z, g.d));
     (zi * p.sz + yi * p.sy + xi, [fx, fy, fz])
-}
-
-/// dU/d(voxel coordinates) from the fractions and the corner values.
-#[inline(always)]
-fn lerp3_grad([fx, fy, fz]: [f32; 3], c: [f32; 8]) -> [f32; 3] {
-    let (gx, gy, gz) = (1.0 - fx, 1.0 - fy, 1.0 - fz);
-    [
-        gz * (gy * (c[1] - c[0]) + fy * (c[3] - c[2]))
-            + fz * (gy * (c[5] - c[4]) + fy * (c[7] - c[6])),
-        gz * (gx * (c[2] - c[0]) + fx * (c[3] - c[1]))
-            + fz * (gx * (c[6] - c[4]) + fx * (c[7] - c[5])),
-        gy * (gx * (c[4] - c[0]) + fx * (c[5] - c[1]))
-            + fy * (gx * (c[6] - c[2]) + fx * (c[7] - c[3])),
-    ]
 }
 
 /// theta's rows folded with the normalised-to-voxel scale: `voxel_r = row_r . (x, y, z, 1)`.
@@ -361,15 +347,7 @@ pub(super) fn theta_grad_item(v: &[f32], th: &[f32], gu: &[f32], g: &Geometry, g
     let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
     // sum over samples of up * dvoxel_r/dtheta_rc: dvoxel_r = scale_r * t_c.
     let mut acc = [[0f32; 4]; 3];
-    let mut add = |up: f32, xt: f32, yt: f32, (d_sum, dz_sum): ([f32; 3], [f32; 3])| {
-        for r in 0..3 {
-            let s = up * d_sum[r];
-            acc[r][0] += s * xt;
-            acc[r][1] += s * yt;
-            acc[r][2] += up * dz_sum[r];
-            acc[r][3] += s;
-        }
-    };
+    let mut add = |up, xt, yt, sums| accumulate(&mut acc, up, xt, yt, sums);
     for (i, &yt) in ys.iter().enumerate() {
         let row = &gu[i * g.w..(i + 1) * g.w];
         let mut j = 0;
@@ -394,6 +372,24 @@ pub(super) fn theta_grad_item(v: &[f32], th: &[f32], gu: &[f32], g: &Geometry, g
         }
     }
     gt.copy_from_slice(&unfold(g, &acc));
+}
+
+/// Adds one pixel's ray sums (`sum_k dcoord_k`, `sum_k dcoord_k z_k`), weighted by its dL/dU
+/// `up`, to the per-row sums of theta's gradient: `dvoxel_r/dtheta_rc = scale_r t_c`.
+fn accumulate(
+    acc: &mut [[f32; 4]; 3],
+    up: f32,
+    xt: f32,
+    yt: f32,
+    (d_sum, dz_sum): ([f32; 3], [f32; 3]),
+) {
+    for r in 0..3 {
+        let s = up * d_sum[r];
+        acc[r][0] += s * xt;
+        acc[r][1] += s * yt;
+        acc[r][2] += up * dz_sum[r];
+        acc[r][3] += s;
+    }
 }
 
 /// theta's gradient from the sums over samples in voxel units: each row times its axis'
@@ -522,14 +518,8 @@ mod tests {
                     if up == 0.0 {
                         continue;
                     }
-                    let (d_sum, dz_sum) = ray_grads(&p, &g, &ray_of(&rows, &zs, xt, yt));
-                    for r in 0..3 {
-                        let s = up * d_sum[r];
-                        acc[r][0] += s * xt;
-                        acc[r][1] += s * yt;
-                        acc[r][2] += up * dz_sum[r];
-                        acc[r][3] += s;
-                    }
+                    let sums = ray_grads(&p, &g, &ray_of(&rows, &zs, xt, yt));
+                    accumulate(&mut acc, up, xt, yt, sums);
                 }
             }
             let want = unfold(&g, &acc);

@@ -235,6 +235,21 @@ fn lerp3<F: Float>([fx, fy, fz]: [F; 3], c: [F; 8]) -> F {
     c0 + (c1 - c0) * fz
 }
 
+/// dU/d(voxel coordinates) of [`lerp3`].
+#[inline(always)]
+fn lerp3_grad<F: Float>([fx, fy, fz]: [F; 3], c: [F; 8]) -> [F; 3] {
+    let one = F::one();
+    let (gx, gy, gz) = (one - fx, one - fy, one - fz);
+    [
+        gz * (gy * (c[1] - c[0]) + fy * (c[3] - c[2]))
+            + fz * (gy * (c[5] - c[4]) + fy * (c[7] - c[6])),
+        gz * (gx * (c[2] - c[0]) + fx * (c[3] - c[1]))
+            + fz * (gx * (c[6] - c[4]) + fx * (c[7] - c[5])),
+        gy * (gx * (c[4] - c[0]) + fx * (c[5] - c[1]))
+            + fy * (gx * (c[6] - c[2]) + fx * (c[7] - c[3])),
+    ]
+}
+
 /// The 8 corner values of an interior sample, in [`corner_indices`] order.
 #[inline(always)]
 fn corner_values<F: Float>(v: &[F], g: &Geometry, base: usize) -> [F; 8] {
@@ -360,14 +375,7 @@ fn backward_item<F: Float>(v: &[F], th: &[F], gu: &[F], g: &Geometry, out: &mut 
                     gv[*ix] = gv[*ix] + up * wn;
                 }
             }
-            dcoord = [
-                gz * (gy * (c[1] - c[0]) + fy * (c[3] - c[2]))
-                    + fz * (gy * (c[5] - c[4]) + fy * (c[7] - c[6])),
-                gz * (gx * (c[2] - c[0]) + fx * (c[3] - c[1]))
-                    + fz * (gx * (c[6] - c[4]) + fx * (c[7] - c[5])),
-                gy * (gx * (c[4] - c[0]) + fx * (c[5] - c[1]))
-                    + fy * (gx * (c[6] - c[2]) + fx * (c[7] - c[3])),
-            ];
+            dcoord = lerp3_grad([fx, fy, fz], c);
         } else {
             accumulate_edge(g, v, up, (x, y, z), gv, &mut dcoord);
         }
