@@ -1,7 +1,8 @@
 //! Renderer throughput: single-person 320x240 frames per second (the issue asks for at least
-//! 500 on the 2-core build machine), plus the sensor model and a whole labelled frame.
+//! 500 on the 2-core build machine), plus the sensor model (rev 2, and rev 1, the default and
+//! synthetic-v2's) and a whole labelled frame.
 //!
-//! Run with `CARGO_TARGET_DIR=/work/target-world cargo bench -p tools --bench render`.
+//! Run with `cargo bench -p tools --bench render`.
 
 // criterion_group! generates an undocumented public function.
 #![allow(missing_docs)]
@@ -51,17 +52,23 @@ fn bench(c: &mut Criterion) {
         .iter()
         .map(|(s, cam)| render(s, cam).expect("render"))
         .collect();
-    let sensor = Sensor::new(SensorParams::default());
+    let sensor = Sensor::new(SensorParams::rev2());
     let mut g = c.benchmark_group("sensor_320x240");
     g.throughput(Throughput::Elements(1));
-    let mut i = 0u64;
-    g.bench_function("ps1080", |b| {
-        b.iter(|| {
-            let r = &clean[i as usize % clean.len()];
-            i += 1;
-            sensor.apply(&r.intrinsics, &r.depth, i).expect("sensor")
-        })
-    });
+    for (name, s) in [
+        ("ps1080_rev2", sensor.clone()),
+        ("ps1080_rev1", Sensor::new(SensorParams::synthetic_v2())),
+    ] {
+        let mut i = 0u64;
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let r = &clean[i as usize % clean.len()];
+                i += 1;
+                s.apply_with_reflectance(&r.intrinsics, &r.depth, Some(&r.reflectance), i)
+                    .expect("sensor")
+            })
+        });
+    }
     g.finish();
 
     let mut g = c.benchmark_group("generate_frame_320x240");

@@ -96,6 +96,10 @@ enum Command {
         /// Deflate level 0-9 of depth and segmentation (shuffle filter on); -1 stores raw.
         #[arg(long, default_value_t = 1, allow_hyphen_values = true)]
         deflate: i8,
+        /// Sensor model revision: rev1 (the default, frozen: synthetic-v2's) or rev2 (nearer
+        /// the real frames: docs/sensor-model.md).
+        #[arg(long, value_enum, default_value_t = SensorArg::Rev1)]
+        sensor: SensorArg,
     },
     /// Generate the fixed benchmark synthetic-v2 (all four sets) in --out.
     GenBenchmark {
@@ -117,6 +121,9 @@ enum Command {
         /// Split whose subject pool to draw from.
         #[arg(long, value_enum, default_value_t = SplitArg::Test)]
         split: SplitArg,
+        /// Sensor model revision (as for gen-dataset).
+        #[arg(long, value_enum, default_value_t = SensorArg::Rev1)]
+        sensor: SensorArg,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
@@ -127,6 +134,21 @@ enum Command {
         #[arg(long, default_value = "../shared/data/real-primesense")]
         real: PathBuf,
     },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SensorArg {
+    Rev1,
+    Rev2,
+}
+
+impl From<SensorArg> for tools::world::sensor::SensorParams {
+    fn from(s: SensorArg) -> Self {
+        match s {
+            SensorArg::Rev1 => Self::synthetic_v2(),
+            SensorArg::Rev2 => Self::rev2(),
+        }
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -283,8 +305,10 @@ fn main() -> Result<()> {
             seed,
             out,
             deflate,
+            sensor,
         } => {
-            let spec = SetSpec::new(view.into(), split.into(), frames, seed);
+            let mut spec = SetSpec::new(view.into(), split.into(), frames, seed);
+            spec.sensor = sensor.into();
             generate(&spec, &out, write_options(deflate)?)?;
             Ok(())
         }
@@ -305,6 +329,7 @@ fn main() -> Result<()> {
             seed,
             count,
             split,
+            sensor,
             out,
         } => {
             let paths = tools::dataset::preview::write_previews(
@@ -312,6 +337,7 @@ fn main() -> Result<()> {
                 split.into(),
                 seed,
                 count,
+                sensor.into(),
                 &out,
             )?;
             for p in paths {

@@ -12,7 +12,7 @@ use tools::world::body::{itop_bone_lengths, joint, Skeleton};
 use tools::world::camera::View;
 use tools::world::generate_frame;
 use tools::world::pose::Pose;
-use tools::world::sensor::Sensor;
+use tools::world::sensor::{Sensor, SensorParams};
 
 #[test]
 fn same_seed_same_bytes_different_seed_different_frames() {
@@ -169,8 +169,15 @@ fn synthetic_v2_is_fixed_disjoint_and_sized() {
         for split in [Split::Train, Split::Test] {
             let s = benchmark::set(view, split);
             assert_eq!((s.view, s.split), (view, split));
-            // gen-benchmark is gen-dataset with these seeds and sizes.
-            assert_eq!(s.spec(), SetSpec::new(view, split, s.frames, s.frame_seed));
+            // gen-benchmark is gen-dataset with these seeds and sizes (and the default
+            // `--sensor rev1`): the frozen sensor model rev 1 (tests/benchmark_frozen.rs holds
+            // its bytes).
+            let want = SetSpec {
+                sensor: SensorParams::synthetic_v2(),
+                ..SetSpec::new(view, split, s.frames, s.frame_seed)
+            };
+            assert_eq!(s.spec(), want);
+            assert_ne!(s.spec().sensor, SensorParams::rev2());
         }
     }
     let tr = benchmark::TRAIN_SUBJECTS;

@@ -77,6 +77,8 @@ fn front_view(pose: Pose) -> (Scene, Camera) {
         room: Room {
             min: Point3::new(-3.0, 0.0, -3.0),
             max: Point3::new(3.0, 3.0, 4.0),
+            floor_reflectance: 1.0,
+            wall_reflectance: 1.0,
         },
         furniture: vec![],
         people: vec![person.posed(1)],

@@ -14,6 +14,8 @@ fn wall_scene(z: f32, yaw: f32) -> (Scene, Camera) {
         room: Room {
             min: Point3::new(-20.0, 0.0, -1.0),
             max: Point3::new(20.0, 6.0, z),
+            floor_reflectance: 1.0,
+            wall_reflectance: 1.0,
         },
         furniture: vec![],
         people: vec![],
@@ -132,6 +134,8 @@ fn projector_shadow_band_lies_beside_the_edge_away_from_the_projector() {
         room: Room {
             min: Point3::new(-5.0, 0.0, -1.0),
             max: Point3::new(5.0, 4.0, 3.0),
+            floor_reflectance: 1.0,
+            wall_reflectance: 1.0,
         },
         furniture: vec![],
         people: vec![],
@@ -143,6 +147,7 @@ fn projector_shadow_band_lies_beside_the_edge_away_from_the_projector() {
         },
         parts: 0,
         instance: 0,
+        reflectance: 1.0,
     });
     let cam = Camera {
         intrinsics: Intrinsics::itop(),

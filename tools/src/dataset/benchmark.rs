@@ -1,9 +1,12 @@
 //! The fixed synthetic benchmark `synthetic-v2`: seeds and sizes of its four sets.
 //!
 //! This module owns the definition; `docs/synthetic-v2.md` explains it. Every set is a
-//! [`SetSpec::new`] default set (the world's default scenes, rigs, shapes, sensor and validity
-//! rule) with the sizes and seeds below, so `tools gen-benchmark` and
-//! `tools gen-dataset --view V --split S --frames N --seed SEED` write the same bytes.
+//! [`SetSpec::new`] default set (the world's default scenes, rigs, shapes and validity rule)
+//! with the sizes and seeds below and the frozen sensor model rev 1
+//! ([`SensorParams::synthetic_v2`]), so `tools gen-benchmark` and
+//! `tools gen-dataset --view V --split S --frames N --seed SEED` (whose default `--sensor` is
+//! rev1) write the same
+//! bytes (the test `tools/tests/benchmark_frozen.rs` holds them to the bytes published).
 //!
 //! Disjointness of train and test:
 //! - **people and shapes**: train subjects have ids [`TRAIN_SUBJECTS`] (00-79), test subjects
@@ -16,13 +19,15 @@
 //! Frame seeds are the same across changes of the world only in name: a world change that
 //! alters what a seed draws makes a new benchmark version, never a silent change: v1 -> v2
 //! when fallen people, who had lain propped 0.3-0.5 m above the floor on an arm or their toes,
-//! were laid on it (`docs/synthetic-v2.md`).
+//! were laid on it (`docs/synthetic-v2.md`). Sensor model rev 2 (`--sensor rev2`) is for a
+//! later version; v2 keeps rev 1.
 
 use std::ops::Range;
 
 use super::generate::{SetSpec, DEFAULT_SHAPE_SEED};
 use super::Split;
 use crate::world::camera::View;
+use crate::world::sensor::SensorParams;
 
 /// The benchmark's name.
 pub const NAME: &str = "synthetic-v2";
@@ -53,7 +58,11 @@ pub struct BenchmarkSet {
 impl BenchmarkSet {
     /// The full specification of the set.
     pub fn spec(&self) -> SetSpec {
-        SetSpec::new(self.view, self.split, self.frames, self.frame_seed)
+        SetSpec {
+            // Frozen sensor model rev 1.
+            sensor: SensorParams::synthetic_v2(),
+            ..SetSpec::new(self.view, self.split, self.frames, self.frame_seed)
+        }
     }
 }
 

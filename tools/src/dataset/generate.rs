@@ -4,14 +4,15 @@
 //! This module owns how the world's frames become a *dataset*:
 //!
 //! - **Subjects.** Like ITOP's 20 people, a set is recorded from a fixed pool of subjects, each
-//!   with an id (ITOP's two-digit person id), a body shape and a personal pose style. Subject
-//!   `id`'s shape and style come from the ChaCha8 stream `id` of the pool's shape seed, so the
+//!   with an id (ITOP's two-digit person id), a body shape, a personal pose style and a look
+//!   (hair, skin, clothes: `world::look`). Subject `id`'s shape, style and then look come from
+//!   the ChaCha8 stream `id` of the pool's shape seed, so the
 //!   same id is the same person in every view and every run, and pools with disjoint id
 //!   ranges share no person. Statures are stratified over the range (one stratum per subject,
 //!   in a seeded order), so even a small pool covers the whole range evenly.
 //! - **Frames.** Frame `i` of a set shows subject `pool[i % n]` (frame number `i / n`, id
 //!   `PP_FFFFF`) in a scene drawn from the ChaCha8 stream `i` of the set's frame seed, exactly
-//!   as [`crate::world::generate_frame`] draws it, with the subject's body and style put in
+//!   as [`crate::world::generate_frame`] draws it, with the subject's body (look included) and style put in
 //!   (the scene's own body draw is made at the subject's stature, so the camera and room fit).
 //!   Frames are independent: any range can be made in any order, in parallel, bit for bit
 //!   the same.
@@ -34,6 +35,7 @@ use super::{set_paths, DatasetError, Split, HEIGHT, PIXELS, WIDTH};
 use crate::world::body::{Body, BodyShape, ShapeRanges, NUM_JOINTS};
 use crate::world::camera::View;
 use crate::world::labels::ValidityRule;
+use crate::world::look::Look;
 use crate::world::pose::{Pose, POSE_DOF};
 use crate::world::scene::{SceneConfig, SceneSpec};
 use crate::world::sensor::{Sensor, SensorParams};
@@ -120,6 +122,11 @@ impl SubjectPool {
                 for i in 0..POSE_DOF {
                     style[i] = a[i] - b[i];
                 }
+                // Drawn last, so shapes and styles are what they were before people had looks.
+                let body = Body {
+                    look: Look::random(&mut rng),
+                    ..body
+                };
                 Ok(Subject { id, body, style })
             })
             .collect()
@@ -148,8 +155,9 @@ pub struct SetSpec {
 }
 
 impl SetSpec {
-    /// The default set of a view and split: the world's default scenes, sensor and validity
-    /// rule, the split's default subject pool with [`DEFAULT_SHAPE_SEED`].
+    /// The default set of a view and split: the world's default scenes, sensor (model rev 1,
+    /// [`SensorParams::default`]) and validity rule, the split's default subject pool with
+    /// [`DEFAULT_SHAPE_SEED`].
     pub fn new(view: View, split: Split, frames: usize, frame_seed: u64) -> Self {
         Self {
             view,
@@ -176,8 +184,13 @@ pub fn subject_frame(
 ) -> Result<Sample, DatasetError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(index);
+    let looks = &mut crate::world::look_rng(seed, index);
     let spec = match subject {
-        None => SceneSpec::random(&mut rng, cfg)?,
+        None => {
+            let mut spec = SceneSpec::random(&mut rng, cfg)?;
+            spec.dress(looks);
+            spec
+        }
         Some(s) => {
             // Draw the scene for a body of the subject's stature, so the camera aim and the
             // room fit the subject, then put the subject in.
@@ -185,10 +198,12 @@ pub fn subject_frame(
             let mut c = cfg.clone();
             c.shapes.stature = (st, st);
             let mut spec = SceneSpec::random(&mut rng, &c)?;
+            spec.dress(looks);
             let a = spec
                 .actors
                 .first_mut()
                 .ok_or_else(|| DatasetError::Invalid("scene without a subject".into()))?;
+            // The subject's own body, look included.
             a.body = s.body;
             a.style = s.style;
             spec

@@ -19,6 +19,7 @@ use super::generate::{Generator, SetSpec};
 use super::{view_name, DatasetError, Split, HEIGHT, WIDTH};
 use crate::world::body::NUM_JOINTS;
 use crate::world::camera::View;
+use crate::world::sensor::SensorParams;
 use crate::world::Sample;
 
 /// Colours of the 15 part labels.
@@ -195,18 +196,22 @@ pub fn preview_image(sample: &Sample) -> Result<RgbImage, DatasetError> {
     Ok(img)
 }
 
-/// Writes previews of frames `0..count` of the default `view`/`split` set under `seed` to
-/// `dir` as `{view}_{seed}_{index}.png`; returns the paths.
+/// Writes previews of frames `0..count` of the default `view`/`split` set under `seed`, made
+/// with the sensor model `sensor`, to `dir` as `{view}_{seed}_{index}.png`; returns the paths.
 pub fn write_previews(
     view: View,
     split: Split,
     seed: u64,
     count: usize,
+    sensor: SensorParams,
     dir: &Path,
 ) -> Result<Vec<PathBuf>, DatasetError> {
     std::fs::create_dir_all(dir)
         .map_err(|e| DatasetError::file(dir, format!("cannot create directory: {e}")))?;
-    let gen = Generator::new(SetSpec::new(view, split, count, seed))?;
+    let gen = Generator::new(SetSpec {
+        sensor,
+        ..SetSpec::new(view, split, count, seed)
+    })?;
     let mut paths = Vec::with_capacity(count);
     for i in 0..count {
         let img = preview_image(&gen.sample(i as u64)?)?;

@@ -13,12 +13,21 @@
 //!
 //! The missing share depends on the scene (shadows behind the box, range limits, the real
 //! scene's black objects), so it is printed for both but only the band statistics are
-//! comparable like for like.
+//! comparable like for like. The synthetic surface has the reflectance of a mid-grey carpet
+//! (0.4) and the box of pale cardboard (0.8); rev 1 ignores them.
+//!
+//! It also measures the share of pixels without a reading in generated ITOP-layout frames of
+//! people ([`people_missing`]): whole frames, the subject's pixels and the subject's head, top
+//! and side views, for both sensor model revisions.
 
 use std::path::Path;
 
-use super::DatasetError;
-use crate::world::camera::Intrinsics;
+use rayon::prelude::*;
+
+use super::generate::{Generator, SetSpec};
+use super::{DatasetError, Split};
+use crate::world::body::joint;
+use crate::world::camera::{Intrinsics, View};
 use crate::world::sensor::{Sensor, SensorParams};
 
 /// Depth bands of the comparison, metres (those of the real data's README).
@@ -165,14 +174,29 @@ pub fn synthetic_clean(k: &Intrinsics) -> Vec<f32> {
     d
 }
 
+/// Reflectance of [`synthetic_clean`]: 0.4 on the surface (a mid-grey carpet), 0.8 on the box.
+pub fn synthetic_reflectance(k: &Intrinsics) -> Vec<f32> {
+    let (w, h) = (k.width, k.height);
+    let mut v = vec![0.4f32; w * h];
+    for r in 0..h {
+        for c in 0..w {
+            if c > w * 2 / 5 && c < w * 3 / 5 && r > h * 3 / 5 && r < h * 9 / 10 {
+                v[r * w + c] = 0.8;
+            }
+        }
+    }
+    v
+}
+
 /// Three frames of the sensor model on [`synthetic_clean`], in millimetres.
 pub fn synthetic_frames(params: SensorParams) -> Result<Vec<Vec<u16>>, DatasetError> {
     let k = Intrinsics::ps1080_vga();
     let sensor = Sensor::new(params);
     let clean = synthetic_clean(&k);
+    let refl = synthetic_reflectance(&k);
     (0..3u64)
         .map(|seed| {
-            let d = sensor.apply(&k, &clean, 0xC0FFEE + seed)?;
+            let d = sensor.apply_with_reflectance(&k, &clean, Some(&refl), 0xC0FFEE + seed)?;
             Ok(d.iter()
                 .map(|&z| (z * 1000.0).round().clamp(0.0, 65535.0) as u16)
                 .collect())
@@ -180,34 +204,150 @@ pub fn synthetic_frames(params: SensorParams) -> Result<Vec<Vec<u16>>, DatasetEr
         .collect()
 }
 
-/// The comparison table, as printed by `tools sensor-check`.
+/// Shares of pixels without a reading in generated frames of people.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeopleMissing {
+    /// Frames measured.
+    pub frames: usize,
+    /// Share of all pixels.
+    pub frame_share: f32,
+    /// Share of the subject's pixels (where the clean render shows the subject).
+    pub person_share: f32,
+    /// Share of the subject's head pixels (part label head).
+    pub head_share: f32,
+}
+
+/// Seed of the frames [`people_missing`] measures (a test-split set of its own).
+pub const PEOPLE_SEED: u64 = 0x5E45_0001;
+
+/// No-reading shares over frames `0..frames` of the default ITOP-layout test set of `view`
+/// (seed [`PEOPLE_SEED`]) made with the sensor model `params`.
+pub fn people_missing(
+    view: View,
+    params: SensorParams,
+    frames: usize,
+) -> Result<PeopleMissing, DatasetError> {
+    let spec = SetSpec {
+        sensor: params,
+        ..SetSpec::new(view, Split::Test, frames, PEOPLE_SEED)
+    };
+    let gen = Generator::new(spec)?;
+    let counts = (0..frames as u64)
+        .into_par_iter()
+        .map(|i| {
+            let s = gen.sample(i)?;
+            let subject = s.scene.people.first().map_or(1, |p| p.instance);
+            let mut c = [0usize; 6];
+            for (i, &z) in s.depth.iter().enumerate() {
+                let none = usize::from(z <= 0.0);
+                c[0] += none;
+                c[1] += 1;
+                if s.render.instance[i] == subject {
+                    c[2] += none;
+                    c[3] += 1;
+                    if s.render.part[i] == joint::HEAD as i8 {
+                        c[4] += none;
+                        c[5] += 1;
+                    }
+                }
+            }
+            Ok(c)
+        })
+        .collect::<Result<Vec<_>, DatasetError>>()?;
+    let mut t = [0usize; 6];
+    for c in counts {
+        for (a, b) in t.iter_mut().zip(c) {
+            *a += b;
+        }
+    }
+    let share = |a: usize, b: usize| a as f32 / b.max(1) as f32;
+    Ok(PeopleMissing {
+        frames,
+        frame_share: share(t[0], t[1]),
+        person_share: share(t[2], t[3]),
+        head_share: share(t[4], t[5]),
+    })
+}
+
+/// Frames per view of the people section of [`report`].
+pub const PEOPLE_FRAMES: usize = 200;
+
+/// The comparison, as printed by `tools sensor-check`: the band table for sensor model rev 2
+/// (the default) and rev 1 (synthetic-v2's), then the no-reading shares of people frames.
 pub fn report(real_dir: &Path) -> Result<String, DatasetError> {
     let real = sequence_stats(&read_real_frames(real_dir)?)?;
-    let params = SensorParams::default();
+    let mut s = String::new();
+    for (name, params) in [
+        ("rev 2", SensorParams::rev2()),
+        (
+            "rev 1 (the default, synthetic-v2's)",
+            SensorParams::synthetic_v2(),
+        ),
+    ] {
+        s.push_str(&band_table(real_dir, &real, name, params)?);
+        s.push('\n');
+    }
+    s.push_str(&format!(
+        "no reading in generated ITOP frames of people (320 x 240, test split, seed {PEOPLE_SEED:#x}, {PEOPLE_FRAMES} frames per view):\n"
+    ));
+    s.push_str(
+        "| sensor model | view | whole frame | subject | subject's head |\n|---|---|---|---|---|\n",
+    );
+    for (name, params) in [
+        ("rev 2", SensorParams::rev2()),
+        ("rev 1", SensorParams::synthetic_v2()),
+    ] {
+        for (vname, view) in [("top", View::Top), ("side", View::Side)] {
+            let m = people_missing(view, params, PEOPLE_FRAMES)?;
+            s.push_str(&format!(
+                "| {name} | {vname} | {:.1} % | {:.1} % | {:.1} % |\n",
+                100.0 * m.frame_share,
+                100.0 * m.person_share,
+                100.0 * m.head_share
+            ));
+        }
+    }
+    Ok(s)
+}
+
+/// Ratio of the 90th percentile to the median of the temporal sd.
+fn tail(b: &BandStats) -> f32 {
+    b.sd_p90_mm / b.sd_median_mm
+}
+
+fn band_table(
+    real_dir: &Path,
+    real: &SequenceStats,
+    name: &str,
+    params: SensorParams,
+) -> Result<String, DatasetError> {
     let synth = sequence_stats(&synthetic_frames(params)?)?;
     let table = Sensor::new(params).table;
     let mut s = String::new();
     s.push_str(&format!(
-        "real: {} | synthetic: PS1080 model, default parameters, static receding surface + box\n",
+        "real: {} | synthetic: PS1080 model {name}, static receding surface + box\n",
         real_dir.display()
     ));
     s.push_str(
-        "| depth | real px | real sd median (p90) | real step | synth px | synth sd median (p90) | synth step | formula step |\n",
+        "| depth | real px | real sd median (p90) | real p90/med | real step | synth px | synth sd median (p90) | synth p90/med | synth/real median | synth step | formula step |\n",
     );
-    s.push_str("|---|---|---|---|---|---|---|---|\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|\n");
     for (r, y) in real.bands.iter().zip(&synth.bands) {
         let mid = 0.5 * (r.band.0 + r.band.1);
         s.push_str(&format!(
-            "| {:.1}-{:.1} m | {} | {:.1} mm ({:.1}) | {:.1} mm | {} | {:.1} mm ({:.1}) | {:.1} mm | {:.1} mm |\n",
+            "| {:.1}-{:.1} m | {} | {:.1} mm ({:.1}) | {:.2} | {:.1} mm | {} | {:.1} mm ({:.1}) | {:.2} | {:.2} | {:.1} mm | {:.1} mm |\n",
             r.band.0,
             r.band.1,
             r.pixels,
             r.sd_median_mm,
             r.sd_p90_mm,
+            tail(r),
             r.step_mm,
             y.pixels,
             y.sd_median_mm,
             y.sd_p90_mm,
+            tail(y),
+            y.sd_median_mm / r.sd_median_mm,
             y.step_mm,
             table.formula_step(mid) * 1000.0,
         ));

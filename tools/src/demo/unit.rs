@@ -86,7 +86,14 @@ impl DepthScene for WardView {
         let (scene, _) = self.ward.scene_at(t);
         let noise_seed = self.seed ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15);
         render(&scene, camera)
-            .and_then(|r| sensor.apply(&camera.intrinsics, &r.depth, noise_seed))
+            .and_then(|r| {
+                sensor.apply_with_reflectance(
+                    &camera.intrinsics,
+                    &r.depth,
+                    Some(&r.reflectance),
+                    noise_seed,
+                )
+            })
             .unwrap_or_else(|_| vec![0.0; width * height])
     }
 }

@@ -15,6 +15,7 @@
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 
+use super::look::Look;
 use super::pose::Pose;
 use super::WorldError;
 
@@ -301,6 +302,8 @@ pub struct Body {
     pub shape: BodyShape,
     /// Derived lengths and radii.
     pub dims: Dimensions,
+    /// Materials (hair, skin, clothes); [`Look::WHITE`] until dressed.
+    pub look: Look,
 }
 
 impl Body {
@@ -309,6 +312,7 @@ impl Body {
         Ok(Self {
             shape,
             dims: Dimensions::from_shape(&shape)?,
+            look: Look::WHITE,
         })
     }
 }

@@ -11,14 +11,17 @@
 //! - [`camera`]: intrinsics (ITOP 320x240, PS1080 640x480), projection, side and ceiling rigs.
 //! - [`render`]: the parallel ray caster (depth, ITOP part labels, instance ids).
 //! - [`labels`]: per-person ITOP labels, the visibility and validity rules.
-//! - [`sensor`]: PS1080 quantisation, noise, projector shadows, edges, holes, range.
+//! - [`look`]: IR reflectance of people (hair, skin, clothes), furniture and rooms.
+//! - [`sensor`]: PS1080 quantisation, noise, projector shadows, edges, holes, range, and (model
+//!   rev 2) the projector pattern, slant and edge noise and dark-surface dropout.
 //!
 //! [`generate_frame`] ties them together: one seed and frame index give one labelled frame,
-//! bit for bit the same on every run.
+//! bit for bit the same on every run (materials from [`look_rng`], a stream of their own).
 
 pub mod body;
 pub mod camera;
 pub mod labels;
+pub mod look;
 pub mod pose;
 pub mod render;
 pub mod scene;
@@ -78,6 +81,16 @@ fn frame_rng(seed: u64, index: u64) -> ChaCha8Rng {
     rng
 }
 
+/// Random stream of frame `index`'s materials (looks of the people, room and furniture
+/// reflectances) under `seed`: a stream of its own, so that dressing a scene changes none of
+/// the geometry and noise draws of [`frame_rng`] (and the frames of sensor model rev 1,
+/// which ignores reflectance, stay byte for byte the same).
+pub fn look_rng(seed: u64, index: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x4C4F_4F4B_5345_4544);
+    rng.set_stream(index);
+    rng
+}
+
 /// Generates frame `index` of the set defined by `cfg` and `seed`.
 pub fn generate_frame(
     cfg: &SceneConfig,
@@ -87,7 +100,8 @@ pub fn generate_frame(
     index: u64,
 ) -> Result<Sample, WorldError> {
     let mut rng = frame_rng(seed, index);
-    let spec = SceneSpec::random(&mut rng, cfg)?;
+    let mut spec = SceneSpec::random(&mut rng, cfg)?;
+    spec.dress(&mut look_rng(seed, index));
     sample_of(&spec, sensor, rule, &mut rng)
 }
 
@@ -103,7 +117,12 @@ pub fn sample_of(
     let camera = spec.camera;
     let render = render(&scene, &camera)?;
     let noise_seed = rand::Rng::random::<u64>(rng);
-    let depth = sensor.apply(&camera.intrinsics, &render.depth, noise_seed)?;
+    let depth = sensor.apply_with_reflectance(
+        &camera.intrinsics,
+        &render.depth,
+        Some(&render.reflectance),
+        noise_seed,
+    )?;
     let subject = scene
         .people
         .first()

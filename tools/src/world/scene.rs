@@ -7,12 +7,14 @@
 //! [`Scene`] at any time `t` (so motion sequences are smooth and share one room and rig).
 
 use std::f32::consts::PI;
+use std::ops::Range;
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 
 use super::body::{joint, Body, BodyShape, ShapeRanges, Skeleton, NUM_JOINTS};
 use super::camera::{random_side_rig, random_top_rig, Camera, Intrinsics, RigRanges, View};
+use super::look::{self, Look};
 use super::pose::{Action, Motion, Pose, Support, POSE_DOF};
 use super::surface::{
     body_primitives, min_y, thigh_prim, visibility_tolerance, Primitive, Solid, PELVIS_PRIM,
@@ -26,6 +28,10 @@ pub struct Room {
     pub min: Point3<f32>,
     /// Maximum corner (y = ceiling height).
     pub max: Point3<f32>,
+    /// Effective IR reflectance of the floor (see [`super::look`]).
+    pub floor_reflectance: f32,
+    /// Effective IR reflectance of the walls and ceiling.
+    pub wall_reflectance: f32,
 }
 
 impl Room {
@@ -78,6 +84,8 @@ pub struct PosedPerson {
     pub heading: f32,
     /// What holds the body up.
     pub support: Support,
+    /// Materials (the renderer puts `look.hair` on the scalp).
+    pub look: Look,
 }
 
 impl Person {
@@ -119,6 +127,7 @@ impl Person {
             instance,
             heading,
             support: self.support,
+            look: self.body.look,
         }
     }
 }
@@ -154,6 +163,7 @@ fn cuboid(c: Point3<f32>, yaw: f32, half: Vector3<f32>) -> Primitive {
         },
         parts: 0,
         instance: 0,
+        reflectance: 1.0,
     }
 }
 
@@ -288,6 +298,7 @@ pub fn cart(handle: Point3<f32>, yaw: f32) -> Vec<Primitive> {
         },
         parts: 0,
         instance: 0,
+        reflectance: 1.0,
     };
     v.push(bar(
         local(base, yaw, -hw, h, 0.0),
@@ -387,6 +398,10 @@ pub struct SceneSpec {
     pub room: Room,
     /// Static furniture.
     pub furniture: Vec<Primitive>,
+    /// Index ranges of `furniture`, one per item (a shelf), so an item has one material.
+    pub furniture_items: Vec<Range<usize>>,
+    /// Reflectance of the furniture the actors' actions bring (bed, chair, cart).
+    pub support_reflectance: f32,
     /// Actors; actor 0 is the subject.
     pub actors: Vec<Actor>,
     /// The camera.
@@ -450,8 +465,14 @@ impl SceneSpec {
             hi[i] += rng.random_range(0.4..2.5);
         }
         hi.y = (cp.y + rng.random_range(0.05..0.6)).max(2.5);
-        let room = Room { min: lo, max: hi };
+        let room = Room {
+            min: lo,
+            max: hi,
+            floor_reflectance: 1.0,
+            wall_reflectance: 1.0,
+        };
         let mut furniture = Vec::new();
+        let mut furniture_items = Vec::new();
         if cfg.clutter {
             let n = rng.random_range(0..3);
             for _ in 0..n {
@@ -473,7 +494,9 @@ impl SceneSpec {
                 if (Point3::new(cp.x, 0.0, cp.z) - c).norm() > 1.0 {
                     let w = rng.random_range(0.6..1.4);
                     let h = rng.random_range(0.8..2.0);
+                    let start = furniture.len();
                     furniture.extend(shelf(c, yaw, w, h));
+                    furniture_items.push(start..furniture.len());
                 }
             }
         }
@@ -512,9 +535,37 @@ impl SceneSpec {
         Ok(Self {
             room,
             furniture,
+            furniture_items,
+            support_reflectance: 1.0,
             actors,
             camera,
         })
+    }
+
+    /// Gives every actor a random [`Look`], the room a floor and walls, each furniture item and
+    /// the action furniture a reflectance, all drawn from `rng` (pass a stream of its own, such
+    /// as [`super::look_rng`], so the scene's other draws stay as they are).
+    pub fn dress<R: Rng>(&mut self, rng: &mut R) {
+        self.room.floor_reflectance = look::random_floor(rng);
+        self.room.wall_reflectance = look::random_wall(rng);
+        for item in &self.furniture_items {
+            let r = look::random_furniture(rng);
+            for p in self.furniture.get_mut(item.clone()).into_iter().flatten() {
+                p.reflectance = r;
+            }
+        }
+        let beds = matches!(
+            self.actors.first().map(|a| a.motion.action),
+            Some(Action::LieBed | Action::SitBedEdge)
+        );
+        self.support_reflectance = if beds {
+            look::random_bed(rng)
+        } else {
+            look::random_furniture(rng)
+        };
+        for a in &mut self.actors {
+            a.body.look = Look::random(rng);
+        }
     }
 
     /// The scene at time `t` seconds.
@@ -525,7 +576,14 @@ impl SceneSpec {
             let id = u8::try_from(i + 1).unwrap_or(u8::MAX);
             let person = a.person_at(t);
             let posed = person.posed(id);
-            furniture.extend(support_furniture(a.motion.action, &person, &posed));
+            furniture.extend(
+                support_furniture(a.motion.action, &person, &posed)
+                    .into_iter()
+                    .map(|p| Primitive {
+                        reflectance: self.support_reflectance,
+                        ..p
+                    }),
+            );
             people.push(posed);
         }
         Scene {

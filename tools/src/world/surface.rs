@@ -61,6 +61,9 @@ pub struct Primitive {
     pub parts: u16,
     /// Person instance id (1-based), 0 for furniture.
     pub instance: u8,
+    /// Effective IR reflectance, 0-1 (see [`super::look`]); a head's is its face's, the
+    /// renderer puts the person's hair on the scalp.
+    pub reflectance: f32,
 }
 
 impl Solid {
@@ -366,10 +369,12 @@ pub fn body_primitives(body: &Body, sk: &Skeleton, instance: u8) -> Vec<Primitiv
     let limb = |r: f32| r * k * gl + 0.5 * cl;
     let mut out = Vec::with_capacity(24);
     let mut push = |solid: Solid, js: &[usize]| {
+        let m = parts(js);
         out.push(Primitive {
             solid,
-            parts: parts(js),
+            parts: m,
             instance,
+            reflectance: 1.0,
         })
     };
     let o = Point3::origin();
@@ -495,6 +500,20 @@ pub fn body_primitives(body: &Body, sk: &Skeleton, instance: u8) -> Vec<Primitiv
             },
             &[fo],
         );
+    }
+    // Materials by solid (the order above): face and neck skin; chest, shoulders and abdomen the
+    // top; pelvis the bottom; per side upper arm and forearm the top (bare forearms with short
+    // sleeves), hand skin, thigh and shin the bottom, foot the shoes.
+    let l = body.look;
+    let forearm = if l.short_sleeves { l.skin } else { l.top };
+    let trunk = [l.skin, l.skin, l.top, l.top, l.top, l.bottom];
+    let side = [l.top, forearm, l.skin, l.bottom, l.bottom, l.shoes];
+    for (i, p) in out.iter_mut().enumerate() {
+        p.reflectance = if i < trunk.len() {
+            trunk[i]
+        } else {
+            side[(i - trunk.len()) % side.len()]
+        };
     }
     out
 }

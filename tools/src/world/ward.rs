@@ -16,6 +16,7 @@ use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaterni
 
 use super::body::{Body, BodyShape, NUM_JOINTS};
 use super::camera::{top_rig, Camera, Intrinsics};
+use super::look::Look;
 use super::pose::{Action, Motion, MotionParams, Pose, Support};
 use super::scene::{
     bed_edge_pose, lying_bed_pose, seat_height, support_furniture, Person, Room, Scene, BED_WIDTH,
@@ -249,25 +250,60 @@ impl Ward {
         let room = Room {
             min: Point3::new(0.0, 0.0, 0.0),
             max: Point3::new(6.8, 3.0, 5.8),
+            // Hospital vinyl and painted walls.
+            floor_reflectance: 0.35,
+            wall_reflectance: 0.75,
         };
         let units = [(1.9, 2.0), (4.6, 2.0), (3.3, 4.1)]
             .into_iter()
             .map(|(x, z)| top_rig(fp(x, z), Self::UNIT_HEIGHT, 0.0, 0.0, 0.0))
             .collect::<Result<Vec<_>, _>>()?;
 
-        let patient_body = Body::new(BodyShape {
-            stature: 1.66,
-            ..BodyShape::default()
-        })?;
-        let visitor_body = Body::new(BodyShape {
-            stature: 1.82,
-            girth: 1.1,
-            ..BodyShape::default()
-        })?;
-        let nurse_body = Body::new(BodyShape {
-            stature: 1.72,
-            ..BodyShape::default()
-        })?;
+        // Materials (`super::look`): a dark-haired patient in a pale gown, a visitor in a black
+        // jacket and jeans, a nurse in dark scrubs; the sensor loses readings on the dark ones.
+        let patient_body = Body {
+            look: Look {
+                hair: 0.02,
+                skin: 0.5,
+                top: 0.6,
+                bottom: 0.6,
+                shoes: 0.4,
+                short_sleeves: true,
+            },
+            ..Body::new(BodyShape {
+                stature: 1.66,
+                ..BodyShape::default()
+            })?
+        };
+        let visitor_body = Body {
+            look: Look {
+                hair: 0.12,
+                skin: 0.45,
+                top: 0.05,
+                bottom: 0.2,
+                shoes: 0.05,
+                short_sleeves: false,
+            },
+            ..Body::new(BodyShape {
+                stature: 1.82,
+                girth: 1.1,
+                ..BodyShape::default()
+            })?
+        };
+        let nurse_body = Body {
+            look: Look {
+                hair: 0.04,
+                skin: 0.55,
+                top: 0.15,
+                bottom: 0.15,
+                shoes: 0.7,
+                short_sleeves: true,
+            },
+            ..Body::new(BodyShape {
+                stature: 1.72,
+                ..BodyShape::default()
+            })?
+        };
 
         // The patient sits up at the bed's edge here, facing -z (into the room); the bed is
         // where the world's bed-edge sitting puts it, and lying is fitted onto that bed.
@@ -321,8 +357,12 @@ impl Ward {
         };
         let chair = support_furniture(Action::SitChair, &sit_chair, &sit_chair.posed(2));
 
-        let mut furniture = bed;
-        furniture.extend(chair);
+        // White linen on the bed, a dark plastic chair.
+        let with = |v: Vec<Primitive>, reflectance: f32| {
+            v.into_iter().map(move |p| Primitive { reflectance, ..p })
+        };
+        let mut furniture: Vec<Primitive> = with(bed, 0.75).collect();
+        furniture.extend(with(chair, 0.12));
 
         let end = Self::PERIOD_S;
         // The patient: in bed, sits up at the edge, stands, walks out of the bed zone and

@@ -1,6 +1,7 @@
 //! The synthetic world as the simulator's scene: one seeded scene (room, people, rig) per
 //! resolution, animated at the stream's frame rate, ray cast and passed through the PS1080
-//! sensor model with the simulated device's own constants.
+//! sensor model with the simulated device's own constants (and the scene's materials, drawn
+//! from the same seed after the scene).
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -82,7 +83,8 @@ impl WorldScene {
         let mut cfg = SceneConfig::new(self.view);
         cfg.intrinsics = device_intrinsics(&self.constants, width, height);
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
-        let spec = SceneSpec::random(&mut rng, &cfg).ok()?;
+        let mut spec = SceneSpec::random(&mut rng, &cfg).ok()?;
+        spec.dress(&mut rng);
         Some((spec, device_sensor(&self.constants, self.params)))
     }
 }
@@ -100,8 +102,14 @@ impl DepthScene for WorldScene {
         };
         let scene = spec.scene_at(index as f32 / self.fps);
         let noise_seed = self.seed ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        let depth = render(&scene, &spec.camera)
-            .and_then(|r| sensor.apply(&spec.camera.intrinsics, &r.depth, noise_seed));
+        let depth = render(&scene, &spec.camera).and_then(|r| {
+            sensor.apply_with_reflectance(
+                &spec.camera.intrinsics,
+                &r.depth,
+                Some(&r.reflectance),
+                noise_seed,
+            )
+        });
         match depth {
             Ok(d) => d,
             Err(_) => {
