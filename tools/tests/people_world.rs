@@ -1,12 +1,15 @@
 //! People finding against the synthetic world's ground truth: the background is learned from
 //! sensor frames of the empty room, then every person the renderer shows (subject and
-//! bystanders, instance masks) must be found as one region, and nothing else.
+//! bystanders, instance masks) must be found as one region, and nothing else. Both sensor
+//! models: rev 1 (synthetic-v2's, every surface white) and rev 2 (heavier noise,
+//! and the scene dressed, so dark hair and clothes lose readings).
 
 use edge::people::background::BackgroundLearner;
 use edge::people::{FinderConfig, PeopleFinder};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tools::world::camera::View;
+use tools::world::look_rng;
 use tools::world::render::render;
 use tools::world::scene::{SceneConfig, SceneSpec};
 use tools::world::sensor::{Sensor, SensorParams};
@@ -18,9 +21,9 @@ struct Tally {
     false_regions: usize,
 }
 
-fn run(view: View, config: FinderConfig, frames: u64) -> Tally {
+fn run(view: View, config: FinderConfig, frames: u64, params: SensorParams) -> Tally {
     let cfg = SceneConfig::new(view);
-    let sensor = Sensor::new(SensorParams::default());
+    let sensor = Sensor::new(params);
     let mut t = Tally {
         people: 0,
         found: 0,
@@ -30,7 +33,9 @@ fn run(view: View, config: FinderConfig, frames: u64) -> Tally {
     for i in 0..frames {
         let mut rng = ChaCha8Rng::seed_from_u64(77);
         rng.set_stream(i);
-        let spec = SceneSpec::random(&mut rng, &cfg).unwrap();
+        let mut spec = SceneSpec::random(&mut rng, &cfg).unwrap();
+        // Materials from a stream of their own (rev 1 ignores them).
+        spec.dress(&mut look_rng(77, i));
         let scene = spec.scene_at(0.0);
         let cam = spec.camera;
         let k = cam.intrinsics;
@@ -41,12 +46,21 @@ fn run(view: View, config: FinderConfig, frames: u64) -> Tally {
         let bg_render = render(&empty, &cam).unwrap();
         let mut learner = BackgroundLearner::new(k.width, k.height);
         for n in 0..10 {
-            let d = sensor.apply(&k, &bg_render.depth, 1000 + n).unwrap();
+            let d = sensor
+                .apply_with_reflectance(
+                    &k,
+                    &bg_render.depth,
+                    Some(&bg_render.reflectance),
+                    1000 + n,
+                )
+                .unwrap();
             learner.add(&d, k.width, k.height).unwrap();
         }
         let finder = PeopleFinder::new(config, learner.finish().unwrap());
         let r = render(&scene, &cam).unwrap();
-        let depth = sensor.apply(&k, &r.depth, 5).unwrap();
+        let depth = sensor
+            .apply_with_reflectance(&k, &r.depth, Some(&r.reflectance), 5)
+            .unwrap();
         let people = finder.find(&depth, k.width, k.height, &camera).unwrap();
         // Ground truth: each person with a reasonable share of the image (a body, not a sliver
         // at the edge): at least 0.08 m^2 of readable surface.
@@ -86,26 +100,43 @@ fn run(view: View, config: FinderConfig, frames: u64) -> Tally {
     t
 }
 
-#[test]
-fn ceiling_view_finds_every_person_as_one_region() {
-    let t = run(View::Top, FinderConfig::ceiling(), 40);
+fn report(name: &str, t: &Tally) {
     eprintln!(
-        "top: {} of {} people found, {} regions, {} false",
+        "{name}: {} of {} people found, {} regions, {} false",
         t.found, t.people, t.regions, t.false_regions
     );
-    assert!(t.people >= 40, "enough people in the test");
-    assert!(t.found as f32 >= 0.9 * t.people as f32);
-    assert!(t.false_regions as f32 <= 0.05 * t.regions as f32);
+}
+
+#[test]
+fn ceiling_view_finds_every_person_as_one_region() {
+    // Both held to 90 %. On rev 2, dark hair and clothes cut people into fragments where the
+    // sensor loses readings in patches; without bridging narrow gaps of no reading
+    // (`bridge_reach` 0) the finder found 85 % here.
+    for (rev, params) in [
+        ("rev 1", SensorParams::synthetic_v2()),
+        ("rev 2", SensorParams::rev2()),
+    ] {
+        let t = run(View::Top, FinderConfig::ceiling(), 40, params);
+        report(&format!("top, sensor {rev}"), &t);
+        assert!(t.people >= 40, "enough people in the test");
+        assert!(t.found as f32 >= 0.9 * t.people as f32, "{rev}");
+        assert!(t.false_regions as f32 <= 0.05 * t.regions as f32);
+    }
 }
 
 #[test]
 fn front_view_finds_every_person_as_one_region() {
-    let t = run(View::Side, FinderConfig::front(), 40);
-    eprintln!(
-        "side: {} of {} people found, {} regions, {} false",
-        t.found, t.people, t.regions, t.false_regions
-    );
-    assert!(t.people >= 40);
-    assert!(t.found as f32 >= 0.9 * t.people as f32);
-    assert!(t.false_regions as f32 <= 0.05 * t.regions as f32);
+    // Both held to 90 %. On rev 2, dark hair and clothes cut people into fragments where the
+    // sensor loses readings in patches; without bridging narrow gaps of no reading
+    // (`bridge_reach` 0) the finder found 85 % here.
+    for (rev, params) in [
+        ("rev 1", SensorParams::synthetic_v2()),
+        ("rev 2", SensorParams::rev2()),
+    ] {
+        let t = run(View::Side, FinderConfig::front(), 40, params);
+        report(&format!("side, sensor {rev}"), &t);
+        assert!(t.people >= 40);
+        assert!(t.found as f32 >= 0.9 * t.people as f32, "{rev}");
+        assert!(t.false_regions as f32 <= 0.05 * t.regions as f32);
+    }
 }

@@ -73,6 +73,65 @@ fn box3(src: &[bool], w: usize, h: usize, op: impl Fn(bool, bool) -> bool) -> Ve
     out
 }
 
+/// Bridges narrow gaps of no reading inside the foreground: a pixel without a reading with
+/// foreground within `reach` pixels on both sides of it in its row, or above and below it in
+/// its column, joins the foreground with the median depth of those nearest foreground pixels
+/// (a closing by a horizontal and a vertical line, over no-reading pixels only). A real PS1080
+/// loses readings in patches on IR-dark hair and clothes, which would cut one person into
+/// fragments; gaps wider than `2 reach - 1` pixels (a whole dark head seen from above) stay
+/// open, and nothing grows outward from a region's rim. Returns the bridged mask and depth
+/// (only bridged pixels differ); the caller drops them again once the components are labelled.
+pub fn bridge_holes(
+    mask: &[bool],
+    depth: &[f32],
+    w: usize,
+    h: usize,
+    reach: usize,
+) -> (Vec<bool>, Vec<f32>) {
+    let mut out_mask = mask.to_vec();
+    let mut out_depth = depth.to_vec();
+    if reach == 0 {
+        return (out_mask, out_depth);
+    }
+    // The nearest foreground pixel from `p` stepping `step` (within the image), if any.
+    let nearest = |x: usize, y: usize, dx: i64, dy: i64| -> Option<f32> {
+        (1..=reach as i64).find_map(|k| {
+            let (xx, yy) = (x as i64 + k * dx, y as i64 + k * dy);
+            if xx < 0 || yy < 0 || xx >= w as i64 || yy >= h as i64 {
+                return None;
+            }
+            let q = yy as usize * w + xx as usize;
+            mask[q].then_some(depth[q])
+        })
+    };
+    for y in 0..h {
+        for x in 0..w {
+            let p = y * w + x;
+            let z = depth[p];
+            if mask[p] || (z.is_finite() && z > 0.0) {
+                continue;
+            }
+            let mut sides: [f32; 4] = [f32::NAN; 4];
+            let mut n = 0;
+            for (dx, dy) in [(-1, 0), (1, 0), (0, -1), (0, 1)] {
+                if let Some(d) = nearest(x, y, dx, dy) {
+                    sides[n] = d;
+                    n += 1;
+                }
+            }
+            let row = nearest(x, y, -1, 0).is_some() && nearest(x, y, 1, 0).is_some();
+            let col = nearest(x, y, 0, -1).is_some() && nearest(x, y, 0, 1).is_some();
+            if row || col {
+                let v = &mut sides[..n];
+                v.sort_unstable_by(f32::total_cmp);
+                out_mask[p] = true;
+                out_depth[p] = v[(n - 1) / 2];
+            }
+        }
+    }
+    (out_mask, out_depth)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,6 +178,34 @@ mod tests {
                 .collect();
             assert_eq!(open3(&m, w, h), expect, "density {density} %");
         }
+    }
+
+    #[test]
+    fn narrow_gaps_of_no_reading_are_bridged_and_wide_ones_and_rims_are_not() {
+        let (w, h) = (20, 5);
+        // Foreground at 2 m in columns 0-5, a 2-px gap without readings (6-7), foreground in
+        // 8-11, a 5-px gap (12-16), foreground in 17-19.
+        let fg = |x: usize| x <= 5 || (8..=11).contains(&x) || x >= 17;
+        let mask: Vec<bool> = (0..w * h).map(|p| fg(p % w)).collect();
+        let depth: Vec<f32> = (0..w * h)
+            .map(|p| if fg(p % w) { 2.0 } else { 0.0 })
+            .collect();
+        let (m, d) = bridge_holes(&mask, &depth, w, h, 2);
+        for p in 0..w * h {
+            let x = p % w;
+            let want = fg(x) || (6..=7).contains(&x);
+            assert_eq!(m[p], want, "pixel {x}, {}", p / w);
+            if want {
+                assert_eq!(d[p], 2.0);
+            } else {
+                assert_eq!(d[p], 0.0);
+            }
+        }
+        // A pixel with a reading (background behind the gap) is never bridged.
+        let mut depth2 = depth.clone();
+        depth2[w + 6] = 3.0;
+        let (m2, _) = bridge_holes(&mask, &depth2, w, h, 2);
+        assert!(!m2[w + 6] && m2[w + 7]);
     }
 
     #[test]

@@ -33,6 +33,9 @@ pub struct FinderConfig {
     pub min_area: f32,
     /// Split regions holding several heads (ceiling view); `None` for the front view.
     pub split: Option<SplitConfig>,
+    /// Gaps of no reading up to about `2 bridge_reach - 1` pixels wide inside the foreground
+    /// do not cut a region ([`foreground::bridge_holes`]); 0 = off.
+    pub bridge_reach: usize,
 }
 
 impl FinderConfig {
@@ -44,6 +47,7 @@ impl FinderConfig {
             far: 6.0,
             min_area: 0.05,
             split: Some(SplitConfig::default()),
+            bridge_reach: 2,
         }
     }
 
@@ -108,7 +112,16 @@ impl PeopleFinder {
         let c = &self.config;
         let raw = foreground::mask(depth, bg, &c.margin, c.near, c.far);
         let mask = foreground::open3(&raw, width, height);
-        let (labels, n) = components::label(&mask, depth, width, height);
+        // Components across narrow gaps of no reading (IR-dark clothes and hair), then the
+        // bridged pixels are dropped: a region holds only pixels the sensor measured.
+        let (bridged, bridged_depth) =
+            foreground::bridge_holes(&mask, depth, width, height, c.bridge_reach);
+        let (mut labels, n) = components::label(&bridged, &bridged_depth, width, height);
+        for (l, &m) in labels.iter_mut().zip(&mask) {
+            if !m {
+                *l = u32::MAX;
+            }
+        }
         let regions = match &c.split {
             Some(s) => split::merge_fragments(&labels, n, depth, &bg.depth, width, camera, s),
             None => {

@@ -158,12 +158,6 @@ pub fn split(
     if pixels.len() < 16 {
         return vec![pixels.to_vec()];
     }
-    let pts: Vec<[f32; 3]> = pixels
-        .iter()
-        .map(|&p| camera.unproject((p % w) as f32, (p / w) as f32, depth[p]))
-        .collect();
-    let area = |z: f32| (z / camera.fx) * (z / camera.fy);
-    // Candidates: pixels that are nearest within their 7x7 neighbourhood inside the region.
     // Region membership as an image-sized mask: 49 lookups a pixel, so no hashing.
     let mut inside = vec![false; depth.len()];
     for &p in pixels {
@@ -171,6 +165,16 @@ pub fn split(
             *m = true;
         }
     }
+    // Seeds are read from a 3x3 median of the region's depth: a real sensor's noise has a heavy
+    // tail (a poorly matched correlation window, a flying pixel at an edge), and one pixel
+    // 10 cm nearer than the shoulder around it would otherwise pass for a prominent head.
+    let depth = &median3(pixels, &inside, depth, w);
+    let pts: Vec<[f32; 3]> = pixels
+        .iter()
+        .map(|&p| camera.unproject((p % w) as f32, (p / w) as f32, depth[p]))
+        .collect();
+    let area = |z: f32| (z / camera.fx) * (z / camera.fy);
+    // Candidates: pixels that are nearest within their 7x7 neighbourhood inside the region.
     let mut candidates: Vec<usize> = (0..pixels.len())
         .filter(|&i| {
             let p = pixels[i];
@@ -259,6 +263,33 @@ pub fn split(
     }
     parts.retain(|p| !p.is_empty());
     parts
+}
+
+/// `depth` with each pixel of the region replaced by the median of the region's pixels in its
+/// 3x3 neighbourhood (the lower middle of an even count); pixels outside the region are kept.
+fn median3(pixels: &[usize], inside: &[bool], depth: &[f32], w: usize) -> Vec<f32> {
+    let mut out = depth.to_vec();
+    let h = depth.len() / w.max(1);
+    let mut window = [0f32; 9];
+    for &p in pixels {
+        let (x, y) = (p % w, p / w);
+        let mut n = 0;
+        for yy in y.saturating_sub(1)..=(y + 1).min(h.saturating_sub(1)) {
+            for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                let q = yy * w + xx;
+                if inside.get(q).copied().unwrap_or(false) {
+                    window[n] = depth[q];
+                    n += 1;
+                }
+            }
+        }
+        if n > 0 {
+            let v = &mut window[..n];
+            v.sort_unstable_by(f32::total_cmp);
+            out[p] = v[(n - 1) / 2];
+        }
+    }
+    out
 }
 
 #[cfg(test)]
