@@ -100,43 +100,32 @@ fn run(view: View, config: FinderConfig, frames: u64, params: SensorParams) -> T
     t
 }
 
-fn report(name: &str, t: &Tally) {
-    eprintln!(
-        "{name}: {} of {} people found, {} regions, {} false",
-        t.found, t.people, t.regions, t.false_regions
-    );
+/// Runs `view` with `config` under both sensor models and holds each to 90 % of the people
+/// found, nothing false. On rev 2, dark hair and clothes cut people into fragments where the
+/// sensor loses readings in patches; without bridging narrow gaps of no reading
+/// (`bridge_reach` 0) the finder found 85 % in both views.
+fn check(name: &str, view: View, config: FinderConfig) {
+    for (rev, params) in [
+        ("rev 1", SensorParams::synthetic_v2()),
+        ("rev 2", SensorParams::rev2()),
+    ] {
+        let t = run(view, config, 40, params);
+        eprintln!(
+            "{name}, sensor {rev}: {} of {} people found, {} regions, {} false",
+            t.found, t.people, t.regions, t.false_regions
+        );
+        assert!(t.people >= 40, "enough people in the test");
+        assert!(t.found as f32 >= 0.9 * t.people as f32, "{rev}");
+        assert!(t.false_regions as f32 <= 0.05 * t.regions as f32, "{rev}");
+    }
 }
 
 #[test]
 fn ceiling_view_finds_every_person_as_one_region() {
-    // Both held to 90 %. On rev 2, dark hair and clothes cut people into fragments where the
-    // sensor loses readings in patches; without bridging narrow gaps of no reading
-    // (`bridge_reach` 0) the finder found 85 % here.
-    for (rev, params) in [
-        ("rev 1", SensorParams::synthetic_v2()),
-        ("rev 2", SensorParams::rev2()),
-    ] {
-        let t = run(View::Top, FinderConfig::ceiling(), 40, params);
-        report(&format!("top, sensor {rev}"), &t);
-        assert!(t.people >= 40, "enough people in the test");
-        assert!(t.found as f32 >= 0.9 * t.people as f32, "{rev}");
-        assert!(t.false_regions as f32 <= 0.05 * t.regions as f32);
-    }
+    check("top", View::Top, FinderConfig::ceiling());
 }
 
 #[test]
 fn front_view_finds_every_person_as_one_region() {
-    // Both held to 90 %. On rev 2, dark hair and clothes cut people into fragments where the
-    // sensor loses readings in patches; without bridging narrow gaps of no reading
-    // (`bridge_reach` 0) the finder found 85 % here.
-    for (rev, params) in [
-        ("rev 1", SensorParams::synthetic_v2()),
-        ("rev 2", SensorParams::rev2()),
-    ] {
-        let t = run(View::Side, FinderConfig::front(), 40, params);
-        report(&format!("side, sensor {rev}"), &t);
-        assert!(t.people >= 40);
-        assert!(t.found as f32 >= 0.9 * t.people as f32, "{rev}");
-        assert!(t.false_regions as f32 <= 0.05 * t.regions as f32);
-    }
+    check("side", View::Side, FinderConfig::front());
 }
