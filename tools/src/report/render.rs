@@ -6,7 +6,7 @@
 
 use std::fmt::Write as _;
 
-use edge::model::config::Feedback;
+use edge::model::config::{Feedback, InputKind};
 
 use super::manifest::{Kind, MethodSpec, PaperMethod, ViewKey};
 use super::paper;
@@ -46,6 +46,8 @@ pub struct RefInfo {
     pub feedback: Feedback,
     /// Whether the spatial transformer is on.
     pub stn: bool,
+    /// What the network sees: glimpses or the heatmap (indicator-mask) ablation.
+    pub input: InputKind,
     /// Iterations run at inference.
     pub iterations: usize,
     /// Optimiser steps done, if known.
@@ -275,6 +277,13 @@ pub fn transfer_table(methods: &[MethodOut]) -> String {
     table(&header, 1, &rows)
 }
 
+fn input_name(i: InputKind) -> &'static str {
+    match i {
+        InputKind::Glimpse => "glimpse",
+        InputKind::Heatmap => "heatmap",
+    }
+}
+
 fn feedback_name(f: Feedback) -> &'static str {
     match f {
         Feedback::Direct => "direct",
@@ -311,6 +320,7 @@ pub fn ablation_table(methods: &[MethodOut]) -> String {
         "view",
         "model",
         "feedback",
+        "input",
         "spatial transformer",
         "training",
         "Head",
@@ -334,7 +344,13 @@ pub fn ablation_table(methods: &[MethodOut]) -> String {
                 Some(o) => {
                     let info = o.ref_info.as_ref();
                     r.push(info.map_or(DASH.into(), |i| feedback_name(i.feedback).into()));
-                    r.push(info.map_or(DASH.into(), |i| if i.stn { "yes" } else { "no" }.into()));
+                    r.push(info.map_or(DASH.into(), |i| input_name(i.input).into()));
+                    // The heatmap input has no glimpses, so no spatial transformer.
+                    r.push(info.map_or(DASH.into(), |i| match (i.input, i.stn) {
+                        (InputKind::Heatmap, _) => DASH.into(),
+                        (_, true) => "yes".into(),
+                        (_, false) => "no".into(),
+                    }));
                     r.push(info.map_or(DASH.into(), budget));
                     let rows_m = rows_of(&o.own);
                     for k in paper::FEEDBACK_ROWS {
@@ -342,6 +358,12 @@ pub fn ablation_table(methods: &[MethodOut]) -> String {
                     }
                     r.push(f1(mean_error_cm(&o.own)));
                     match info {
+                        // The paper compares glimpses with heatmaps only in a figure (error
+                        // against iteration), so heatmap rows have no figures.
+                        Some(i) if i.input == InputKind::Heatmap => {
+                            r.extend((0..4).map(|_| DASH.to_string()));
+                            budgets.push((samples_seen(i), false));
+                        }
                         Some(i) => {
                             for v in paper::feedback(i.feedback, view) {
                                 r.push(f1(v));
@@ -352,7 +374,7 @@ pub fn ablation_table(methods: &[MethodOut]) -> String {
                     }
                 }
                 None => {
-                    r.extend((0..3).map(|_| DASH.to_string()));
+                    r.extend((0..4).map(|_| DASH.to_string()));
                     r.extend((0..5).map(|_| NOT_TRAINED.to_string()));
                     r.extend((0..4).map(|_| DASH.to_string()));
                 }
@@ -360,7 +382,7 @@ pub fn ablation_table(methods: &[MethodOut]) -> String {
             rows.push(r);
         }
     }
-    let mut s = table(&header, 5, &rows);
+    let mut s = table(&header, 6, &rows);
     let matched = budgets.windows(2).all(|w| w[0] == w[1]) && budgets.iter().all(|b| b.0.is_some());
     s.push('\n');
     if matched && !budgets.is_empty() {
@@ -616,7 +638,10 @@ pub fn document(r: &ReportOut) -> String {
         s,
         "\nThe paper's transfer table has the Head, Neck, Torso, Upper and Full Body rows only.\n"
     );
-    let _ = writeln!(s, "## Feedback ablation: direct, iterative, recurrent\n");
+    let _ = writeln!(
+        s,
+        "## Feedback ablation: direct, iterative, recurrent (and glimpse or heatmap input)\n"
+    );
     s.push_str(&ablation_table(&r.methods));
     let _ = writeln!(
         s,

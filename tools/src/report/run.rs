@@ -653,6 +653,7 @@ fn ref_info(model: &Path) -> Result<(RefInfo, String)> {
             RefInfo {
                 feedback: meta.config.feedback,
                 stn: meta.config.spatial_transformer,
+                input: meta.config.input,
                 iterations: meta.config.effective_iterations(),
                 step: st["step"].as_u64(),
                 batch: s["batch"].as_u64(),
@@ -663,6 +664,7 @@ fn ref_info(model: &Path) -> Result<(RefInfo, String)> {
         None => RefInfo {
             feedback: meta.config.feedback,
             stn: meta.config.spatial_transformer,
+            input: meta.config.input,
             iterations: meta.config.effective_iterations(),
             step: c
                 .rsplit_once("(step ")

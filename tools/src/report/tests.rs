@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 use candle_nn::VarMap;
-use edge::model::config::{Config, Feedback};
+use edge::model::config::{Config, Feedback, InputKind};
 use edge::model::ref_net::RefNet;
 use edge::model::weights::{self, ModelMeta};
 
@@ -29,8 +29,13 @@ fn write_synthetic(dir: &Path, view: View, split: Split, frames: usize, seed: u6
 
 /// Untrained weights of `feedback` at `base` (`base.json` + `base.safetensors`).
 fn untrained(base: &Path, feedback: Feedback, view: &str) {
+    untrained_input(base, feedback, InputKind::Glimpse, view);
+}
+
+fn untrained_input(base: &Path, feedback: Feedback, input: InputKind, view: &str) {
     let mut cfg = Config::edge();
     cfg.feedback = feedback;
+    cfg.input = input;
     cfg.iterations = 3;
     let vars = VarMap::new();
     RefNet::new(&cfg, seeded_var_builder(&vars, 7, &Device::Cpu)).unwrap();
@@ -114,6 +119,14 @@ batch = 2
 checkpoint_every = 1
 [methods.ref.top]
 weights = "{d}/ref-top"
+
+[methods.hm]
+label = "REF heatmap"
+kind = "ref"
+table1 = false
+transfer = false
+[methods.hm.top]
+weights = "{d}/hm-top"
 "#
     )
 }
@@ -155,6 +168,12 @@ fn the_report_trains_scores_and_writes_the_tables_and_figures() {
     untrained(&dir.join("direct-top"), Feedback::Direct, "top");
     untrained(&dir.join("ief-top"), Feedback::Iterative, "top");
     untrained(&dir.join("ref-top"), Feedback::Recurrent, "top");
+    untrained_input(
+        &dir.join("hm-top"),
+        Feedback::Recurrent,
+        InputKind::Heatmap,
+        "top",
+    );
     std::fs::write(dir.join("notes.md"), "## Notes\n\nKept *verbatim*.\n").unwrap();
     std::fs::write(dir.join("report.toml"), manifest(dir)).unwrap();
 
@@ -234,13 +253,28 @@ fn the_report_trains_scores_and_writes_the_tables_and_figures() {
         .lines()
         .find(|l| l.starts_with("| top | direct |"))
         .unwrap();
-    assert!(top_direct.contains("| direct | no |") || top_direct.contains("| direct | yes |"));
+    assert!(
+        top_direct.contains("| direct | glimpse | no |")
+            || top_direct.contains("| direct | glimpse | yes |"),
+        "{top_direct}"
+    );
+    // The heatmap row: its input, no spatial transformer, and no paper figures (the paper
+    // compares the inputs only in a figure).
+    let top_hm = abl
+        .lines()
+        .find(|l| l.starts_with("| top | REF heatmap |"))
+        .unwrap();
+    assert!(
+        top_hm.starts_with("| top | REF heatmap | recurrent (REF) | heatmap | – |")
+            && top_hm.ends_with("| – | – | – | – |"),
+        "{top_hm}"
+    );
     assert!(
         top_direct.contains("30 steps x batch 4 = 120 samples"),
         "{top_direct}"
     );
     assert!(
-        abl.contains("| front | IEF | – | – | – | not trained |"),
+        abl.contains("| front | IEF | – | – | – | – | not trained |"),
         "{abl}"
     );
     let front_ref = abl
@@ -257,7 +291,7 @@ fn the_report_trains_scores_and_writes_the_tables_and_figures() {
     let tr = doc.split("## Benchmarks").nth(1).unwrap();
     assert!(tr.contains("| RTW | top | "), "{tr}");
     assert_eq!(tr.matches("trained by this command").count(), 4, "{tr}");
-    assert_eq!(tr.matches("given (trained elsewhere)").count(), 3, "{tr}");
+    assert_eq!(tr.matches("given (trained elsewhere)").count(), 4, "{tr}");
     assert!(doc.contains("the test machine"));
     // Figures exist and are linked relative to the document.
     for f in [
@@ -282,7 +316,7 @@ fn the_report_trains_scores_and_writes_the_tables_and_figures() {
     // A second run reuses the trained models and the evaluations: same tables.
     let again = report(&a).unwrap();
     assert!(
-        again.contains("9 of the 9 evaluations were reused"),
+        again.contains("10 of the 10 evaluations were reused"),
         "{again}"
     );
     let tr = again.split("## Benchmarks").nth(1).unwrap();
@@ -441,7 +475,7 @@ fn the_committed_manifest_reads() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/report.toml");
     let m = Manifest::load(&path).unwrap();
     let ids: Vec<&str> = m.methods.iter().map(|x| x.id.as_str()).collect();
-    assert_eq!(ids, ["rtw", "rf", "direct", "ief", "ref"]);
+    assert_eq!(ids, ["rtw", "rf", "direct", "ief", "ref", "ref2050", "hm"]);
     let direct = &m.methods[2];
     assert!(!direct.table1 && direct.ablation && !direct.transfer);
     let notes = m.notes.as_ref().unwrap();
