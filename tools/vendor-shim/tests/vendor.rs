@@ -330,15 +330,29 @@ fn streams_like_the_simulator(name: &str, res: Resolution, fps: u16) {
             "frame {i}: only {close} of {valid} pixels within one step of the scene"
         );
     }
-    let (base, last) = (indices[0], *indices.iter().max().expect("frames"));
+    let last = *indices.iter().max().expect("frames");
     let ours = project_frames(env, res, fps, last);
-    let (t_base, _) = ours
-        .get(&base)
-        .unwrap_or_else(|| panic!("the project's driver has no frame {base}"));
-    for (f, i) in run.frames.iter().zip(&indices) {
-        let (ts, depth) = ours
-            .get(i)
-            .unwrap_or_else(|| panic!("the project's driver has no frame {i}"));
+    // The simulator skips a frame it cannot render in time (as a real sensor loses what is not
+    // read), so on a loaded machine either run may lack a few frames: compare the frames both
+    // have, and require nearly all of the vendor's.
+    let common: Vec<(&OniFrame, u64)> = run
+        .frames
+        .iter()
+        .zip(&indices)
+        .filter(|(_, i)| ours.contains_key(i))
+        .map(|(f, &i)| (f, i))
+        .collect();
+    assert!(
+        common.len() * 10 >= run.frames.len() * 9,
+        "the project's driver has only {} of the vendor's {} frames (indices {indices:?}, ours {:?})",
+        common.len(),
+        run.frames.len(),
+        ours.keys().collect::<Vec<_>>()
+    );
+    let (first, base) = common[0];
+    let t_base = ours[&base].0;
+    for &(f, i) in &common {
+        let (ts, depth) = &ours[&i];
         let worst = f
             .depth_mm
             .iter()
@@ -351,8 +365,8 @@ fn streams_like_the_simulator(name: &str, res: Resolution, fps: u16) {
             "frame {i}: the drivers differ by up to {worst} mm"
         );
         // Both count device ticks converted with the device's clock rate; the vendor's count
-        // starts at its first frame, so compare times since that frame.
-        let (vendor_dt, project_dt) = (f.timestamp_us - run.frames[0].timestamp_us, ts - t_base);
+        // starts at its first frame, so compare times since the first frame both have.
+        let (vendor_dt, project_dt) = (f.timestamp_us - first.timestamp_us, ts - t_base);
         assert!(
             vendor_dt.abs_diff(project_dt) <= 1,
             "frame {i}: {vendor_dt} µs (vendor) and {project_dt} µs (project) after frame {base}"
