@@ -111,17 +111,16 @@ pub fn bridge_holes(
             if mask[p] || (z.is_finite() && z > 0.0) {
                 continue;
             }
-            let mut sides: [f32; 4] = [f32::NAN; 4];
-            let mut n = 0;
-            for (dx, dy) in [(-1, 0), (1, 0), (0, -1), (0, 1)] {
-                if let Some(d) = nearest(x, y, dx, dy) {
-                    sides[n] = d;
+            // Left, right, above, below: each searched once.
+            let [l, r, u, d] =
+                [(-1, 0), (1, 0), (0, -1), (0, 1)].map(|(dx, dy)| nearest(x, y, dx, dy));
+            if (l.is_some() && r.is_some()) || (u.is_some() && d.is_some()) {
+                let mut sides: [f32; 4] = [f32::NAN; 4];
+                let mut n = 0;
+                for z in [l, r, u, d].into_iter().flatten() {
+                    sides[n] = z;
                     n += 1;
                 }
-            }
-            let row = nearest(x, y, -1, 0).is_some() && nearest(x, y, 1, 0).is_some();
-            let col = nearest(x, y, 0, -1).is_some() && nearest(x, y, 0, 1).is_some();
-            if row || col {
                 let v = &mut sides[..n];
                 v.sort_unstable_by(f32::total_cmp);
                 out_mask[p] = true;
