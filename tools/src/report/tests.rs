@@ -475,7 +475,10 @@ fn the_committed_manifest_reads() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/report.toml");
     let m = Manifest::load(&path).unwrap();
     let ids: Vec<&str> = m.methods.iter().map(|x| x.id.as_str()).collect();
-    assert_eq!(ids, ["rtw", "rf", "direct", "ief", "ref", "ref2050", "hm"]);
+    assert_eq!(
+        ids,
+        ["rtw", "rf", "direct", "ief", "ref", "ref4600", "hm4600", "ref2050", "ief2050", "hm"]
+    );
     let direct = &m.methods[2];
     assert!(!direct.table1 && direct.ablation && !direct.transfer);
     let notes = m.notes.as_ref().unwrap();
