@@ -110,6 +110,25 @@ fn train_from_files_resume_and_evaluate() {
         .collect();
     let rescored = PartScores::from_joints(&joint_precision(&errors, 0.1));
     assert_eq!(rescored.rows.to_vec(), report.rows);
+    // The visibility split of the per-iteration error recombines to the overall error.
+    let detail: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("iterations.json")).unwrap())
+            .unwrap();
+    let (nv, no) = (
+        detail["visible_joints"].as_f64().unwrap(),
+        detail["occluded_joints"].as_f64().unwrap(),
+    );
+    assert_eq!(nv + no, (truths.len() * JOINTS) as f64);
+    for (t, &e) in report.error_per_iteration.iter().enumerate() {
+        let part = |k: &str| {
+            let v = detail[k][t].as_f64();
+            // An empty class is NaN, written as null.
+            v.unwrap_or(0.0)
+        };
+        let mixed = (part("visible_error") * nv + part("occluded_error") * no) / (nv + no);
+        assert!((mixed - e).abs() < 1e-5, "iteration {t}: {mixed} vs {e}");
+    }
+    assert_eq!(detail["visible_step"][0].as_f64(), Some(0.0));
     let ids = std::fs::read_to_string(out.path().join("predictions_ids.txt")).unwrap();
     assert_eq!(ids.lines().count(), truths.len());
     for f in [

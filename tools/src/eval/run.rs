@@ -7,8 +7,9 @@
 //!
 //! Outputs in `--out`: `results.md` (the Table 1 layout next to the paper's figures, mean error
 //! per iteration), `results.json`, `predictions.npy` (N, 15, 3) metres in frame order with
-//! `predictions_ids.txt`, and `pckh.png`, `precision_vs_threshold.png`,
-//! `error_vs_iteration.png`.
+//! `predictions_ids.txt`, `iterations.json` (error per iteration over the visible and the
+//! occluded joints, mean step length: where a refinement drifts), and `pckh.png`,
+//! `precision_vs_threshold.png`, `error_vs_iteration.png`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -150,6 +151,78 @@ pub fn score(per_iter: &[Vec<Pose>], truths: &[Pose], threshold: f32) -> EvalRep
     }
 }
 
+/// How a refinement moves, iteration by iteration, split by the labels' visibility: the joints
+/// that drift and how far each iteration steps.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct IterationDetail {
+    /// Joints labelled visible over all scored frames.
+    pub visible_joints: usize,
+    /// Joints labelled occluded over all scored frames.
+    pub occluded_joints: usize,
+    /// Mean error after each iteration (index 0 = the placed mean pose) of the visible joints,
+    /// metres (NaN where there are none).
+    pub visible_error: Vec<f64>,
+    /// The same over the occluded joints.
+    pub occluded_error: Vec<f64>,
+    /// Mean length of iteration t's step `|y_t - y_{t-1}|` (index 0 is 0) of the visible
+    /// joints, metres.
+    pub visible_step: Vec<f64>,
+    /// The same over the occluded joints.
+    pub occluded_step: Vec<f64>,
+}
+
+/// The [`IterationDetail`] of predictions `per_iter[t][i]` against `truths` with the labels'
+/// per-joint `visible` flags.
+pub fn iteration_detail(
+    per_iter: &[Vec<Pose>],
+    truths: &[Pose],
+    visible: &[[bool; JOINTS]],
+) -> IterationDetail {
+    let dist = |a: &[f32; 3], b: &[f32; 3]| -> f64 {
+        f64::from((0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f32>().sqrt())
+    };
+    // Mean of `f(frame, joint)` over the joints whose visibility is `want`.
+    let mean_over = |want: bool, f: &dyn Fn(usize, usize) -> f64| -> f64 {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (i, vis) in visible.iter().enumerate() {
+            for (j, _) in vis.iter().enumerate().filter(|(_, &v)| v == want) {
+                sum += f(i, j);
+                n += 1;
+            }
+        }
+        if n == 0 {
+            f64::NAN
+        } else {
+            sum / n as f64
+        }
+    };
+    let error = |want: bool| -> Vec<f64> {
+        per_iter
+            .iter()
+            .map(|p| mean_over(want, &|i, j| dist(&p[i][j], &truths[i][j])))
+            .collect()
+    };
+    let step = |want: bool| -> Vec<f64> {
+        (0..per_iter.len())
+            .map(|t| match t {
+                0 => 0.0,
+                _ => mean_over(want, &|i, j| {
+                    dist(&per_iter[t][i][j], &per_iter[t - 1][i][j])
+                }),
+            })
+            .collect()
+    };
+    let visible_joints = visible.iter().flatten().filter(|&&v| v).count();
+    IterationDetail {
+        visible_joints,
+        occluded_joints: visible.len() * JOINTS - visible_joints,
+        visible_error: error(true),
+        occluded_error: error(false),
+        visible_step: step(true),
+        occluded_step: step(false),
+    }
+}
+
 /// Runs the evaluation and writes its outputs.
 ///
 /// # Errors
@@ -177,6 +250,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalReport> {
     let iterations = meta.config.effective_iterations();
     let mut per_iter: Vec<Vec<Pose>> = vec![Vec::with_capacity(valid.len()); iterations + 1];
     let mut truths = Vec::with_capacity(valid.len());
+    let mut visible = Vec::with_capacity(valid.len());
     let mut ids = Vec::with_capacity(valid.len());
     let bar = ProgressBar::new(valid.len() as u64);
     bar.set_style(
@@ -201,6 +275,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalReport> {
                 .with_context(|| format!("frame {} ({}) has no depth readings", i, f.id))?;
             init.push(place_mean_pose(&meta.mean_pose, centroid));
             truths.push(f.real_world_coordinates);
+            visible.push(f.visible_joints);
             ids.push(f.id.clone());
             frames.push(DepthFrame::new(&f.depth, w, 240, camera).map_err(anyhow::Error::msg)?);
         }
@@ -221,6 +296,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalReport> {
     bar.finish_and_clear();
     let mut report = score(&per_iter, &truths, args.threshold);
     report.seconds = started.elapsed().as_secs_f64();
+    let detail = iteration_detail(&per_iter, &truths, &visible);
 
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -232,14 +308,23 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalReport> {
         serde_json::to_string_pretty(&report)?,
     )?;
     std::fs::write(
+        args.out.join("iterations.json"),
+        serde_json::to_string_pretty(&detail)?,
+    )?;
+    std::fs::write(
         args.out.join("results.md"),
-        report_markdown(args, &meta, &report),
+        report_markdown(args, &meta, &report, &detail),
     )?;
     write_plots(&args.out, &report)?;
     Ok(report)
 }
 
-fn report_markdown(args: &EvalArgs, meta: &weights::ModelMeta, r: &EvalReport) -> String {
+fn report_markdown(
+    args: &EvalArgs,
+    meta: &weights::ModelMeta,
+    r: &EvalReport,
+    d: &IterationDetail,
+) -> String {
     let ours = PartScores {
         rows: r.rows.clone().try_into().unwrap_or([f64::NAN; 12]),
     };
@@ -267,14 +352,31 @@ fn report_markdown(args: &EvalArgs, meta: &weights::ModelMeta, r: &EvalReport) -
         ("this model", &ours),
         ("REF, paper (real ITOP)", &paper),
     ]));
-    s.push_str("\n| iteration | mean error (cm) | Full Body mAP |\n|---:|---:|---:|\n");
+    s.push_str(&format!(
+        "\nBy iteration (0 = the placed mean pose); visible / occluded as labelled ({} / {} \
+         joints); step = mean length of the iteration's move.\n\n\
+         | iteration | mean error (cm) | Full Body mAP | visible: error (cm) | step (cm) | \
+         occluded: error (cm) | step (cm) |\n|---:|---:|---:|---:|---:|---:|---:|\n",
+        d.visible_joints, d.occluded_joints
+    ));
     for (t, (e, m)) in r
         .error_per_iteration
         .iter()
         .zip(&r.map_per_iteration)
         .enumerate()
     {
-        s.push_str(&format!("| {t} | {:.1} | {m:.1} |\n", e * 100.0));
+        let cm = |v: &[f64]| {
+            v.get(t)
+                .map_or("–".to_string(), |x| format!("{:.1}", x * 100.0))
+        };
+        s.push_str(&format!(
+            "| {t} | {:.1} | {m:.1} | {} | {} | {} | {} |\n",
+            e * 100.0,
+            cm(&d.visible_error),
+            cm(&d.visible_step),
+            cm(&d.occluded_error),
+            cm(&d.occluded_step)
+        ));
     }
     s.push_str(&format!(
         "\nRefinement took {:.1} s ({:.1} ms per frame).\n",
@@ -345,4 +447,37 @@ pub fn write_curve_plots(out: &Path, r: &EvalReport) -> Result<()> {
                 .collect(),
         }],
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn iteration_detail_splits_errors_and_steps_by_visibility() {
+        // Two frames, truth at the origin. Joint 0 visible in both frames, joint 1 visible in
+        // frame 0 only; every other joint occluded. Iteration 0 puts every joint 0.3 m off in
+        // x, iteration 1 moves the visible ones to 0.1 m and the occluded ones to 0.4 m.
+        let truths = vec![[[0f32; 3]; JOINTS]; 2];
+        let mut visible = vec![[false; JOINTS]; 2];
+        visible[0][0] = true;
+        visible[0][1] = true;
+        visible[1][0] = true;
+        let at = |x: f32| [[x, 0.0, 0.0]; JOINTS];
+        let mut it1 = vec![at(0.4), at(0.4)];
+        it1[0][0] = [0.1, 0.0, 0.0];
+        it1[0][1] = [0.1, 0.0, 0.0];
+        it1[1][0] = [0.1, 0.0, 0.0];
+        let d = iteration_detail(&[vec![at(0.3), at(0.3)], it1], &truths, &visible);
+        assert_eq!((d.visible_joints, d.occluded_joints), (3, 2 * JOINTS - 3));
+        let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
+        assert!(close(&d.visible_error, &[0.3, 0.1]), "{d:?}");
+        assert!(close(&d.occluded_error, &[0.3, 0.4]), "{d:?}");
+        assert!(close(&d.visible_step, &[0.0, 0.2]), "{d:?}");
+        assert!(close(&d.occluded_step, &[0.0, 0.1]), "{d:?}");
+        // No occluded joint at all: NaN, not a division by zero's inf or a panic.
+        let all = vec![[true; JOINTS]; 2];
+        let d = iteration_detail(&[vec![at(0.3), at(0.3)]], &truths, &all);
+        assert!(d.occluded_error[0].is_nan() && (d.visible_error[0] - 0.3).abs() < 1e-6);
+    }
 }

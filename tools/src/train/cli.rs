@@ -27,6 +27,10 @@ pub struct TrainArgs {
     /// Turn the spatial transformer off (ablation).
     #[arg(long)]
     pub no_stn: bool,
+    /// Refinement iterations T to train (default: the preset's, 10); the loss sums over them
+    /// and the model is evaluated at its T.
+    #[arg(long)]
+    pub iterations: Option<usize>,
     /// Samples per step.
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
@@ -103,6 +107,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if args.no_stn {
         model.spatial_transformer = false;
     }
+    if let Some(t) = args.iterations {
+        model.iterations = t;
+    }
+    model
+        .validate()
+        .map_err(|e| anyhow::anyhow!("--iterations: {e}"))?;
     let settings = TrainSettings {
         model,
         view: args.view.clone(),
