@@ -338,7 +338,12 @@ pub fn ablation_table(methods: &[MethodOut]) -> String {
     let mut rows = Vec::new();
     let mut budgets: Vec<(Option<u64>, bool)> = Vec::new();
     for view in ViewKey::ALL {
-        for m in methods.iter().filter(|m| m.spec.ablation) {
+        // A view the manifest leaves out of an ablation row is no row: the matched runs exist
+        // for one view only.
+        for m in methods
+            .iter()
+            .filter(|m| m.spec.ablation && m.spec.views[view.index()].is_some())
+        {
             let mut r = vec![view.key().to_string(), m.spec.label.clone()];
             match &m.views[view.index()] {
                 Some(o) => {

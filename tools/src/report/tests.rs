@@ -273,10 +273,9 @@ fn the_report_trains_scores_and_writes_the_tables_and_figures() {
         top_direct.contains("30 steps x batch 4 = 120 samples"),
         "{top_direct}"
     );
-    assert!(
-        abl.contains("| front | IEF | – | – | – | – | not trained |"),
-        "{abl}"
-    );
+    // IEF has no front view in the manifest: no front row (not a row of "not trained").
+    assert!(!abl.contains("| front | IEF |"), "{abl}");
+    assert!(abl.contains("| top | IEF |"), "{abl}");
     let front_ref = abl
         .lines()
         .find(|l| l.starts_with("| front | REF |"))
@@ -477,7 +476,10 @@ fn the_committed_manifest_reads() {
     let ids: Vec<&str> = m.methods.iter().map(|x| x.id.as_str()).collect();
     assert_eq!(
         ids,
-        ["rtw", "rf", "direct", "ief", "ref", "ref4600", "hm4600", "ref2050", "ief2050", "hm"]
+        [
+            "rtw", "rf", "direct", "ief", "ref", "ref10", "ref4600", "hm4600", "ref2050",
+            "ief2050", "hm"
+        ]
     );
     let direct = &m.methods[2];
     assert!(!direct.table1 && direct.ablation && !direct.transfer);
