@@ -107,12 +107,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if args.no_stn {
         model.spatial_transformer = false;
     }
+    // `train` validates the whole configuration (0 iterations included).
     if let Some(t) = args.iterations {
         model.iterations = t;
     }
-    model
-        .validate()
-        .map_err(|e| anyhow::anyhow!("--iterations: {e}"))?;
     let settings = TrainSettings {
         model,
         view: args.view.clone(),
