@@ -24,7 +24,9 @@
 //! OpenNI2 reports disconnected (its device-disconnected or error-state callback), or a wait
 //! or read that fails with the device gone, is [`SourceError::Disconnected`] until
 //! [`DepthSource::reopen`] succeeds. A `.oni` recording plays once, then
-//! [`SourceError::Ended`] (OpenNI2's playback repeat is switched off).
+//! [`SourceError::Ended`]: OpenNI2's player is left to loop it (switching repeat off makes
+//! closing crash now and then, see `Session::start`), and the source ends when the frame index
+//! stops growing or the recording's frame count has been delivered.
 
 use std::ffi::{c_int, c_void, CStr, CString};
 use std::path::Path;
@@ -33,6 +35,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use super::{DepthFrame, DepthSource, Intrinsics, SourceError};
+
+/// How long closing a recording waits after stopping its stream: one frame period (33 ms)
+/// and the player's 10 ms idle sleep, with margin.
+const PLAYER_SETTLE: Duration = Duration::from_millis(60);
 
 /// The C API, as declared in `OniCAPI.h` / `OniCTypes.h` (OpenNI 2.2).
 #[allow(non_snake_case, missing_docs, dead_code)]
@@ -297,6 +303,10 @@ struct Session {
     /// Frames in a `.oni` recording (`None` for a live device).
     file_frames: Option<u64>,
     delivered: u64,
+    /// Index of the last frame delivered from a recording: the player loops (see `start`),
+    /// so an index that does not grow means the recording has been played through.
+    last_index: Option<u64>,
+    ended: bool,
 }
 
 impl Session {
@@ -351,6 +361,8 @@ impl Session {
                 mode: (0, 0),
                 file_frames: None,
                 delivered: 0,
+                last_index: None,
+                ended: false,
             };
             // From here on, Drop closes what is open.
             session.start(cfg, &target, is_file)?;
@@ -394,12 +406,16 @@ impl Session {
                 target,
             )?;
             if is_file {
-                let off: c_int = 0;
+                // Repeat on, and the end found by the frame index (`next_frame`): without
+                // repeat, OpenNI2's player thread spins at the end of the file walking its
+                // stream list without the lock that destroying the stream takes, and closing
+                // the source then crashes in libOniFile now and then (1 in 20 here).
+                let on: c_int = 1;
                 check(
                     ffi::oniDeviceSetProperty(
                         self.device,
                         ffi::ONI_DEVICE_PROPERTY_PLAYBACK_REPEAT_ENABLED,
-                        &off as *const c_int as *const c_void,
+                        &on as *const c_int as *const c_void,
                         size_of::<c_int>() as c_int,
                     ),
                     "oniDeviceSetProperty(PLAYBACK_REPEAT_ENABLED)",
@@ -494,7 +510,8 @@ impl Session {
     }
 
     fn next_frame(&mut self, timeout: Duration) -> Result<DepthFrame, SourceError> {
-        if self.file_frames.is_some_and(|n| self.delivered >= n)
+        if self.ended
+            || self.file_frames.is_some_and(|n| self.delivered >= n)
             || self.flags.eof.load(Ordering::SeqCst)
         {
             return Err(SourceError::Ended);
@@ -533,6 +550,14 @@ impl Session {
         // SAFETY: released exactly once.
         unsafe { ffi::oniFrameRelease(frame) };
         let (width, height, depth_mm, time, index) = result?;
+        if self.file_frames.is_some() {
+            if self.last_index.is_some_and(|last| index <= last) {
+                // The player has started the recording again: it has all been delivered.
+                self.ended = true;
+                return Err(SourceError::Ended);
+            }
+            self.last_index = Some(index);
+        }
         self.delivered += 1;
         let intrinsics = if (width, height) == self.mode {
             self.intrinsics
@@ -639,6 +664,12 @@ impl Drop for Session {
             }
             if !self.stream.is_null() {
                 ffi::oniStreamStop(self.stream);
+                if self.file_frames.is_some() {
+                    // Let the player thread finish the frame it is on and fall back to its
+                    // idle loop (10 ms sleeps) before the stream leaves its list: it reads
+                    // that list unlocked (see `start`).
+                    std::thread::sleep(PLAYER_SETTLE);
+                }
                 ffi::oniStreamDestroy(self.stream);
             }
             if !self.device.is_null() {

@@ -97,6 +97,21 @@ fn openni2_child() {
     match name.as_str() {
         "stream" => child_stream(&dir),
         "disconnect" => child_disconnect(&dir),
+        "playloop" => {
+            let oni = std::env::var("PLAY_ONI").unwrap();
+            for i in 0..std::env::var("PLAY_N").unwrap().parse::<usize>().unwrap() {
+                let mut play = OpenNi2Source::open(config(Some(oni.clone()))).expect("opens");
+                let mut n = 0;
+                loop {
+                    match next(&mut play) {
+                        Ok(_) => n += 1,
+                        Err(SourceError::Ended) => break,
+                        Err(e) => panic!("playback after {n} frames: {e}"),
+                    }
+                }
+                eprintln!("loop {i}: {n} frames");
+            }
+        }
         other => panic!("unknown scenario {other}"),
     }
 }
@@ -151,7 +166,13 @@ fn child_stream(dir: &Path) {
         assert!(played.len() <= 10 * ONI_FRAMES, "playback does not end");
     }
     write_all(&dir.join("oni-replay.cpdepth"), &played);
-    println!("ended after {} frames", played.len());
+    let numbers = |f: &[DepthFrame]| f.iter().map(|f| f.frame_number).collect::<Vec<_>>();
+    println!(
+        "ended after {} frames: played {:?}, recorded {:?}",
+        played.len(),
+        numbers(&played),
+        numbers(&recorded)
+    );
 }
 
 fn child_disconnect(dir: &Path) {
