@@ -52,6 +52,13 @@ pub struct Config {
     pub feedback: Feedback,
     /// Input representation.
     pub input: InputKind,
+    /// Lower bound of the visibility gate, beta in
+    /// `y_t = y_{t-1} + (beta + (1 - beta) alpha_t) (.) delta_t`. 0 (the default, and what
+    /// files written before it load as) is the paper's gate: a joint the network calls
+    /// occluded does not move. Above 0 such joints still take part of their step; train it
+    /// with `LossConfig::occluded_weight` so their offsets are learnt.
+    #[serde(default)]
+    pub gate_floor: f32,
 }
 
 /// Number of joints the model predicts.
@@ -78,6 +85,7 @@ impl Config {
             iterations: 10,
             feedback: Feedback::Recurrent,
             input: InputKind::Glimpse,
+            gate_floor: 0.0,
         }
     }
 
@@ -101,6 +109,7 @@ impl Config {
             iterations: 10,
             feedback: Feedback::Recurrent,
             input: InputKind::Glimpse,
+            gate_floor: 0.0,
         }
     }
 
@@ -163,6 +172,12 @@ impl Config {
         }
         if self.iterations == 0 {
             return Err("iterations must be at least 1".into());
+        }
+        if !(0.0..=1.0).contains(&self.gate_floor) {
+            return Err(format!(
+                "gate_floor must be in [0, 1], got {}",
+                self.gate_floor
+            ));
         }
         if self.feedback == Feedback::Recurrent && self.hidden == 0 {
             return Err("hidden must be non-zero for recurrent feedback".into());

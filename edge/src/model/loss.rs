@@ -6,7 +6,7 @@
 //! ```
 //!
 //! averaged over the batch. Only joints visible in the ground truth receive offset gradients
-//! (the indicator in Eq. 4). The target step may be bounded in length as in IEF
+//! (the indicator in Eq. 4), unless `occluded_weight` gives the others a weight of their own. The target step may be bounded in length as in IEF
 //! (`max_step`); with `None` it is the full remaining error, as in the paper.
 
 use candle_core::{Result, Tensor, D};
@@ -22,6 +22,11 @@ pub struct LossConfig {
     pub lambda_delta: f64,
     /// Longest target step in metres (IEF's bounded correction), or `None` for the full error.
     pub max_step: Option<f32>,
+    /// Weight of the offset regression of joints occluded in the ground truth: 0 (the
+    /// paper's indicator) gives them no offset gradient; use with `Config::gate_floor` > 0,
+    /// without which their steps are gated away.
+    #[serde(default)]
+    pub occluded_weight: f64,
 }
 
 impl Default for LossConfig {
@@ -30,6 +35,7 @@ impl Default for LossConfig {
             lambda_alpha: 0.1,
             lambda_delta: 1.0,
             max_step: None,
+            occluded_weight: 0.0,
         }
     }
 }
@@ -76,7 +82,13 @@ pub fn loss(
             target = target.broadcast_mul(&scale)?;
         }
         let sq = (&step.delta - &target)?.sqr()?.sum(D::Minus1)?; // (B, J)
-        let off = ((sq * visible)?.sum_all()? / b)?;
+        let weight = if cfg.occluded_weight == 0.0 {
+            visible.clone()
+        } else {
+            // visible + w (1 - visible)
+            ((visible * (1.0 - cfg.occluded_weight))? + cfg.occluded_weight)?
+        };
+        let off = ((sq * weight)?.sum_all()? / b)?;
         let vis = (bce_with_logits(&step.vis_logits, visible)?.sum_all()? / b)?;
         lv += vis.to_scalar::<f32>()?;
         ld += off.to_scalar::<f32>()?;
@@ -143,6 +155,36 @@ mod tests {
     }
 
     #[test]
+    fn an_occluded_weight_gives_occluded_joints_that_share_of_the_gradient() {
+        let (r, delta, _, joints) = setup();
+        let mut vis = vec![1f32; JOINTS];
+        vis[6] = 0.0;
+        let visible = Tensor::from_vec(vis, (1, JOINTS), &Device::Cpu).unwrap();
+        let cfg = LossConfig {
+            lambda_alpha: 0.0,
+            occluded_weight: 0.25,
+            ..LossConfig::default()
+        };
+        let l = loss(&r, &joints, &visible, &cfg).unwrap();
+        let g = l.total.backward().unwrap();
+        let gd: Vec<Vec<f32>> = g
+            .get(delta.as_tensor())
+            .unwrap()
+            .squeeze(0)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        // Visible joints -4 per coordinate as before; the occluded one a quarter of it.
+        for (j, row) in gd.iter().enumerate() {
+            let want = if j == 6 { -1.0 } else { -4.0 };
+            for v in row {
+                assert!((v - want).abs() < 1e-5, "joint {j}: {v}, expected {want}");
+            }
+        }
+        assert!((l.offsets - (14.0 + 0.25) * 3.0 * 4.0).abs() < 1e-3);
+    }
+
+    #[test]
     fn visibility_cross_entropy_has_the_known_value_and_gradient() {
         let (r, _, logits, joints) = setup();
         let visible = Tensor::ones((1, JOINTS), candle_core::DType::F32, &Device::Cpu).unwrap();
@@ -150,6 +192,7 @@ mod tests {
             lambda_alpha: 1.0,
             lambda_delta: 0.0,
             max_step: None,
+            occluded_weight: 0.0,
         };
         let l = loss(&r, &joints, &visible, &cfg).unwrap();
         // Logit 0: -log(0.5) per joint.
@@ -174,6 +217,7 @@ mod tests {
             lambda_alpha: 0.0,
             lambda_delta: 1.0,
             max_step: Some(0.5),
+            occluded_weight: 0.0,
         };
         let l = loss(&r, &joints, &visible, &cfg).unwrap();
         // Target: (3,3,3) scaled to length 0.5; prediction (1,1,1).

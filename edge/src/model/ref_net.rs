@@ -380,12 +380,25 @@ pub fn visibility(logits: &Tensor) -> Result<Tensor> {
     candle_nn::ops::sigmoid(logits)
 }
 
-/// `y_t = y_{t-1} + alpha (.) delta`, broadcasting alpha over the 3 coordinates.
+/// The gate of each joint's step: `beta + (1 - beta) alpha`, or alpha itself for the paper's
+/// gate (beta = 0, computed exactly as before).
+///
+/// # Errors
+/// Tensor errors.
+pub fn gate(alpha: &Tensor, floor: f32) -> Result<Tensor> {
+    if floor == 0.0 {
+        return Ok(alpha.clone());
+    }
+    (alpha * f64::from(1.0 - floor))? + f64::from(floor)
+}
+
+/// `y_t = y_{t-1} + g (.) delta`, broadcasting the gate g (see [`gate`]) over the 3
+/// coordinates.
 ///
 /// # Errors
 /// Shape mismatches.
-pub fn apply_feedback(y_prev: &Tensor, alpha: &Tensor, delta: &Tensor) -> Result<Tensor> {
-    y_prev + delta.broadcast_mul(&alpha.unsqueeze(D::Minus1)?)?
+pub fn apply_feedback(y_prev: &Tensor, gate: &Tensor, delta: &Tensor) -> Result<Tensor> {
+    y_prev + delta.broadcast_mul(&gate.unsqueeze(D::Minus1)?)?
 }
 
 /// Number of parameters in a var map (for reports).

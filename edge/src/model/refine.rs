@@ -1,6 +1,7 @@
 //! The refinement loop: T iterations of glimpse -> network -> visibility-gated update.
 //!
-//! `y_t = y_{t-1} + alpha_t (.) delta_t`, starting from `y_0`, the training set's mean pose placed
+//! `y_t = y_{t-1} + alpha_t (.) delta_t` (with the configured gate floor, see
+//! [`super::ref_net::gate`]), starting from `y_0`, the training set's mean pose placed
 //! at the person (see [`place_mean_pose`]). Glimpses of iteration t are cut at `y_{t-1}` on the
 //! CPU, so gradients do not flow through the glimpse positions (as in IEF); they flow through
 //! the LSTM state from iteration to iteration.
@@ -10,7 +11,7 @@ use candle_core::{Device, Result, Tensor};
 use super::config::{InputKind, JOINTS};
 use super::glimpse::DepthFrame;
 use super::input::{glimpse_inputs, heatmap_inputs, Pose};
-use super::ref_net::{apply_feedback, visibility, RefNet, StepOutput};
+use super::ref_net::{apply_feedback, gate, visibility, RefNet, StepOutput};
 
 /// Everything one refinement produced.
 pub struct Refinement {
@@ -88,9 +89,9 @@ pub fn refine_for(
             InputKind::Heatmap => heatmap_inputs(cfg, frames, &host, device)?,
         };
         let out = net.step(&x, state.as_ref())?;
-        let alpha = visibility(&out.vis_logits)?;
+        let g = gate(&visibility(&out.vis_logits)?, cfg.gate_floor)?;
         // The estimate that the next glimpses are cut at is a constant for the graph.
-        y = apply_feedback(&y.detach(), &alpha, &out.delta)?;
+        y = apply_feedback(&y.detach(), &g, &out.delta)?;
         host = to_poses(&y)?;
         state.clone_from(&out.state);
         poses.push(y.clone());
@@ -151,6 +152,56 @@ mod tests {
         let last: Vec<f32> = r.poses[10].flatten_all().unwrap().to_vec1().unwrap();
         assert!(last.iter().all(|v| v.is_finite()));
         assert_eq!(r.poses[10].dims(), &[2, JOINTS, 3]);
+    }
+
+    #[test]
+    fn the_gate_floor_moves_occluded_joints_part_of_their_step() {
+        let dev = Device::Cpu;
+        let alpha = Tensor::new(&[[0f32, 1.0, 0.5]], &dev).unwrap();
+        let delta = Tensor::new(
+            &[[[1f32, 2.0, -4.0], [1.0, 0.0, 0.0], [0.0, 0.0, 2.0]]],
+            &dev,
+        )
+        .unwrap();
+        let y0 = Tensor::zeros((1, 3, 3), DType::F32, &dev).unwrap();
+        let step = |floor: f32| -> Vec<Vec<f32>> {
+            let g = gate(&alpha, floor).unwrap();
+            apply_feedback(&y0, &g, &delta)
+                .unwrap()
+                .squeeze(0)
+                .unwrap()
+                .to_vec2()
+                .unwrap()
+        };
+        // The paper's gate: the occluded joint stays, the visible one takes its whole step.
+        assert_eq!(
+            step(0.0),
+            vec![
+                vec![0.0, 0.0, 0.0],
+                vec![1.0, 0.0, 0.0],
+                vec![0.0, 0.0, 1.0]
+            ]
+        );
+        // Floor 0.25: gates 0.25, 1 and 0.625.
+        let s = step(0.25);
+        let want = [[0.25f32, 0.5, -1.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.25]];
+        for (row, w) in s.iter().zip(want) {
+            for (a, b) in row.iter().zip(w) {
+                assert!((a - b).abs() < 1e-6, "{s:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_gate_floor_outside_zero_to_one_is_refused() {
+        for bad in [-0.1f32, 1.5, f32::NAN] {
+            let cfg = Config {
+                gate_floor: bad,
+                ..Config::edge()
+            };
+            let e = cfg.validate().unwrap_err();
+            assert!(e.contains("gate_floor"), "{e}");
+        }
     }
 
     #[test]

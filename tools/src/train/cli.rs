@@ -58,6 +58,14 @@ pub struct TrainArgs {
     /// Weight of the visibility loss.
     #[arg(long, default_value_t = 0.1)]
     pub lambda_alpha: f64,
+    /// Lower bound beta of the visibility gate, `beta + (1 - beta) alpha` (0: the paper's
+    /// gate, occluded joints do not move); saved in the model's configuration.
+    #[arg(long, default_value_t = 0.0)]
+    pub gate_floor: f32,
+    /// Weight of the offset loss of joints occluded in the ground truth (0: the paper's,
+    /// visible joints only); for use with `--gate-floor`.
+    #[arg(long, default_value_t = 0.0)]
+    pub occluded_weight: f64,
     /// Global gradient-norm clip.
     #[arg(long, default_value_t = 10.0)]
     pub clip: f64,
@@ -111,6 +119,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(t) = args.iterations {
         model.iterations = t;
     }
+    model.gate_floor = args.gate_floor;
     let settings = TrainSettings {
         model,
         view: args.view.clone(),
@@ -125,6 +134,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             lambda_alpha: args.lambda_alpha,
             lambda_delta: 1.0,
             max_step: (args.max_step > 0.0).then_some(args.max_step),
+            occluded_weight: args.occluded_weight,
         },
         clip: args.clip,
         checkpoint_every: args.checkpoint_every,

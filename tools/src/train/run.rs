@@ -202,6 +202,10 @@ fn poses_tensor(p: impl Iterator<Item = Pose>, n: usize, dev: &Device) -> Result
 /// Bad settings, I/O, or a checkpoint of different settings.
 pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
     settings.model.validate().map_err(anyhow::Error::msg)?;
+    let w = settings.loss.occluded_weight;
+    if !(w.is_finite() && w >= 0.0) {
+        bail!("occluded_weight must be a finite number of at least 0, got {w}");
+    }
     let view = view_of(&settings.view)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let dev = Device::Cpu;
