@@ -477,12 +477,21 @@ fn the_committed_manifest_reads() {
     assert_eq!(
         ids,
         [
-            "rtw", "rf", "direct", "ief", "ref", "ref10", "ref4600", "hm4600", "ref2050",
-            "ief2050", "hm"
+            "rtw", "rf", "direct", "ief", "ref", "refgate", "ref10", "ref4600", "hm4600",
+            "ref2050", "ief2050", "hm"
         ]
     );
     let direct = &m.methods[2];
     assert!(!direct.table1 && direct.ablation && !direct.transfer);
+    // Every model the manifest names is committed (else the report would train or skip it).
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for v in m.methods.iter().flat_map(|x| x.views.iter().flatten()) {
+        if let Some(w) = &v.weights {
+            let mut f = root.join(w).into_os_string();
+            f.push(".safetensors");
+            assert!(Path::new(&f).is_file(), "{}: {f:?} is missing", v.path);
+        }
+    }
     let notes = m.notes.as_ref().unwrap();
     assert!(Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("..")
