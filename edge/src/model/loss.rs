@@ -126,21 +126,27 @@ mod tests {
         (r, delta, logits, joints)
     }
 
-    #[test]
-    fn an_occluded_joint_contributes_no_offset_gradient() {
+    /// The loss with joint 6 (right hand) occluded, and its gradient w.r.t. the offsets.
+    fn with_hand_occluded(cfg: &LossConfig) -> (LossParts, Vec<Vec<f32>>) {
         let (r, delta, _, joints) = setup();
         let mut vis = vec![1f32; JOINTS];
-        vis[6] = 0.0; // right hand occluded
+        vis[6] = 0.0;
         let visible = Tensor::from_vec(vis, (1, JOINTS), &Device::Cpu).unwrap();
-        let l = loss(&r, &joints, &visible, &LossConfig::default()).unwrap();
+        let l = loss(&r, &joints, &visible, cfg).unwrap();
         let g = l.total.backward().unwrap();
-        let gd: Vec<Vec<f32>> = g
+        let gd = g
             .get(delta.as_tensor())
             .unwrap()
             .squeeze(0)
             .unwrap()
             .to_vec2()
             .unwrap();
+        (l, gd)
+    }
+
+    #[test]
+    fn an_occluded_joint_contributes_no_offset_gradient() {
+        let (l, gd) = with_hand_occluded(&LossConfig::default());
         assert_eq!(gd[6], [0.0, 0.0, 0.0]);
         // Visible joints: d/d delta of (delta - 3)^2 = 2 (1 - 3) = -4 per coordinate.
         for (j, row) in gd.iter().enumerate() {
@@ -156,24 +162,11 @@ mod tests {
 
     #[test]
     fn an_occluded_weight_gives_occluded_joints_that_share_of_the_gradient() {
-        let (r, delta, _, joints) = setup();
-        let mut vis = vec![1f32; JOINTS];
-        vis[6] = 0.0;
-        let visible = Tensor::from_vec(vis, (1, JOINTS), &Device::Cpu).unwrap();
-        let cfg = LossConfig {
+        let (l, gd) = with_hand_occluded(&LossConfig {
             lambda_alpha: 0.0,
             occluded_weight: 0.25,
             ..LossConfig::default()
-        };
-        let l = loss(&r, &joints, &visible, &cfg).unwrap();
-        let g = l.total.backward().unwrap();
-        let gd: Vec<Vec<f32>> = g
-            .get(delta.as_tensor())
-            .unwrap()
-            .squeeze(0)
-            .unwrap()
-            .to_vec2()
-            .unwrap();
+        });
         // Visible joints -4 per coordinate as before; the occluded one a quarter of it.
         for (j, row) in gd.iter().enumerate() {
             let want = if j == 6 { -1.0 } else { -4.0 };
