@@ -97,21 +97,6 @@ fn openni2_child() {
     match name.as_str() {
         "stream" => child_stream(&dir),
         "disconnect" => child_disconnect(&dir),
-        "playloop" => {
-            let oni = std::env::var("PLAY_ONI").unwrap();
-            for i in 0..std::env::var("PLAY_N").unwrap().parse::<usize>().unwrap() {
-                let mut play = OpenNi2Source::open(config(Some(oni.clone()))).expect("opens");
-                let mut n = 0;
-                loop {
-                    match next(&mut play) {
-                        Ok(_) => n += 1,
-                        Err(SourceError::Ended) => break,
-                        Err(e) => panic!("playback after {n} frames: {e}"),
-                    }
-                }
-                eprintln!("loop {i}: {n} frames");
-            }
-        }
         other => panic!("unknown scenario {other}"),
     }
 }
