@@ -178,15 +178,16 @@ pub fn iteration_detail(
     truths: &[Pose],
     visible: &[[bool; JOINTS]],
 ) -> IterationDetail {
-    let dist = |a: &[f32; 3], b: &[f32; 3]| -> f64 {
-        f64::from((0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f32>().sqrt())
+    // Distances of every joint of frames `a[i]` from `b[i]`.
+    let distances = |a: &[Pose], b: &[Pose]| -> Vec<[f32; JOINTS]> {
+        a.iter().zip(b).map(|(p, q)| joint_errors(p, q)).collect()
     };
-    // Mean of `f(frame, joint)` over the joints whose visibility is `want`.
-    let mean_over = |want: bool, f: &dyn Fn(usize, usize) -> f64| -> f64 {
+    // Mean of per-joint values over the joints whose label is `want`.
+    let mean_over = |want: bool, values: &[[f32; JOINTS]]| -> f64 {
         let (mut sum, mut n) = (0.0, 0usize);
-        for (i, vis) in visible.iter().enumerate() {
-            for (j, _) in vis.iter().enumerate().filter(|(_, &v)| v == want) {
-                sum += f(i, j);
+        for (vis, vals) in visible.iter().zip(values) {
+            for (_, &v) in vis.iter().zip(vals).filter(|(&l, _)| l == want) {
+                sum += f64::from(v);
                 n += 1;
             }
         }
@@ -196,20 +197,16 @@ pub fn iteration_detail(
             sum / n as f64
         }
     };
-    let error = |want: bool| -> Vec<f64> {
-        per_iter
-            .iter()
-            .map(|p| mean_over(want, &|i, j| dist(&p[i][j], &truths[i][j])))
-            .collect()
-    };
+    let errors: Vec<_> = per_iter.iter().map(|p| distances(p, truths)).collect();
+    let steps: Vec<_> = per_iter
+        .windows(2)
+        .map(|w| distances(&w[1], &w[0]))
+        .collect();
+    let error = |want: bool| -> Vec<f64> { errors.iter().map(|e| mean_over(want, e)).collect() };
+    // Index 0 (the placed mean pose) has no step.
     let step = |want: bool| -> Vec<f64> {
-        (0..per_iter.len())
-            .map(|t| match t {
-                0 => 0.0,
-                _ => mean_over(want, &|i, j| {
-                    dist(&per_iter[t][i][j], &per_iter[t - 1][i][j])
-                }),
-            })
+        std::iter::repeat_n(0.0, per_iter.len().min(1))
+            .chain(steps.iter().map(|s| mean_over(want, s)))
             .collect()
     };
     let visible_joints = visible.iter().flatten().filter(|&&v| v).count();
