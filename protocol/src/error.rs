@@ -57,6 +57,10 @@ pub enum ReplayKind {
     TooOld,
     /// The frame belongs to an earlier boot epoch than one already seen.
     StaleEpoch,
+    /// The frame belongs to an epoch the receiver closed when it restarted (its replay window
+    /// for that epoch was lost, so nothing of it can be told apart from a replay); the sender
+    /// must start a new epoch.
+    ClosedEpoch,
 }
 
 /// Every failure of sealing, opening or decoding a frame.
@@ -154,6 +158,9 @@ impl fmt::Display for Error {
                     ReplayKind::Duplicate => "duplicate",
                     ReplayKind::TooOld => "older than the replay window",
                     ReplayKind::StaleEpoch => "from an earlier boot epoch",
+                    ReplayKind::ClosedEpoch => {
+                        "from an epoch closed by the receiver's restart (start a new epoch)"
+                    }
                 };
                 write!(f, "replayed frame (epoch {epoch}, seq {seq}): {why}")
             }

@@ -16,6 +16,27 @@
 //! persisted boot epoch on every boot (and when a sequence counter runs out). Every frame fits
 //! one 508-byte UDP payload ([`MAX_UDP_PAYLOAD`]); this is checked at compile time.
 //!
+//! # Boot epochs
+//! Each sender's epoch is a counter it **persists and bumps** before it seals the first frame
+//! of a start: read the state file, add one, write it to a temporary file, fsync it, rename it
+//! over the old one and fsync the directory; only then seal. The wall clock plays no part (a
+//! board without a real-time clock boots with the same time again, and two starts within a
+//! second would share an epoch and so repeat nonces). A missing, unreadable or unwritable
+//! state file is an error, never a guess: a lost file means the key's nonce history is lost,
+//! and the unit is enrolled again with a new key. The unit keeps its epoch in its state
+//! directory (`edge::epoch`), the host its downlink epoch (`host::state`). A sender whose
+//! sequence counter runs out ([`Error::SequenceExhausted`]) bumps its epoch the same way.
+//!
+//! Replay windows live in memory, so a receiver that restarts loses them. The host therefore
+//! also persists, per unit, the highest epoch it accepted (written before the first frame of
+//! a new epoch is accepted), and after a restart refuses everything of that epoch or earlier
+//! ([`ReplayKind::ClosedEpoch`], [`Peer::resuming`]) and answers such an authentic frame with
+//! [`Downlink::StartEpoch`]: the unit bumps its epoch and is accepted at once. A captured frame
+//! can thus never be replayed into a later host run. A unit's own restart needs nothing of the
+//! kind: its new epoch is higher than any the host has seen. Downlink replays into a unit that
+//! restarted are possible but harmless (a clock request answered, a `Hello` sent, an epoch
+//! started early).
+//!
 //! # Versioning
 //! The header carries `major.minor`. Within one major version:
 //! - a minor version may only **append** fields at the end of a top-level message struct, or
@@ -77,7 +98,7 @@ pub struct Version {
 }
 
 /// The version this build writes.
-pub const VERSION: Version = Version { major: 1, minor: 0 };
+pub const VERSION: Version = Version { major: 1, minor: 1 };
 
 /// Largest UDP payload that is never fragmented on any IPv4 path (576-byte minimum
 /// reassembly size less the IP and UDP headers).

@@ -224,6 +224,10 @@ pub enum Downlink {
     TimeRequest(TimeRequest),
     /// Tag 1: send a `Hello` now (the host has just started, or lost track of the unit).
     HelloRequest,
+    /// Tag 2 (since 1.1): start a new boot epoch now. The host restarted and closed the epoch
+    /// the unit is sealing in (see the crate docs, "Boot epochs"), so it refuses those frames;
+    /// the unit persists and bumps its epoch and carries on from sequence 0.
+    StartEpoch,
 }
 
 /// Which way a message family travels; each direction is sealed under its own subkey.
@@ -251,5 +255,5 @@ impl Message for Uplink {
 
 impl Message for Downlink {
     const DIRECTION: Direction = Direction::Downlink;
-    const KINDS: u32 = 2;
+    const KINDS: u32 = 3;
 }

@@ -4,6 +4,11 @@
 //! tolerates reordering within [`REPLAY_WINDOW`] frames (about 4 s at 30 Hz), refuses anything
 //! older, and on a newer epoch (the sender rebooted) starts a fresh window. Only frames whose
 //! tag verified may move the window, or a forger could push it forward.
+//!
+//! A window lives in memory, so a receiver that restarts would accept a captured frame of the
+//! sender's current epoch once more. A receiver that persists the highest epoch it accepted
+//! resumes with [`ReplayWindow::closed_through`]: everything of that epoch and earlier is
+//! refused ([`ReplayKind::ClosedEpoch`]) until the sender starts a new one.
 
 use crate::error::ReplayKind;
 
@@ -16,12 +21,26 @@ pub const REPLAY_WINDOW: u32 = 128;
 pub struct ReplayWindow {
     /// (epoch, newest sequence accepted, bitmap: bit i = `newest - i` accepted).
     state: Option<(u32, u32, u128)>,
+    /// Epochs up to and including this one are refused (closed by a restart).
+    closed_through: Option<u32>,
 }
 
 impl ReplayWindow {
     /// A window that has accepted nothing yet.
     pub const fn new() -> Self {
-        ReplayWindow { state: None }
+        ReplayWindow {
+            state: None,
+            closed_through: None,
+        }
+    }
+
+    /// A window that refuses every frame of `epoch` and earlier: how a receiver resumes after a
+    /// restart, given the highest epoch it had accepted before.
+    pub const fn closed_through(epoch: u32) -> Self {
+        ReplayWindow {
+            state: None,
+            closed_through: Some(epoch),
+        }
     }
 
     /// The newest (epoch, sequence) accepted, if any.
@@ -34,6 +53,9 @@ impl ReplayWindow {
     /// # Errors
     /// The [`ReplayKind`] that refuses it.
     pub fn check(&self, epoch: u32, seq: u32) -> Result<(), ReplayKind> {
+        if self.closed_through.is_some_and(|c| epoch <= c) {
+            return Err(ReplayKind::ClosedEpoch);
+        }
         let Some((e, top, bits)) = self.state else {
             return Ok(());
         };
@@ -103,6 +125,18 @@ mod tests {
         // The last sequence number of an epoch is usable.
         assert_eq!(w.accept(2, u32::MAX), Ok(()));
         assert_eq!(w.accept(2, u32::MAX), Err(ReplayKind::Duplicate));
+    }
+
+    #[test]
+    fn a_window_closed_through_an_epoch_refuses_it_and_earlier_until_a_new_epoch() {
+        let mut w = ReplayWindow::closed_through(7);
+        assert_eq!(w.accept(7, 100), Err(ReplayKind::ClosedEpoch));
+        assert_eq!(w.accept(7, u32::MAX), Err(ReplayKind::ClosedEpoch));
+        assert_eq!(w.accept(3, 0), Err(ReplayKind::ClosedEpoch));
+        assert_eq!(w.newest(), None);
+        assert_eq!(w.accept(8, 0), Ok(()));
+        assert_eq!(w.accept(8, 0), Err(ReplayKind::Duplicate));
+        assert_eq!(w.accept(7, 101), Err(ReplayKind::ClosedEpoch));
     }
 
     #[test]

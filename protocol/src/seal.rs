@@ -365,6 +365,16 @@ impl Peer {
         }
     }
 
+    /// A peer for a receiver that restarted: frames of `epoch` (the highest it had accepted
+    /// from this peer before, persisted) and earlier are refused, see
+    /// [`ReplayWindow::closed_through`].
+    pub fn resuming(key: &UnitKey, dir: Direction, epoch: u32) -> Self {
+        Peer {
+            cipher: key.cipher(dir),
+            window: ReplayWindow::closed_through(epoch),
+        }
+    }
+
     /// The replay window, e.g. to report the newest sequence seen.
     pub fn window(&self) -> &ReplayWindow {
         &self.window

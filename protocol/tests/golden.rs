@@ -74,6 +74,7 @@ fn cases() -> Vec<(&'static str, Header, Msg)> {
             down_header,
             Msg::Down(Downlink::HelloRequest),
         ),
+        ("start-epoch", down_header, Msg::Down(Downlink::StartEpoch)),
     ]
 }
 
@@ -94,10 +95,11 @@ fn seal_case(h: &Header, m: &Msg) -> (Vec<u8>, String) {
 }
 
 fn render(cases: &[(&str, Header, Msg)]) -> String {
-    let mut out = String::from(
-        "# Golden frames of the ceiling-pose wire protocol 1.0 (see protocol/src/lib.rs).\n\
+    let mut out = format!(
+        "# Golden frames of the ceiling-pose wire protocol {}.{} (see protocol/src/lib.rs).\n\
          # Each record: name, direction, the unit key, the sealed frame in hex, its decoded meaning.\n\
          # Regenerate only for a deliberate format change: UPDATE_GOLDEN=1 cargo test -p protocol --test golden\n",
+        VERSION.major, VERSION.minor
     );
     for (name, h, m) in cases {
         let (frame, meaning) = seal_case(h, m);

@@ -158,3 +158,28 @@ fn an_exhausted_counter_refuses_to_seal() {
     assert_eq!(s.next_seq(), None);
     assert_eq!(s.seal_to_vec(&one_person()), Err(Error::SequenceExhausted));
 }
+
+#[test]
+fn a_frame_captured_before_the_receivers_restart_is_a_replay_after_it() {
+    let mut sealer = Sealer::<Uplink>::new(key(), UnitId(7), 3);
+    let captured = sealer.seal_to_vec(&one_person()).unwrap();
+    let later = sealer.seal_to_vec(&one_person()).unwrap();
+    open_frame::<Uplink, _>(&mut keyring(), &captured).unwrap();
+    // The receiver restarts knowing only that epoch 3 was the highest it accepted.
+    let mut ring = std::collections::HashMap::new();
+    ring.insert(UnitId(7), Peer::resuming(&key(), Direction::Uplink, 3));
+    for f in [&captured, &later] {
+        assert!(matches!(
+            open_frame::<Uplink, _>(&mut ring, f),
+            Err(Error::Replay {
+                kind: ReplayKind::ClosedEpoch,
+                epoch: 3,
+                ..
+            })
+        ));
+    }
+    // The sender's next epoch is accepted at once, from sequence 0.
+    let mut next = Sealer::<Uplink>::new(key(), UnitId(7), 4);
+    open_frame::<Uplink, _>(&mut ring, &next.seal_to_vec(&one_person()).unwrap()).unwrap();
+    assert!(open_frame::<Uplink, _>(&mut ring, &captured).is_err());
+}

@@ -10,7 +10,7 @@ use common::*;
 use protocol::*;
 use serde::Serialize;
 
-/// What a hypothetical protocol 1.1 `Skeletons` looks like: 1.0's fields plus appended ones.
+/// What a `Skeletons` of a later minor version could look like: this version's fields plus appended ones.
 #[derive(Serialize)]
 #[allow(clippy::large_enum_variant)]
 enum UplinkV1_1 {
@@ -48,9 +48,15 @@ fn sealed_v1_1(minor: u8) -> Vec<u8> {
 
 #[test]
 fn a_newer_minor_with_appended_fields_decodes_on_an_older_receiver() {
-    let frame = sealed_v1_1(1);
+    let frame = sealed_v1_1(VERSION.minor + 1);
     let opened = open_frame::<Uplink, _>(&mut keyring(), &frame).unwrap();
-    assert_eq!(opened.header.version, Version { major: 1, minor: 1 });
+    assert_eq!(
+        opened.header.version,
+        Version {
+            major: 1,
+            minor: VERSION.minor + 1
+        }
+    );
     assert_eq!(
         opened.message,
         Uplink::Skeletons(skeletons(&[standing_person(0)]))
@@ -70,7 +76,10 @@ fn extra_bytes_in_this_receivers_own_minor_are_malformed() {
 fn an_unknown_message_kind_is_named() {
     // Kind 4 would be a message appended in a later minor version.
     let mut h = header(0);
-    h.version = Version { major: 1, minor: 3 };
+    h.version = Version {
+        major: 1,
+        minor: VERSION.minor + 2,
+    };
     let mut buf = [0u8; MAX_UDP_PAYLOAD];
     let n = seal_payload(&key(), Direction::Uplink, &h, &[4, 1, 2, 3], &mut buf).unwrap();
     assert_eq!(
@@ -88,7 +97,7 @@ fn another_major_version_is_refused_with_the_version_seen() {
     assert_eq!(e, Error::UnsupportedVersion { major: 2, minor: 5 });
     assert_eq!(
         e.to_string(),
-        "unsupported protocol version 2.5 (this build speaks 1.0)"
+        "unsupported protocol version 2.5 (this build speaks 1.1)"
     );
 }
 
