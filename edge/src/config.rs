@@ -5,6 +5,7 @@
 //! key_file = "/etc/ceiling-pose/unit.key"   # 64 hex digits, the unit's 32-byte key
 //! host = "192.168.10.2:7700"
 //! bind = "0.0.0.0:0"                        # optional
+//! state_dir = "/var/lib/ceiling-pose"       # optional: the boot epoch (`epoch`), background
 //!
 //! [sensor]
 //! kind = "xtion"          # xtion (the project's driver, rusb) | replay | openni2
@@ -247,6 +248,9 @@ pub struct UnitConfig {
     /// Local address to bind.
     #[serde(default = "default_bind")]
     pub bind: String,
+    /// The unit's state directory: its boot epoch file (`edge::epoch`) lives here.
+    #[serde(default = "default_state_dir")]
+    pub state_dir: PathBuf,
     /// Sensor.
     pub sensor: SensorConfig,
     /// Model.
@@ -273,6 +277,9 @@ fn default_threads() -> usize {
 }
 fn default_bind() -> String {
     "0.0.0.0:0".into()
+}
+fn default_state_dir() -> PathBuf {
+    PathBuf::from("/var/lib/ceiling-pose")
 }
 
 impl UnitConfig {
@@ -341,6 +348,11 @@ impl UnitConfig {
             return Err(invalid("model.iterations", "must be 1..=64"));
         }
         Ok((host, bind))
+    }
+
+    /// The boot epoch file in the state directory.
+    pub fn epoch_file(&self) -> PathBuf {
+        crate::epoch::EpochFile::path_in(&self.state_dir)
     }
 
     /// Reads the key file.

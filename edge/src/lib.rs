@@ -16,18 +16,22 @@
 //! OpenNI2 backend behind the `openni2` feature), [`ps1080`] (the Xtion driver over
 //! `UsbTransport`, with `rusb` for real hardware), [`people`] (background, foreground, one
 //! region per person), [`model`] and [`baseline`] behind [`pose_model`] (the REF network or the
-//! random tree walk), [`skeletons`] (one frame's people to a `Skeletons` message), [`uplink`]
-//! and [`pipeline`] (capture thread, drop-oldest [`queue`], sealed UDP, clock exchange);
-//! [`config`] is the unit's TOML file.
+//! random tree walk), [`skeletons`] (one frame's people to a `Skeletons` message), [`session`]
+//! (the unit's side of the conversation with the host, sans I/O, sealing in the boot epoch
+//! that [`epoch`] persists), [`uplink`] (its socket) and [`pipeline`] (capture thread,
+//! drop-oldest [`queue`], the I/O shell around the session); [`config`] is the unit's TOML
+//! file.
 
 pub mod baseline;
 pub mod config;
+pub mod epoch;
 pub mod model;
 pub mod people;
 pub mod pipeline;
 pub mod pose_model;
 pub mod ps1080;
 pub mod queue;
+pub mod session;
 pub mod skeletons;
 pub mod source;
 pub mod uplink;

@@ -7,6 +7,8 @@
 //! * `edge record --out FILE (--frames N | --seconds S)`: writes the source's depth frames to
 //!   a recording (`edge::source::recording`) on the unit's own disk, for `kind = "replay"`
 //!   later. The recording stays on the unit: nothing is sent anywhere, no image ever leaves it.
+//! * `edge init-state`: creates the boot epoch file in the state directory for a newly
+//!   enrolled key (`edge::epoch`); an existing one is kept.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -16,6 +18,7 @@ use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 use edge::config::UnitConfig;
+use edge::epoch::EpochFile;
 use edge::people::background::Background;
 use edge::people::FinderConfig;
 use edge::pipeline::{run, PipelineConfig};
@@ -51,6 +54,9 @@ enum Command {
         #[arg(long)]
         seconds: Option<f64>,
     },
+    /// Create the boot epoch file (`STATE_DIR/epoch`) for a newly enrolled key. Never for a
+    /// key that has been used: a lost file means a new key.
+    InitState,
 }
 
 #[derive(Debug, clap::Args)]
@@ -73,6 +79,9 @@ struct Common {
     /// Overrides `sensor.serial`.
     #[arg(long, global = true)]
     serial: Option<String>,
+    /// Overrides `state_dir`.
+    #[arg(long, global = true)]
+    state_dir: Option<PathBuf>,
     /// Overrides `people.background`.
     #[arg(long, global = true)]
     background: Option<PathBuf>,
@@ -126,6 +135,9 @@ fn real_main() -> anyhow::Result<()> {
     if let Some(v) = cli.serial {
         cfg.sensor.serial = Some(v);
     }
+    if let Some(v) = cli.state_dir {
+        cfg.state_dir = v;
+    }
     if let Some(v) = cli.background {
         cfg.people.background = Some(v);
     }
@@ -142,6 +154,15 @@ fn real_main() -> anyhow::Result<()> {
         cfg.sensor.uri = Some(v);
     }
     let (host, bind) = cfg.check()?;
+    if let Some(Command::InitState) = command {
+        let path = cfg.epoch_file();
+        EpochFile::create(&path)?;
+        println!(
+            "created {} (the first start seals in epoch 1)",
+            path.display()
+        );
+        return Ok(());
+    }
     if let Some(Command::Record {
         out,
         frames,
@@ -173,8 +194,13 @@ fn real_main() -> anyhow::Result<()> {
         .map(Background::load)
         .transpose()?;
     if cli.check {
+        // Read-only: a check must not use up an epoch, but a run without the file would fail.
+        let epoch_file = cfg.epoch_file();
+        if !epoch_file.exists() {
+            anyhow::bail!("{}", edge::epoch::EpochError::Missing { path: epoch_file });
+        }
         println!(
-            "unit {} -> {host}: model {} ({:?}), sensor {}, background {}",
+            "unit {} -> {host}: model {} ({:?}), sensor {}, background {}, epoch file {}",
             cfg.unit_id,
             cfg.model.path.display(),
             estimator.family(),
@@ -183,12 +209,13 @@ fn real_main() -> anyhow::Result<()> {
                 "loaded"
             } else {
                 "learned at start"
-            }
+            },
+            epoch_file.display()
         );
         return Ok(());
     }
     let source = edge::source::open(&cfg.sensor)?;
-    let mut pc = PipelineConfig::new(UnitId(cfg.unit_id), key, host);
+    let mut pc = PipelineConfig::new(UnitId(cfg.unit_id), key, host, cfg.epoch_file());
     pc.bind = bind;
     pc.nominal_fps = cfg.sensor.fps;
     pc.background = background;

@@ -7,24 +7,27 @@
 //! source (a recording) ends the run. Inference always takes the newest frame: when it falls
 //! behind, the queue drops the oldest and counts it.
 //!
-//! The unit clock of `capture_us` and the clock exchange is microseconds since the pipeline
-//! started. The boot epoch of the frame headers is the wall-clock second at start, so it grows
-//! from boot to boot and a host never mistakes a rebooted unit's frames for replays.
+//! What is said to the host is the [`UnitSession`]'s: this loop is the I/O shell around it (the
+//! socket, the clock, the capture thread). The unit clock of `capture_us` and the clock exchange
+//! is microseconds since the pipeline started. The boot epoch comes from the state file
+//! ([`EpochFile`]), bumped and synced before the first frame is sealed and again whenever the
+//! host asks for a new one.
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use protocol::{
-    Downlink, Hello, Intrinsics as WireIntrinsics, ModelVersion, SemVer, SensorState, Status,
-    TimeResponse, UnitId, UnitKey, Uplink,
-};
+use std::path::PathBuf;
 
+use protocol::{Hello, ModelVersion, SemVer, SensorState, UnitId, UnitKey};
+
+use crate::epoch::{EpochError, EpochFile};
 use crate::people::background::Background;
 use crate::people::FinderConfig;
 use crate::pose_model::PoseModel;
 use crate::queue::{DropOldest, Pop};
+use crate::session::{SessionConfig, UnitCounters, UnitSession};
 use crate::skeletons::{FrameConfig, FrameProcessor, Processed};
 use crate::source::{DepthFrame, DepthSource, SourceError};
 use crate::uplink::{Link, LinkStats};
@@ -40,13 +43,16 @@ pub struct PipelineConfig {
     pub host: SocketAddr,
     /// Local address to bind.
     pub bind: SocketAddr,
+    /// The boot epoch state file (`STATE_DIR/epoch`, [`EpochFile`]).
+    pub epoch_file: PathBuf,
     /// People finding.
     pub finder: FinderConfig,
     /// A saved background; `None` learns one from the first `learn_frames` frames.
     pub background: Option<Background>,
     /// Frames to learn the background from.
     pub learn_frames: usize,
-    /// Most people per frame sent (largest first; the wire allows 4 per message).
+    /// Most people per frame sent (largest first; beyond 4, further `Skeletons` frames with
+    /// the same capture time carry them).
     pub max_people: usize,
     /// Capacity of the capture queue.
     pub queue: usize,
@@ -64,13 +70,14 @@ pub struct PipelineConfig {
 }
 
 impl PipelineConfig {
-    /// Defaults for a ceiling unit talking to `host`.
-    pub fn new(unit: UnitId, key: UnitKey, host: SocketAddr) -> Self {
+    /// Defaults for a ceiling unit talking to `host`, its boot epoch kept in `epoch_file`.
+    pub fn new(unit: UnitId, key: UnitKey, host: SocketAddr, epoch_file: PathBuf) -> Self {
         PipelineConfig {
             unit,
             key,
             host,
             bind: SocketAddr::from(([0, 0, 0, 0], 0)),
+            epoch_file,
             finder: FinderConfig::ceiling(),
             background: None,
             learn_frames: 30,
@@ -104,6 +111,10 @@ pub struct PipelineReport {
     pub reopens: u64,
     /// Link counters.
     pub link: LinkStats,
+    /// The boot epoch the run ended in.
+    pub epoch: u32,
+    /// Epochs started during the run at the host's request.
+    pub epochs_started: u64,
 }
 
 /// Why the loop could not run.
@@ -120,6 +131,9 @@ pub enum PipelineError {
     /// The capture thread could not start.
     #[error("capture thread: {0}")]
     Thread(std::io::Error),
+    /// The boot epoch could not be read and bumped: nothing was sealed.
+    #[error(transparent)]
+    Epoch(#[from] EpochError),
 }
 
 #[derive(Default)]
@@ -200,17 +214,12 @@ pub fn run<S: DepthSource + Send + 'static>(
 ) -> Result<PipelineReport, PipelineError> {
     let started = Instant::now();
     let now_us = || started.elapsed().as_micros() as u64;
-    let epoch = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs() as u32)
-        .unwrap_or(1);
-    let mut link =
-        Link::new(cfg.bind, cfg.host, cfg.key.clone(), cfg.unit, epoch).map_err(|source| {
-            PipelineError::Socket {
-                bind: cfg.bind,
-                source,
-            }
-        })?;
+    // Before anything can be sealed: the epoch of this start, persisted.
+    let mut epoch = EpochFile::begin(&cfg.epoch_file)?;
+    let mut link = Link::new(cfg.bind, cfg.host).map_err(|source| PipelineError::Socket {
+        bind: cfg.bind,
+        source,
+    })?;
     let queue = Arc::new(DropOldest::new(cfg.queue));
     let shared = Arc::new(Shared::default());
     let capture_thread = {
@@ -229,24 +238,35 @@ pub fn run<S: DepthSource + Send + 'static>(
         learn_frames: cfg.learn_frames,
         max_people: cfg.max_people,
     });
-    let hello = |i: WireIntrinsics| {
-        Uplink::Hello(Hello {
-            firmware: SemVer {
-                major: env!("CARGO_PKG_VERSION_MAJOR").parse().unwrap_or(0),
-                minor: env!("CARGO_PKG_VERSION_MINOR").parse().unwrap_or(0),
-                patch: env!("CARGO_PKG_VERSION_PATCH").parse().unwrap_or(0),
+    let mut out = Vec::new();
+    let mut session = UnitSession::start(
+        SessionConfig {
+            unit: cfg.unit,
+            key: cfg.key.clone(),
+            hello: Hello {
+                firmware: SemVer {
+                    major: env!("CARGO_PKG_VERSION_MAJOR").parse().unwrap_or(0),
+                    minor: env!("CARGO_PKG_VERSION_MINOR").parse().unwrap_or(0),
+                    patch: env!("CARGO_PKG_VERSION_PATCH").parse().unwrap_or(0),
+                },
+                model: ModelVersion {
+                    family: estimator.family(),
+                    weights_digest: estimator.weights_digest(),
+                },
+                intrinsics: processor.intrinsics(),
+                nominal_fps: cfg.nominal_fps,
             },
-            model: ModelVersion {
-                family: estimator.family(),
-                weights_digest: estimator.weights_digest(),
-            },
-            intrinsics: i,
-            nominal_fps: cfg.nominal_fps,
-        })
-    };
-    link.send(&hello(processor.intrinsics()));
-    let (mut last_status, mut last_hello) = (Instant::now(), Instant::now());
-    let mut frames_at_status = 0u64;
+            hello_every_us: cfg.hello_every.as_micros() as u64,
+            status_every_us: cfg.status_every.as_micros() as u64,
+        },
+        epoch.current(),
+        now_us(),
+        &mut out,
+    );
+    link.send_all(&mut out);
+    let mut buf = [0u8; 2048];
+    let mut epoch_failures = 0u64;
+    let mut temperature = (Instant::now(), board_temperature());
 
     loop {
         if stop.load(Ordering::Relaxed) {
@@ -257,19 +277,25 @@ pub fn run<S: DepthSource + Send + 'static>(
                 break;
             }
         }
-        while let Some(req) = link.poll() {
-            match req {
-                Downlink::TimeRequest(t) => {
-                    let receive_us = now_us();
-                    link.send(&Uplink::TimeResponse(TimeResponse {
-                        origin_us: t.origin_us,
-                        receive_us,
-                        transmit_us: now_us(),
-                    }));
+        while let Some(n) = link.recv(&mut buf) {
+            let received = now_us();
+            session.downlink(&buf[..n], received, now_us(), &mut out);
+            link.send_all(&mut out);
+        }
+        if session.wants_new_epoch() {
+            match epoch.advance() {
+                Ok(e) => {
+                    tracing::info!(epoch = e, "started a new boot epoch at the host's request");
+                    // `advance` only ever moves forward, so the session accepts it.
+                    let _ = session.start_epoch(e, now_us(), &mut out);
                 }
-                Downlink::HelloRequest => {
-                    link.send(&hello(processor.intrinsics()));
-                    last_hello = Instant::now();
+                Err(e) => {
+                    // The current epoch stays in force (no nonce repeats); the host refuses it
+                    // until the file can be written.
+                    if epoch_failures % 100 == 0 {
+                        tracing::error!("cannot start a new boot epoch: {e}");
+                    }
+                    epoch_failures += 1;
                 }
             }
         }
@@ -286,35 +312,28 @@ pub fn run<S: DepthSource + Send + 'static>(
             ) {
                 Processed::Learning => report.learning += 1,
                 Processed::Skipped => {}
-                Processed::Skeletons(mut msg) => {
-                    msg.latency_us =
+                Processed::Skeletons(msg) => {
+                    session.set_intrinsics(processor.intrinsics(), now_us(), &mut out);
+                    let latency_us =
                         u32::try_from(frame.received.elapsed().as_micros()).unwrap_or(u32::MAX);
+                    session.skeletons(msg.capture_us, latency_us, &msg.people, &mut out);
                     report.people_sent += msg.people.len() as u64;
-                    link.send(&Uplink::Skeletons(msg));
                     report.processed += 1;
                 }
             },
         }
-        if last_status.elapsed() >= cfg.status_every {
-            let secs = last_status.elapsed().as_secs_f64();
-            let done = report.processed + report.learning;
-            let fps = (done - frames_at_status) as f64 / secs;
-            frames_at_status = done;
-            last_status = Instant::now();
-            let dropped = shared.dropped_by_source.load(Ordering::Relaxed) + queue.dropped();
-            link.send(&Uplink::Status(Status {
-                fps_centi_hz: (fps * 100.0).round().min(f64::from(u16::MAX)) as u16,
-                frames_captured: shared.captured.load(Ordering::Relaxed) as u32,
-                frames_dropped: dropped as u32,
-                sensor: SensorState(shared.sensor.load(Ordering::Relaxed)),
-                uptime_s: started.elapsed().as_secs() as u32,
-                temperature_decidegc: board_temperature(),
-            }));
+        if temperature.0.elapsed() >= cfg.status_every {
+            temperature = (Instant::now(), board_temperature());
         }
-        if last_hello.elapsed() >= cfg.hello_every {
-            link.send(&hello(processor.intrinsics()));
-            last_hello = Instant::now();
-        }
+        let counters = UnitCounters {
+            frames_captured: shared.captured.load(Ordering::Relaxed),
+            frames_dropped: shared.dropped_by_source.load(Ordering::Relaxed) + queue.dropped(),
+            frames_done: report.processed + report.learning,
+            sensor: SensorState(shared.sensor.load(Ordering::Relaxed)),
+            temperature_decidegc: temperature.1,
+        };
+        session.tick(now_us(), &counters, &mut out);
+        link.send_all(&mut out);
     }
     stop.store(true, Ordering::Relaxed);
     queue.close();
@@ -323,6 +342,12 @@ pub fn run<S: DepthSource + Send + 'static>(
     report.dropped_by_source = shared.dropped_by_source.load(Ordering::Relaxed);
     report.dropped_by_queue = queue.dropped();
     report.reopens = shared.reopens.load(Ordering::Relaxed);
-    report.link = link.stats;
+    report.link = LinkStats {
+        received: session.stats.received,
+        rejected: session.stats.rejected,
+        ..link.stats
+    };
+    report.epoch = session.epoch();
+    report.epochs_started = session.stats.epochs_started;
     Ok(report)
 }

@@ -1,5 +1,5 @@
-//! The unit's side of the wire: sealed `Uplink` frames to the host over UDP, and the host's
-//! `Downlink` requests (clock exchange, hello) read without blocking.
+//! The unit's socket to its host: sealed datagrams out, the host's datagrams in, without
+//! blocking. What goes into the datagrams is the [`crate::session::UnitSession`]'s business.
 //!
 //! Nothing is buffered: a frame that cannot be sent now (host down, network unreachable) is
 //! counted and dropped, so a unit that loses its host keeps running in constant memory and is
@@ -7,10 +7,6 @@
 
 use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
-
-use protocol::{
-    open_frame, Direction, Downlink, Peer, Sealer, SinglePeer, UnitId, UnitKey, Uplink,
-};
 
 /// Counters of the link.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -25,38 +21,25 @@ pub struct LinkStats {
     pub rejected: u64,
 }
 
-/// The link to one host.
+/// The socket to one host.
 pub struct Link {
     socket: UdpSocket,
     host: SocketAddr,
-    sealer: Sealer<Uplink>,
-    downlink: SinglePeer,
-    /// Counters.
+    /// Counters (`received` and `rejected` are the session's to fill in).
     pub stats: LinkStats,
 }
 
 impl Link {
-    /// Binds `bind` and prepares frames for `host` as `unit` in boot `epoch`.
+    /// Binds `bind` for sending to `host`.
     ///
     /// # Errors
     /// The socket cannot be bound.
-    pub fn new(
-        bind: SocketAddr,
-        host: SocketAddr,
-        key: UnitKey,
-        unit: UnitId,
-        epoch: u32,
-    ) -> std::io::Result<Self> {
+    pub fn new(bind: SocketAddr, host: SocketAddr) -> std::io::Result<Self> {
         let socket = UdpSocket::bind(bind)?;
         socket.set_nonblocking(true)?;
         Ok(Link {
             socket,
             host,
-            downlink: SinglePeer {
-                unit,
-                peer: Peer::new(&key, Direction::Downlink),
-            },
-            sealer: Sealer::new(key, unit, epoch),
             stats: LinkStats::default(),
         })
     }
@@ -69,51 +52,30 @@ impl Link {
         self.socket.local_addr()
     }
 
-    /// Seals and sends `msg`; returns whether it left the unit. Failures are counted, never
-    /// retried (see the module docs).
-    pub fn send(&mut self, msg: &Uplink) -> bool {
-        let frame = match self.sealer.seal_to_vec(msg) {
-            Ok(f) => f,
-            Err(e) => {
-                tracing::error!("sealing an uplink frame failed: {e}");
-                self.stats.send_errors += 1;
-                return false;
-            }
-        };
-        match self.socket.send_to(&frame, self.host) {
-            Ok(_) => {
-                self.stats.sent += 1;
-                true
-            }
-            Err(e) => {
-                if self.stats.send_errors % 100 == 0 {
-                    tracing::warn!(
-                        "uplink to {} failed: {e} (counting, not buffering)",
-                        self.host
-                    );
+    /// Sends every datagram of `out` (emptying it). Failures are counted, never retried (see
+    /// the module docs).
+    pub fn send_all(&mut self, out: &mut Vec<Vec<u8>>) {
+        for frame in out.drain(..) {
+            match self.socket.send_to(&frame, self.host) {
+                Ok(_) => self.stats.sent += 1,
+                Err(e) => {
+                    if self.stats.send_errors % 100 == 0 {
+                        tracing::warn!(
+                            "uplink to {} failed: {e} (counting, not buffering)",
+                            self.host
+                        );
+                    }
+                    self.stats.send_errors += 1;
                 }
-                self.stats.send_errors += 1;
-                false
             }
         }
     }
 
-    /// The next valid downlink request waiting, if any (never blocks). Invalid datagrams are
-    /// counted and skipped.
-    pub fn poll(&mut self) -> Option<Downlink> {
-        let mut buf = [0u8; 2048];
+    /// The next datagram waiting, if any (never blocks), into `buf`; its length.
+    pub fn recv(&mut self, buf: &mut [u8]) -> Option<usize> {
         loop {
-            match self.socket.recv_from(&mut buf) {
-                Ok((n, _from)) => match open_frame::<Downlink, _>(&mut self.downlink, &buf[..n]) {
-                    Ok(f) => {
-                        self.stats.received += 1;
-                        return Some(f.message);
-                    }
-                    Err(e) => {
-                        tracing::debug!("downlink datagram rejected: {e}");
-                        self.stats.rejected += 1;
-                    }
-                },
+            match self.socket.recv_from(buf) {
+                Ok((n, _from)) => return Some(n),
                 // ICMP "port unreachable" from an earlier send shows up here on Linux: not a
                 // datagram, keep reading.
                 Err(e) if e.kind() == ErrorKind::ConnectionRefused => continue,

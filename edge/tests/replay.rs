@@ -17,6 +17,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use edge::epoch::EpochFile;
 use edge::model::config::JOINTS;
 use edge::model::estimator::Estimate;
 use edge::model::glimpse::Camera;
@@ -399,7 +400,9 @@ fn the_pipeline_runs_unchanged_on_a_replay() {
         .unwrap();
     let key = UnitKey::from_hex(&"6b".repeat(32)).unwrap();
     let unit = UnitId(9);
-    let mut pc = PipelineConfig::new(unit, key.clone(), host.local_addr().unwrap());
+    let epoch_file = EpochFile::path_in(dir.path());
+    EpochFile::create(&epoch_file).unwrap();
+    let mut pc = PipelineConfig::new(unit, key.clone(), host.local_addr().unwrap(), epoch_file);
     pc.learn_frames = 10;
     let worker = std::thread::spawn(move || {
         run(source, &AtCentroid, pc, Arc::new(AtomicBool::new(false))).unwrap()
@@ -522,16 +525,18 @@ fn edge_run_streams_skeletons_from_a_replay_and_stops_at_its_end() {
     std::fs::write(
         &cfg,
         format!(
-            "unit_id = 5\nkey_file = {:?}\nhost = \"{}\"\n\n\
+            "unit_id = 5\nkey_file = {:?}\nhost = \"{}\"\nstate_dir = {:?}\n\n\
              [sensor]\nkind = \"replay\"\npath = {:?}\n\n\
              [model]\npath = {:?}\n\n[people]\nlearn_frames = 10\n",
             dir.path().join("unit.key").display().to_string(),
             host.local_addr().unwrap(),
+            dir.path().display().to_string(),
             rec.display().to_string(),
             model.display().to_string()
         ),
     )
     .unwrap();
+    EpochFile::create(&EpochFile::path_in(dir.path())).unwrap();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_edge"))
         .args(["--config", cfg.to_str().unwrap(), "run"])
         // A file, not a pipe: a pipe nobody reads until the end could fill and stall the unit.

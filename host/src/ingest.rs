@@ -14,8 +14,8 @@ use std::collections::{BTreeMap, VecDeque};
 use std::net::SocketAddr;
 
 use protocol::{
-    open_frame, Direction, Downlink, Error as WireError, Hello, Keyring, Peer, Sealer, SensorState,
-    Skeletons, TimeRequest, TimeSample, UnitId, UnitKey, Uplink,
+    open_frame, Direction, Downlink, Error as WireError, Hello, Keyring, Peer, ReplayKind, Sealer,
+    SensorState, Skeletons, TimeRequest, TimeSample, UnitId, UnitKey, Uplink,
 };
 
 use crate::clock::{ClockConfig, ClockModel};
@@ -55,6 +55,9 @@ pub enum DropReason {
     BadTag,
     /// Seen before, or older than the replay window.
     Replay,
+    /// Of a unit epoch this host closed when it restarted (a frame sent before the restart
+    /// reaching it late, or a replay of one); the unit is asked to start a new epoch.
+    ClosedEpoch,
     /// Authentic, but the payload does not decode.
     Malformed,
     /// Any other wire error.
@@ -67,11 +70,15 @@ pub enum DropReason {
     Future,
     /// A time response that answers no request of ours, or is impossible.
     BadTimeResponse,
+    /// The first frame of a unit's new epoch, refused because the epoch could not be
+    /// recorded in the host's state file (accepting it unrecorded would let it be replayed
+    /// after a restart).
+    StateWrite,
 }
 
 impl DropReason {
     /// Every reason, in report order.
-    pub const ALL: [DropReason; 13] = [
+    pub const ALL: [DropReason; 15] = [
         DropReason::Truncated,
         DropReason::BadMagic,
         DropReason::UnsupportedVersion,
@@ -79,12 +86,14 @@ impl DropReason {
         DropReason::UnknownUnit,
         DropReason::BadTag,
         DropReason::Replay,
+        DropReason::ClosedEpoch,
         DropReason::Malformed,
         DropReason::OtherWire,
         DropReason::Unsynced,
         DropReason::Stale,
         DropReason::Future,
         DropReason::BadTimeResponse,
+        DropReason::StateWrite,
     ];
 
     /// Short name for logs and metrics.
@@ -97,12 +106,14 @@ impl DropReason {
             DropReason::UnknownUnit => "unknown_unit",
             DropReason::BadTag => "bad_tag",
             DropReason::Replay => "replay",
+            DropReason::ClosedEpoch => "closed_epoch",
             DropReason::Malformed => "malformed",
             DropReason::OtherWire => "other_wire",
             DropReason::Unsynced => "unsynced",
             DropReason::Stale => "stale",
             DropReason::Future => "future",
             DropReason::BadTimeResponse => "bad_time_response",
+            DropReason::StateWrite => "state_write",
         }
     }
 
@@ -114,6 +125,10 @@ impl DropReason {
             WireError::FrameTooLong { .. } => DropReason::TooLong,
             WireError::UnknownUnit { .. } => DropReason::UnknownUnit,
             WireError::BadTag => DropReason::BadTag,
+            WireError::Replay {
+                kind: ReplayKind::ClosedEpoch,
+                ..
+            } => DropReason::ClosedEpoch,
             WireError::Replay { .. } => DropReason::Replay,
             WireError::Malformed(_) => DropReason::Malformed,
             _ => DropReason::OtherWire,
@@ -260,6 +275,10 @@ struct UnitState {
     sealer: Sealer<Downlink>,
     addr: Option<SocketAddr>,
     epoch: Option<u32>,
+    /// The highest epoch known to be in the journal (closed at start, or recorded since).
+    journaled: Option<u32>,
+    /// Host time of the last `StartEpoch` sent in answer to a closed epoch's frame.
+    start_epoch_sent_us: Option<u64>,
     first_seq: u32,
     max_seq: u32,
     received: u64,
@@ -353,9 +372,21 @@ impl Keyring for Peers {
     }
 }
 
+/// Where the ingest keeps, across host restarts, the highest epoch accepted from each unit
+/// (protocol crate docs, "Boot epochs"; the host's file is [`crate::state::HostState`]).
+pub trait EpochJournal: Send {
+    /// Records durably that `epoch` is now the highest accepted from `unit`; called before
+    /// the first frame of that epoch is accepted. An error refuses the frame.
+    ///
+    /// # Errors
+    /// What went wrong, for the log.
+    fn record(&mut self, unit: UnitId, epoch: u32) -> Result<(), String>;
+}
+
 /// The ingest core for all units of a site.
 pub struct Ingest {
     cfg: IngestConfig,
+    journal: Option<Box<dyn EpochJournal>>,
     peers: Peers,
     units: BTreeMap<UnitId, UnitState>,
     drops: DropCounts,
@@ -377,14 +408,43 @@ impl std::fmt::Debug for Ingest {
 const MAX_UNKNOWN_IDS: usize = 256;
 
 impl Ingest {
-    /// An ingest for the units of `keys`; downlink frames carry `host_epoch`, which must grow
-    /// from one host start to the next (e.g. the wall-clock second at start) so the units'
-    /// replay windows accept the new host.
+    /// An ingest for the units of `keys` that remembers nothing across restarts (simulations
+    /// and tests of one host run); downlink frames carry `host_epoch`, which must never repeat
+    /// under these keys. A service uses [`Ingest::resume`].
     pub fn new(keys: &BTreeMap<UnitId, UnitKey>, host_epoch: u32, cfg: IngestConfig) -> Self {
+        Self::build(keys, host_epoch, &BTreeMap::new(), None, cfg)
+    }
+
+    /// An ingest that resumes after a host restart: every unit's epochs up to `closed` (the
+    /// highest accepted before, from `journal`'s store) are refused and the unit is asked
+    /// for a new epoch; each new epoch is recorded in `journal` before its first frame is
+    /// accepted. `host_epoch` is this run's persisted downlink epoch.
+    pub fn resume(
+        keys: &BTreeMap<UnitId, UnitKey>,
+        host_epoch: u32,
+        closed: &BTreeMap<UnitId, u32>,
+        journal: Box<dyn EpochJournal>,
+        cfg: IngestConfig,
+    ) -> Self {
+        Self::build(keys, host_epoch, closed, Some(journal), cfg)
+    }
+
+    fn build(
+        keys: &BTreeMap<UnitId, UnitKey>,
+        host_epoch: u32,
+        closed: &BTreeMap<UnitId, u32>,
+        journal: Option<Box<dyn EpochJournal>>,
+        cfg: IngestConfig,
+    ) -> Self {
         let mut peers = Peers::default();
         let mut units = BTreeMap::new();
         for (unit, key) in keys {
-            peers.0.insert(*unit, Peer::new(key, Direction::Uplink));
+            let journaled = closed.get(unit).copied();
+            let peer = match journaled {
+                Some(e) => Peer::resuming(key, Direction::Uplink, e),
+                None => Peer::new(key, Direction::Uplink),
+            };
+            peers.0.insert(*unit, peer);
             units.insert(
                 *unit,
                 UnitState {
@@ -392,6 +452,8 @@ impl Ingest {
                     sealer: Sealer::new(key.clone(), *unit, host_epoch),
                     addr: None,
                     epoch: None,
+                    journaled,
+                    start_epoch_sent_us: None,
                     first_seq: 0,
                     max_seq: 0,
                     received: 0,
@@ -414,6 +476,7 @@ impl Ingest {
         }
         Ingest {
             cfg,
+            journal,
             peers,
             units,
             drops: DropCounts::default(),
@@ -469,6 +532,35 @@ impl Ingest {
         let frame = match open_frame::<Uplink, _>(&mut self.peers, datagram) {
             Ok(f) => f,
             Err(e) => {
+                if let WireError::Replay {
+                    kind: ReplayKind::ClosedEpoch,
+                    epoch,
+                    ..
+                } = e
+                {
+                    // Authentic, but of an epoch this host closed at its restart: unless the
+                    // unit has started a newer one since (then this is a late frame or a
+                    // replay), it is asked to start one, at most once per `hello_retry_us`.
+                    if let Ok(h) = protocol::Header::parse(datagram) {
+                        if let Some(u) = self.units.get_mut(&h.unit) {
+                            let due = u.epoch.is_none()
+                                && u.start_epoch_sent_us.is_none_or(|t| {
+                                    now_us.saturating_sub(t) >= self.cfg.hello_retry_us
+                                });
+                            if due {
+                                tracing::info!(
+                                    unit = h.unit.0,
+                                    epoch,
+                                    "frame of an epoch closed by the host's restart: asking for a new epoch"
+                                );
+                                u.start_epoch_sent_us = Some(now_us);
+                                if let Some(o) = seal_downlink(u, &Downlink::StartEpoch, from) {
+                                    out.push(o);
+                                }
+                            }
+                        }
+                    }
+                }
                 if let WireError::UnknownUnit { unit } = e {
                     if self.unknown_units.len() < MAX_UNKNOWN_IDS
                         || self.unknown_units.contains_key(&unit)
@@ -486,6 +578,19 @@ impl Ingest {
         let Some(u) = self.units.get_mut(&h.unit) else {
             return self.drop(DropReason::UnknownUnit);
         };
+        if u.journaled.is_none_or(|j| h.epoch > j) {
+            if let Some(journal) = self.journal.as_mut() {
+                if let Err(e) = journal.record(h.unit, h.epoch) {
+                    tracing::error!(
+                        unit = h.unit.0,
+                        epoch = h.epoch,
+                        "cannot record the unit's new epoch, refusing its frames: {e}"
+                    );
+                    return self.drop(DropReason::StateWrite);
+                }
+            }
+            u.journaled = Some(h.epoch);
+        }
         self.accepted += 1;
         if u.epoch != Some(h.epoch) {
             if u.epoch.is_some() {

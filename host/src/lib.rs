@@ -11,6 +11,8 @@
 //! Data flows one way through one module per concept:
 //! - [`keys`]: the key directory, one file per unit;
 //! - [`site`]: the site file (room, unit poses, zones, rules);
+//! - [`state`]: the host's durable state (its downlink epoch, each unit's highest accepted
+//!   epoch), so nonces never repeat and replays are refused across restarts;
 //! - [`ingest`]: datagrams to [`ingest::ViewFrame`]s on the host clock, counted drops, unit
 //!   health, the host's clock and hello requests;
 //! - [`clock`]: per-unit clock offset and drift from the time exchange;
@@ -50,3 +52,4 @@ pub mod script;
 pub mod service;
 pub mod sim;
 pub mod site;
+pub mod state;

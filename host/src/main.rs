@@ -24,6 +24,7 @@ use host::pipeline::Pipeline;
 use host::record::{RecordConfig, Recorder};
 use host::service::{self, HostClock, Outputs, ServiceConfig};
 use host::site::Site;
+use host::state::HostState;
 
 #[derive(Parser)]
 #[command(name = "host", about = "The ceiling-pose site host")]
@@ -42,6 +43,10 @@ enum Cmd {
         /// Directory of unit-<id>.key files.
         #[arg(long)]
         keys: PathBuf,
+        /// The host's state directory (its boot epoch and the units' highest accepted epochs,
+        /// `host-state.toml`; created by `host init-state`).
+        #[arg(long, default_value = "/var/lib/ceiling-pose-host")]
+        state_dir: PathBuf,
         /// UDP address to receive on.
         #[arg(long, default_value = "0.0.0.0:7700")]
         listen: SocketAddr,
@@ -81,6 +86,12 @@ enum Cmd {
         /// Do not publish to the site file's [mqtt] broker.
         #[arg(long)]
         no_mqtt: bool,
+    },
+    /// Create the host's state file for keys no host has used yet (an existing one is kept).
+    InitState {
+        /// The host's state directory (created if missing).
+        #[arg(long, default_value = "/var/lib/ceiling-pose-host")]
+        state_dir: PathBuf,
     },
     /// Rerun fusion and events on a recording and compare with what was recorded.
     Replay {
@@ -157,9 +168,17 @@ fn main() -> anyhow::Result<()> {
         )
         .init();
     match Args::parse().cmd {
+        Cmd::InitState { state_dir } => {
+            std::fs::create_dir_all(&state_dir)
+                .with_context(|| format!("creating {}", state_dir.display()))?;
+            let path = host::state::HostState::create(&state_dir)?;
+            println!("created {}", path.display());
+            Ok(())
+        }
         Cmd::Run {
             site,
             keys,
+            state_dir,
             listen,
             record,
             record_max_mb,
@@ -175,6 +194,7 @@ fn main() -> anyhow::Result<()> {
         } => run(RunArgs {
             site,
             keys,
+            state_dir,
             listen,
             record,
             record_max_mb,
@@ -295,6 +315,7 @@ fn main() -> anyhow::Result<()> {
 struct RunArgs {
     site: PathBuf,
     keys: PathBuf,
+    state_dir: PathBuf,
     listen: SocketAddr,
     record: Option<PathBuf>,
     record_max_mb: u64,
@@ -453,6 +474,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     let RunArgs {
         site: site_path,
         keys,
+        state_dir,
         listen,
         record,
         record_max_mb,
@@ -478,11 +500,14 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             );
         }
     }
-    // The host epoch must grow from start to start so units accept its new downlink frames.
-    let epoch = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs() as u32)
-        .unwrap_or(1);
+    // Before anything is sealed: this run's downlink epoch, persisted, and the units' epochs
+    // the last run accepted (closed now: their frames could be replays).
+    let state = HostState::begin(&state_dir)?;
+    tracing::info!(
+        state = %state.path().display(),
+        epoch = state.downlink_epoch(),
+        "host state"
+    );
     let clock = HostClock::start();
     let started_unix_ns = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -619,7 +644,14 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 }
             }
         });
-        let ingest = Ingest::new(&keys, epoch, IngestConfig::default());
+        let (epoch, closed) = (state.downlink_epoch(), state.closed_epochs().clone());
+        let ingest = Ingest::resume(
+            &keys,
+            epoch,
+            &closed,
+            Box::new(state),
+            IngestConfig::default(),
+        );
         let pipeline = Pipeline::new(&site, FusionConfig::default());
         // Ctrl-C, or SIGTERM from systemd: stop cleanly, closing the recording.
         let shutdown = async {

@@ -398,6 +398,13 @@ impl SimUnit {
                 transmit_us: self.unit_clock(transmit_us.max(received_us)),
             }),
             Downlink::HelloRequest => self.hello(),
+            // The host restarted and closed this epoch: continue in the next one. (A
+            // simulation's epochs live in memory; a real unit persists them, edge::epoch.)
+            Downlink::StartEpoch => {
+                let next = self.sealer.epoch().wrapping_add(1);
+                self.sealer = Sealer::new(self.cfg.key.clone(), self.cfg.id, next);
+                self.hello()
+            }
         };
         Some(self.seal(&msg))
     }

@@ -450,14 +450,32 @@ fn host_run_refuses_an_open_dashboard_without_a_token_and_serves_on_loopback() {
     let keys = dir.join("keys");
     std::fs::create_dir_all(&keys).unwrap();
     std::fs::write(keys.join("unit-0001.key"), "11".repeat(32)).unwrap();
+    let state = dir.join("state");
     let run = |extra: &[&str]| {
         let mut c = Command::new(exe);
         c.args(["run", "--site", site, "--listen", "127.0.0.1:0", "--keys"])
             .arg(&keys)
+            .arg("--state-dir")
+            .arg(&state)
             .args(extra)
             .stdin(Stdio::null());
         c
     };
+    // No state file yet: refused, naming the file and the command that creates it.
+    let out = run(&[]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("host-state.toml") && err.contains("host init-state"),
+        "{err}"
+    );
+    let init = Command::new(exe)
+        .arg("init-state")
+        .arg("--state-dir")
+        .arg(&state)
+        .output()
+        .unwrap();
+    assert!(init.status.success(), "{init:?}");
     // Reachable from other machines and no token: refused before anything starts.
     let out = run(&["--dashboard", "0.0.0.0:0"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);

@@ -162,11 +162,16 @@ fn a_killed_host_leaves_a_readable_recording() {
     let log = std::fs::File::create(dir.join("host.log")).unwrap();
     let json = UdpSocket::bind("127.0.0.1:0").unwrap();
     json.set_nonblocking(true).unwrap();
+    let state = dir.join("state");
+    std::fs::create_dir_all(&state).unwrap();
+    host::state::HostState::create(&state).unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_host"))
         .args(["run", "--site"])
         .arg(&site)
         .arg("--keys")
         .arg(&keys)
+        .arg("--state-dir")
+        .arg(&state)
         .args(["--listen", &host_addr.to_string(), "--record"])
         .arg(&rec_dir)
         .arg("--json-udp")

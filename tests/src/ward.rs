@@ -27,9 +27,11 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use edge::epoch::EpochFile;
 use edge::model::estimator::Estimator;
 use edge::people::FinderConfig;
 use edge::ps1080::{DepthConstants, Xtion, XtionConfig};
+use edge::session::{SessionConfig, UnitCounters, UnitSession};
 use edge::skeletons::{FrameConfig, FrameProcessor, Processed};
 use edge::source::{DepthSource, SourceError};
 use host::events::{Event, EventKind};
@@ -38,10 +40,11 @@ use host::ingest::{DropCounts, DropReason, Ingest, IngestConfig, Outcome, Outgoi
 use host::pipeline::{Input, Pipeline};
 use host::record::{self, Item, RecordConfig, Recorder};
 use host::site::Site;
+use host::state::HostState;
 use nalgebra::Point3;
 use protocol::{
-    open_frame, Direction, Downlink, Hello, ModelFamily, ModelVersion, Peer, Sealer, SemVer,
-    SensorState, SinglePeer, Status, TimeResponse, UnitId, UnitKey, Uplink, JOINT_COUNT,
+    Hello, ModelFamily, ModelVersion, Sealer, SemVer, SensorState, UnitId, UnitKey, Uplink,
+    JOINT_COUNT,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -258,8 +261,9 @@ struct Unit {
     connected: bool,
     scene_time: Arc<Mutex<f32>>,
     processor: FrameProcessor,
-    sealer: Sealer<Uplink>,
-    downlink: SinglePeer,
+    /// The shipped session logic: sealing, hello, status, clock answers, epochs.
+    session: UnitSession,
+    epoch: EpochFile,
     offset_us: i64,
     net: NetFaults,
     next_reopen_s: f64,
@@ -272,20 +276,50 @@ impl Unit {
         (host_us as i64 + self.offset_us).max(0) as u64
     }
 
-    fn hello(&self) -> Uplink {
-        Uplink::Hello(Hello {
-            firmware: SemVer {
-                major: 0,
-                minor: 1,
-                patch: 0,
+    fn counters(&self) -> UnitCounters {
+        UnitCounters {
+            frames_captured: self.report.frames,
+            frames_dropped: self.report.timeouts,
+            frames_done: self.report.frames,
+            sensor: if self.connected {
+                SensorState::STREAMING
+            } else {
+                SensorState::DISCONNECTED
             },
-            model: ModelVersion {
-                family: ModelFamily::REF,
-                weights_digest: self.digest,
-            },
-            intrinsics: self.processor.intrinsics(),
-            nominal_fps: 30,
-        })
+            temperature_decidegc: None,
+        }
+    }
+
+    /// Starts the next epoch if the host asked for one (persisted first, as on a unit).
+    fn renew_epoch(&mut self, unit_us: u64, out: &mut Vec<Vec<u8>>) -> Result<()> {
+        if self.session.wants_new_epoch() {
+            let e = self.epoch.advance()?;
+            self.session.start_epoch(e, unit_us, out)?;
+        }
+        Ok(())
+    }
+}
+
+fn hello(digest: u32) -> Hello {
+    Hello {
+        firmware: SemVer {
+            major: 0,
+            minor: 1,
+            patch: 0,
+        },
+        model: ModelVersion {
+            family: ModelFamily::REF,
+            weights_digest: digest,
+        },
+        intrinsics: protocol::Intrinsics {
+            fx: 0.0,
+            fy: 0.0,
+            cx: 0.0,
+            cy: 0.0,
+            width: 0,
+            height: 0,
+        },
+        nominal_fps: 30,
     }
 }
 
@@ -347,8 +381,24 @@ impl Host {
         let mut rc = RecordConfig::new(dir, &format!("host-run{n}"));
         // A simulated run is short: flush every chunk so the files are complete at once.
         rc.flush_every = Duration::ZERO;
+        // The host's state directory outlives its runs, as on a real host: a restarted host
+        // takes a new downlink epoch and closes the epochs the last run accepted.
+        let state_dir = dir.join("state").join("host");
+        std::fs::create_dir_all(&state_dir)
+            .with_context(|| format!("creating {}", state_dir.display()))?;
+        if n == 1 && !HostState::path_in(&state_dir).exists() {
+            HostState::create(&state_dir)?;
+        }
+        let state = HostState::begin(&state_dir)?;
+        let (epoch, closed) = (state.downlink_epoch(), state.closed_epochs().clone());
         Ok(Host {
-            ingest: Ingest::new(keys, 100 + n, IngestConfig::default()),
+            ingest: Ingest::resume(
+                keys,
+                epoch,
+                &closed,
+                Box::new(state),
+                IngestConfig::default(),
+            ),
             pipeline: Pipeline::new(site, FusionConfig::default()),
             recorder: Recorder::create(rc, &site.name, site_text, 0)
                 .context("creating the recorder")?,
@@ -459,6 +509,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
         .collect();
 
     let mut units = Vec::new();
+    let mut first_hellos = Vec::new();
     for i in 0..units_n {
         let id = UnitId(i as u16 + 1);
         let sim_cfg = SimConfig::fast();
@@ -491,6 +542,29 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
         let xtion = Xtion::open(sim.connector(), XtionConfig::fast())
             .with_context(|| format!("unit {}: opening the simulated Xtion", id.0))?;
         let key = keys[&id].clone();
+        let offset_us = cfg.clock_offsets_us.get(i).copied().unwrap_or(0);
+        // The unit's state directory: its boot epoch file, as on a real unit.
+        let state = cfg.record_dir.join("state").join(format!("unit-{}", id.0));
+        std::fs::create_dir_all(&state).with_context(|| format!("creating {}", state.display()))?;
+        let epoch_path = EpochFile::path_in(&state);
+        if !epoch_path.exists() {
+            EpochFile::create(&epoch_path)?;
+        }
+        let epoch = EpochFile::begin(&epoch_path)?;
+        let mut first = Vec::new();
+        let session = UnitSession::start(
+            SessionConfig {
+                unit: id,
+                key: key.clone(),
+                hello: hello(estimator.weights_digest()),
+                hello_every_us: 10_000_000,
+                status_every_us: 1_000_000,
+            },
+            epoch.current(),
+            offset_us.max(0) as u64,
+            &mut first,
+        );
+        first_hellos.push(first);
         units.push(Unit {
             id,
             sim,
@@ -503,12 +577,9 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                 learn_frames: 30,
                 max_people: protocol::MAX_PEOPLE,
             }),
-            sealer: Sealer::new(key.clone(), id, 1_700_000_000 + i as u32),
-            downlink: SinglePeer {
-                unit: id,
-                peer: Peer::new(&key, Direction::Downlink),
-            },
-            offset_us: cfg.clock_offsets_us.get(i).copied().unwrap_or(0),
+            session,
+            epoch,
+            offset_us,
             net: cfg.net,
             next_reopen_s: 0.0,
             report: UnitReport::default(),
@@ -536,17 +607,17 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
     };
     let end_us = (cfg.end_s() * 1e6) as u64;
     let period = (1e6 / cfg.unit_hz.max(0.1)) as u64;
-    for (i, u) in units.iter_mut().enumerate() {
-        let hello = u.hello();
-        let bytes = u.sealer.seal_to_vec(&hello).context("sealing hello")?;
-        send(
-            &mut q,
-            &mut rng,
-            &u.net,
-            0,
-            Dest::Host { from: addr_of(i) },
-            bytes,
-        );
+    for (i, (u, first)) in units.iter_mut().zip(first_hellos).enumerate() {
+        for bytes in first {
+            send(
+                &mut q,
+                &mut rng,
+                &u.net,
+                0,
+                Dest::Host { from: addr_of(i) },
+                bytes,
+            );
+        }
         // Units are not in phase with each other.
         let phase = period * i as u64 / units_n.max(1) as u64;
         q.push(1_000 + phase, Ev::Capture(i));
@@ -599,56 +670,51 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                 };
                 u.report.frames += 1;
                 let capture = u.clock(t);
-                let Processed::Skeletons(mut msg) =
-                    u.processor.process(&estimator, &frame, capture)
+                let Processed::Skeletons(msg) = u.processor.process(&estimator, &frame, capture)
                 else {
                     continue;
                 };
-                msg.latency_us = cfg.processing_us as u32;
                 u.report.skeletons_sent += 1;
                 u.report.people_sent += msg.people.len() as u64;
-                let bytes = u
-                    .sealer
-                    .seal_to_vec(&Uplink::Skeletons(msg))
-                    .context("sealing skeletons")?;
+                let mut datagrams = Vec::new();
+                let intrinsics = u.processor.intrinsics();
+                u.session
+                    .set_intrinsics(intrinsics, capture, &mut datagrams);
+                let latency_us = cfg.processing_us as u32;
+                u.session
+                    .skeletons(msg.capture_us, latency_us, &msg.people, &mut datagrams);
                 if attacker_copy.is_none() {
-                    attacker_copy = Some(bytes.clone());
+                    attacker_copy = datagrams.last().cloned();
                 }
                 let net = u.net;
-                send(
-                    &mut q,
-                    &mut rng,
-                    &net,
-                    t + cfg.processing_us,
-                    Dest::Host { from: addr_of(i) },
-                    bytes,
-                );
+                for bytes in datagrams {
+                    send(
+                        &mut q,
+                        &mut rng,
+                        &net,
+                        t + cfg.processing_us,
+                        Dest::Host { from: addr_of(i) },
+                        bytes,
+                    );
+                }
             }
             Ev::Status(i) => {
                 let u = &mut units[i];
                 q.push(t + 1_000_000, Ev::Status(i));
-                let status = Uplink::Status(Status {
-                    fps_centi_hz: (cfg.unit_hz * 100.0) as u16,
-                    frames_captured: u.report.frames as u32,
-                    frames_dropped: u.report.timeouts as u32,
-                    sensor: if u.connected {
-                        SensorState::STREAMING
-                    } else {
-                        SensorState::DISCONNECTED
-                    },
-                    uptime_s: (u.clock(t) / 1_000_000) as u32,
-                    temperature_decidegc: None,
-                });
-                let bytes = u.sealer.seal_to_vec(&status).context("sealing status")?;
+                let mut datagrams = Vec::new();
+                let counters = u.counters();
+                u.session.tick(u.clock(t), &counters, &mut datagrams);
                 let net = u.net;
-                send(
-                    &mut q,
-                    &mut rng,
-                    &net,
-                    t,
-                    Dest::Host { from: addr_of(i) },
-                    bytes,
-                );
+                for bytes in datagrams {
+                    send(
+                        &mut q,
+                        &mut rng,
+                        &net,
+                        t,
+                        Dest::Host { from: addr_of(i) },
+                        bytes,
+                    );
+                }
             }
             Ev::HostPoll => {
                 q.push(t + 20_000, Ev::HostPoll);
@@ -774,29 +840,24 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
             }
             Ev::ToUnit { unit, bytes } => {
                 let u = &mut units[unit];
-                let Ok(frame) = open_frame::<Downlink, _>(&mut u.downlink, &bytes) else {
-                    continue;
-                };
-                let msg = match frame.message {
-                    Downlink::TimeRequest(r) => Uplink::TimeResponse(TimeResponse {
-                        origin_us: r.origin_us,
-                        receive_us: u.clock(t),
-                        transmit_us: u.clock(t + 100),
-                    }),
-                    Downlink::HelloRequest => u.hello(),
-                };
-                let bytes = u.sealer.seal_to_vec(&msg).context("sealing a reply")?;
+                let (received, transmit) = (u.clock(t), u.clock(t + 100));
+                let mut datagrams = Vec::new();
+                u.session
+                    .downlink(&bytes, received, transmit, &mut datagrams);
+                u.renew_epoch(transmit, &mut datagrams)?;
                 let net = u.net;
-                send(
-                    &mut q,
-                    &mut rng,
-                    &net,
-                    t + 100,
-                    Dest::Host {
-                        from: addr_of(unit),
-                    },
-                    bytes,
-                );
+                for bytes in datagrams {
+                    send(
+                        &mut q,
+                        &mut rng,
+                        &net,
+                        t + 100,
+                        Dest::Host {
+                            from: addr_of(unit),
+                        },
+                        bytes,
+                    );
+                }
             }
             Ev::Script(k) => match cfg.script[k].1 {
                 Fault::Unplug(i) => {
@@ -839,7 +900,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                             bytes: garbage,
                         },
                     );
-                    let hello = units[0].hello();
+                    let hello = Uplink::Hello(hello(units[0].digest));
                     let mut forger =
                         Sealer::<Uplink>::new(UnitKey::from_bytes([7; 32]), units[0].id, 9);
                     let f = forger.seal_to_vec(&hello).context("forging")?;

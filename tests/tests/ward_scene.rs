@@ -167,6 +167,8 @@ fn faults_usb_unplug_host_restart_loss_duplicates_corruption_forgery_clock() {
         (t0 + 3.0, Fault::Unplug(1)),
         (t0 + 5.0, Fault::Replug(1)),
         (t0 + 7.0, Fault::RestartHost),
+        // The attacker again, now replaying a frame it captured before the restart.
+        (t0 + 9.0, Fault::Attack),
     ];
     let r = run(&cfg).unwrap();
     let info = summary(&r);
@@ -192,7 +194,7 @@ fn faults_usb_unplug_host_restart_loss_duplicates_corruption_forgery_clock() {
         n.corrupted >= 5 && n.duplicated >= 20 && n.lost >= 10,
         "{n:?}: {info}"
     );
-    assert_eq!(refused, n.corrupted + 3, "{n:?}: {info}");
+    assert_eq!(refused, n.corrupted + 6, "{n:?}: {info}");
     assert!(r.drops_of(DropReason::UnknownUnit) >= 1, "{info}");
     let replays = r.drops_of(DropReason::Replay);
     assert!(
@@ -212,10 +214,16 @@ fn faults_usb_unplug_host_restart_loss_duplicates_corruption_forgery_clock() {
         u.skeletons_sent > 0 && r.units.iter().all(|u| u.frames > 100),
         "{info}"
     );
-    // The host was restarted; the new one re-synchronised every unit and tracks again.
+    // The host was restarted; the new one closed the units' epochs (so the attacker's frame
+    // captured before the restart is refused after it, with the units' frames still in
+    // flight), every unit started a new epoch at its request, and it re-synchronised every
+    // unit and tracks again.
     assert_eq!(r.hosts, 2, "{info}");
+    assert!(r.drops_of(DropReason::ClosedEpoch) >= 1, "{info}");
+    assert_eq!(r.drops_of(DropReason::StateWrite), 0, "{info}");
     assert_eq!(r.health.len(), 3, "{info}");
     for h in &r.health {
+        assert_eq!(h.epoch, Some(2), "{h:?}");
         assert!(h.clock_offset_us.is_some(), "{h:?}");
         assert!(h.hello.is_some(), "{h:?}");
     }

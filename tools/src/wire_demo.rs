@@ -1,7 +1,7 @@
 //! The wire-protocol demo: one simulated unit and a receiving host on UDP loopback.
 //!
-//! The unit seals `Hello`, a stream of `Skeletons` and a `Status`, answers the host's clock
-//! requests, and an attacker on the same network replays and forges frames. The host opens
+//! The unit (the shipped `edge::session::UnitSession`) seals `Hello`, a stream of `Skeletons`
+//! and a `Status`, answers the host's clock requests, and an attacker on the same network replays and forges frames. The host opens
 //! every datagram with its keyring, counts what it refuses and why, and estimates the unit's
 //! clock offset from the NTP-style exchange. This stands in as the main command until the
 //! simulated site (`tools demo`) exists.
@@ -11,11 +11,13 @@ use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use edge::session::{SessionConfig, UnitCounters, UnitSession};
 use protocol::{
     open_frame, Direction, Downlink, Hello, Intrinsics, Joints, ModelFamily, ModelVersion, Peer,
-    Person, Sealer, SemVer, SensorState, SinglePeer, Skeletons, Status, TimeRequest, TimeResponse,
-    TimeSample, UnitId, UnitKey, Uplink, VisibilityMask, JOINT_COUNT, MAX_UDP_PAYLOAD,
+    Person, Sealer, SemVer, SensorState, TimeRequest, TimeSample, UnitId, UnitKey, Uplink,
+    VisibilityMask, JOINT_COUNT, MAX_UDP_PAYLOAD,
 };
+use rand::RngCore;
 
 /// What the demo measured.
 #[derive(Debug, Default)]
@@ -72,7 +74,11 @@ fn micros_since(t0: Instant) -> u64 {
 /// # Errors
 /// Socket errors on loopback.
 pub fn run(frames: u32, unit_clock_ahead_us: u64) -> Result<WireDemoReport> {
-    let key = UnitKey::from_bytes(*b"demo key: never use in the field");
+    // A fresh key per run: the demo's unit keeps no epoch file, and a fixed key with a fixed
+    // epoch would repeat nonces from run to run.
+    let mut key_bytes = [0u8; 32];
+    rand::rng().fill_bytes(&mut key_bytes);
+    let key = UnitKey::from_bytes(key_bytes);
     let unit_id = UnitId(1);
     let host = UdpSocket::bind("127.0.0.1:0").context("binding the host socket")?;
     let unit = UdpSocket::bind("127.0.0.1:0").context("binding the unit socket")?;
@@ -87,16 +93,12 @@ pub fn run(frames: u32, unit_clock_ahead_us: u64) -> Result<WireDemoReport> {
     let host_clock = || micros_since(t0);
 
     let mut report = WireDemoReport::default();
-    let mut sealer = Sealer::<Uplink>::new(key.clone(), unit_id, 42);
-    let mut host_sealer = Sealer::<Downlink>::new(key.clone(), unit_id, 7);
+    let mut host_sealer = Sealer::<Downlink>::new(key.clone(), unit_id, 1);
     let mut keyring: HashMap<UnitId, Peer> = HashMap::new();
     keyring.insert(unit_id, Peer::new(&key, Direction::Uplink));
-    let mut unit_side = SinglePeer {
-        unit: unit_id,
-        peer: Peer::new(&key, Direction::Downlink),
-    };
 
-    let hello = Uplink::Hello(Hello {
+    // The unit: the shipped session logic, as the edge pipeline drives it.
+    let hello = Hello {
         firmware: SemVer {
             major: 0,
             minor: 1,
@@ -115,31 +117,40 @@ pub fn run(frames: u32, unit_clock_ahead_us: u64) -> Result<WireDemoReport> {
             height: 240,
         },
         nominal_fps: 30,
-    });
-    let mut outgoing = vec![sealer.seal_to_vec(&hello)?];
+    };
+    let mut outgoing = Vec::new();
+    let mut session = UnitSession::start(
+        SessionConfig {
+            unit: unit_id,
+            key: key.clone(),
+            hello,
+            hello_every_us: u64::MAX,
+            status_every_us: u64::MAX,
+        },
+        1,
+        unit_clock(),
+        &mut outgoing,
+    );
     for i in 0..frames {
         let x = i16::try_from(i * 20).unwrap_or(i16::MAX);
-        let msg = Uplink::Skeletons(Skeletons {
-            capture_us: unit_clock(),
-            latency_us: 25_000,
-            people: [walking_person(x)].into_iter().collect(),
-        });
-        let f = sealer.seal_to_vec(&msg)?;
-        report.skeleton_frame_bytes.push(f.len());
-        outgoing.push(f);
+        let before = outgoing.len();
+        session.skeletons(unit_clock(), 25_000, &[walking_person(x)], &mut outgoing);
+        report
+            .skeleton_frame_bytes
+            .extend(outgoing[before..].iter().map(Vec::len));
     }
-    outgoing.push(sealer.seal_to_vec(&Uplink::Status(Status {
-        fps_centi_hz: 3000,
-        frames_captured: frames,
+    let counters = UnitCounters {
+        frames_captured: u64::from(frames),
         frames_dropped: 0,
+        frames_done: u64::from(frames),
         sensor: SensorState::STREAMING,
-        uptime_s: 1,
         temperature_decidegc: None,
-    }))?);
+    };
+    session.status(unit_clock(), &counters, &mut outgoing);
     // The attacker: a replay of frame 1 and a frame forged under a guessed key.
     let replay = outgoing.get(1).cloned();
     let mut forger = Sealer::<Uplink>::new(UnitKey::from_bytes([0x55; 32]), unit_id, 43);
-    let forged = forger.seal_to_vec(&hello)?;
+    let forged = forger.seal_to_vec(&Uplink::Hello(hello))?;
     outgoing.extend(replay);
     outgoing.push(forged);
     outgoing.push(b"not a frame at all".to_vec());
@@ -161,17 +172,11 @@ pub fn run(frames: u32, unit_clock_ahead_us: u64) -> Result<WireDemoReport> {
         host.send_to(&req, unit_addr)?;
         let (n, from) = unit.recv_from(&mut buf)?;
         let t2 = unit_clock();
-        let Downlink::TimeRequest(r) =
-            open_frame::<Downlink, _>(&mut unit_side, &buf[..n])?.message
-        else {
-            continue;
-        };
-        let resp = Uplink::TimeResponse(TimeResponse {
-            origin_us: r.origin_us,
-            receive_us: t2,
-            transmit_us: unit_clock(),
-        });
-        unit.send_to(&sealer.seal_to_vec(&resp)?, from)?;
+        let mut answers = Vec::new();
+        session.downlink(&buf[..n], t2, unit_clock(), &mut answers);
+        for a in answers {
+            unit.send_to(&a, from)?;
+        }
         let (n, _) = host.recv_from(&mut buf)?;
         let t4 = host_clock();
         if let Ok(f) = open_frame::<Uplink, _>(&mut keyring, &buf[..n]) {

@@ -19,6 +19,7 @@ use std::time::{Duration, Instant};
 
 use candle_core::Device;
 use candle_nn::VarMap;
+use edge::epoch::EpochFile;
 use edge::model::config::Config;
 use edge::model::estimator::Estimator;
 use edge::model::ref_net::RefNet;
@@ -134,7 +135,9 @@ fn the_pipeline_streams_sealed_skeletons_and_recovers() {
         .unwrap();
     let key = UnitKey::from_hex(&"5a".repeat(32)).unwrap();
     let unit = UnitId(3);
-    let mut pc = PipelineConfig::new(unit, key.clone(), host.local_addr().unwrap());
+    let epoch_file = EpochFile::path_in(dir.path());
+    EpochFile::create(&epoch_file).unwrap();
+    let mut pc = PipelineConfig::new(unit, key.clone(), host.local_addr().unwrap(), epoch_file);
     pc.learn_frames = 10;
     pc.status_every = Duration::from_millis(300);
     pc.hello_every = Duration::from_secs(2);

@@ -236,7 +236,7 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
             temp.path().to_path_buf()
         }
     };
-    site::write(&dir, &ward, args.units, args.seed)?;
+    let files = site::write(&dir, &ward, args.units)?;
 
     let json = UdpSocket::bind("127.0.0.1:0").context("binding the JSON listener")?;
     json.set_read_timeout(Some(Duration::from_millis(100)))?;
@@ -251,6 +251,8 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
         .arg(dir.join("site.toml"))
         .arg("--keys")
         .arg(dir.join("keys"))
+        .arg("--state-dir")
+        .arg(&files.host_state)
         .arg("--listen")
         .arg(host_addr.to_string())
         .arg("--json-udp")
@@ -280,7 +282,8 @@ pub fn run(args: &DemoArgs, stop: Arc<AtomicBool>) -> Result<DemoReport> {
         let setup = UnitSetup {
             camera: i,
             id,
-            key: site::demo_key(args.seed, id),
+            key: files.keys[i].1.clone(),
+            epoch_file: files.epoch_files[i].clone(),
             host: host_addr,
             seed: args.seed.wrapping_mul(31).wrapping_add(i as u64),
         };

@@ -2,9 +2,11 @@
 //! frame) and the units' key files, written where the host process reads them.
 
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use edge::epoch::EpochFile;
+use host::state::HostState;
 use nalgebra::{Isometry3, Point3};
 use protocol::{UnitId, UnitKey};
 use rand::{RngCore, SeedableRng};
@@ -97,7 +99,8 @@ pub fn site_toml(ward: &Ward, units: usize) -> String {
     s
 }
 
-/// A deterministic key per unit (the demo's; a real site makes random ones).
+/// A deterministic key per unit, for runs in simulated time whose datagrams never leave the
+/// process (the live demo makes random ones, as a site does).
 pub fn demo_key(seed: u64, unit: UnitId) -> UnitKey {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (u64::from(unit.0) << 32) ^ 0x6b65_7973);
     let mut bytes = [0u8; 32];
@@ -105,24 +108,71 @@ pub fn demo_key(seed: u64, unit: UnitId) -> UnitKey {
     UnitKey::from_bytes(bytes)
 }
 
-/// Writes `site.toml` and `keys/unit-NNNN.key` into `dir`.
+/// What [`write`] set up in the demo's directory.
+#[derive(Debug)]
+pub struct DemoFiles {
+    /// Each unit's key, as the host's key directory holds it.
+    pub keys: Vec<(UnitId, UnitKey)>,
+    /// Each unit's boot epoch file (`state/unit-NNNN/epoch`).
+    pub epoch_files: Vec<PathBuf>,
+    /// The host's state directory (`state/host`).
+    pub host_state: PathBuf,
+}
+
+/// Writes `site.toml` into `dir` and enrols the units: `keys/unit-NNNN.key` (a new random key
+/// where there is none; an existing key is kept), each unit's boot epoch file and the host's
+/// state file, created with a new key and kept otherwise (a kept key must keep its epochs).
 ///
 /// # Errors
 /// I/O errors, naming the file.
-pub fn write(dir: &Path, ward: &Ward, units: usize, seed: u64) -> Result<()> {
-    let keys = dir.join("keys");
-    std::fs::create_dir_all(&keys).with_context(|| format!("creating {}", keys.display()))?;
+pub fn write(dir: &Path, ward: &Ward, units: usize) -> Result<DemoFiles> {
+    let keys_dir = dir.join("keys");
+    std::fs::create_dir_all(&keys_dir)
+        .with_context(|| format!("creating {}", keys_dir.display()))?;
     let site = dir.join("site.toml");
     std::fs::write(&site, site_toml(ward, units))
         .with_context(|| format!("writing {}", site.display()))?;
+    let host_state = dir.join("state").join("host");
+    std::fs::create_dir_all(&host_state)
+        .with_context(|| format!("creating {}", host_state.display()))?;
+    let mut all_new = true;
+    let mut files = DemoFiles {
+        keys: Vec::new(),
+        epoch_files: Vec::new(),
+        host_state,
+    };
     for i in 0..units {
         let id = UnitId(u16::try_from(i + 1).unwrap_or(u16::MAX));
-        let path = keys.join(format!("unit-{:04}.key", id.0));
-        std::fs::write(
-            &path,
-            format!("{}\n", hex::encode(demo_key(seed, id).as_bytes())),
-        )
-        .with_context(|| format!("writing {}", path.display()))?;
+        let path = keys_dir.join(host::keys::file_name_for(id));
+        let state = dir.join("state").join(format!("unit-{:04}", id.0));
+        std::fs::create_dir_all(&state).with_context(|| format!("creating {}", state.display()))?;
+        let epoch_file = EpochFile::path_in(&state);
+        let key = match std::fs::read_to_string(&path) {
+            Ok(text) => {
+                all_new = false;
+                host::keys::parse_key(&path, &text)?
+            }
+            Err(_) => {
+                let mut bytes = [0u8; 32];
+                rand::rng().fill_bytes(&mut bytes);
+                let key = UnitKey::from_bytes(bytes);
+                std::fs::write(&path, format!("{}\n", hex::encode(key.as_bytes())))
+                    .with_context(|| format!("writing {}", path.display()))?;
+                // Only a new key gets a new epoch file; a kept key without one is the unit's
+                // error to report at start.
+                if let Err(e) = EpochFile::create(&epoch_file) {
+                    if !matches!(e, edge::epoch::EpochError::Exists { .. }) {
+                        return Err(e.into());
+                    }
+                }
+                key
+            }
+        };
+        files.keys.push((id, key));
+        files.epoch_files.push(epoch_file);
     }
-    Ok(())
+    if all_new && !HostState::path_in(&files.host_state).exists() {
+        HostState::create(&files.host_state)?;
+    }
+    Ok(files)
 }

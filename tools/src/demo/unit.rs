@@ -3,6 +3,7 @@
 //! pose model, sealed UDP), in a thread of its own.
 
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -116,6 +117,8 @@ pub struct UnitSetup {
     pub id: UnitId,
     /// Its key.
     pub key: UnitKey,
+    /// Its boot epoch file.
+    pub epoch_file: PathBuf,
     /// The host's address.
     pub host: SocketAddr,
     /// Seed of the sensor noise.
@@ -148,7 +151,7 @@ impl Unit {
         let sim = XtionSim::new(cfg, view);
         let xtion = Xtion::open(sim.connector(), XtionConfig::fast())
             .with_context(|| format!("unit {}: opening the simulated Xtion", setup.id.0))?;
-        let mut pc = PipelineConfig::new(setup.id, setup.key, setup.host);
+        let mut pc = PipelineConfig::new(setup.id, setup.key, setup.host, setup.epoch_file);
         pc.bind = SocketAddr::from(([127, 0, 0, 1], 0));
         pc.learn_frames = 30;
         pc.reopen_backoff = Duration::from_millis(200);
