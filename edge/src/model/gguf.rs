@@ -186,20 +186,18 @@ mod tests {
         let vars = VarMap::new();
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu);
         RefNet::new(&Config::edge(), vb).unwrap();
-        // Deterministic weights of the initialiser's scale: with candle's random ones the
-        // output scale, and so the relative quantisation error, changed from run to run.
+        // Deterministic weights of the initialiser's scale, a function of each tensor's name
+        // and shape only: weights drawn from (or scaled by) candle's random initialiser gave
+        // another output scale, and so another relative quantisation error, on every run.
         for (name, var) in vars.data().lock().unwrap().iter() {
             let t = var.as_tensor();
-            // Uniform with the initialiser's spread (rounded, so it is the same every run).
-            let rms = t
-                .sqr()
-                .unwrap()
-                .mean_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap()
-                .sqrt();
-            let bound = (rms * 3f32.sqrt() * 100.0).round() / 100.0;
+            let dims = t.dims();
+            let fan_in: usize = if dims.len() >= 2 {
+                dims[1..].iter().product()
+            } else {
+                dims.iter().product()
+            };
+            let bound = (1.0 / fan_in.max(1) as f32).sqrt();
             let salt = name
                 .bytes()
                 .fold(0f32, |h, b| (h * 0.618 + f32::from(b)) % 1000.0);
@@ -251,7 +249,9 @@ mod tests {
         let (_, f32_net) = super::super::weights::load(&base, &Device::Cpu).unwrap();
         let reference = step_outputs(&f32_net);
         let scale = reference.iter().map(|v| v.abs()).fold(0f32, f32::max);
-        for (q, tol) in [(Quant::Q8_0, 0.02f32), (Quant::Q4K, 0.15)] {
+        // Measured: 0.06 % (Q8_0) and 0.28 % (Q4K) of the output scale; the bounds leave room
+        // for another platform's summation order, not for a broken quantisation.
+        for (q, tol) in [(Quant::Q8_0, 0.005f32), (Quant::Q4K, 0.03)] {
             let out = dir.path().join(format!("m-{q:?}.gguf"));
             let rep = quantize(&base, &out, q).unwrap();
             assert!(rep.gguf_bytes < rep.f32_bytes, "{rep:?}");

@@ -252,7 +252,13 @@ fn project_frames(
     fps: u16,
     last: u64,
 ) -> BTreeMap<u64, (u64, Vec<u16>)> {
-    let cfg = sim_config(env);
+    // Not paced by the wall clock: a real-time simulator skips the frames it cannot render in
+    // time, so on a loaded machine the project's side lacked frames the vendor's had. Frame
+    // times come from the frame index either way, so every frame matches its vendor twin.
+    let cfg = SimConfig {
+        realtime: false,
+        ..sim_config(env)
+    };
     let sim = XtionSim::new(cfg.clone(), shared::ramp);
     let xcfg = XtionConfig {
         resolution: res,
@@ -332,9 +338,9 @@ fn streams_like_the_simulator(name: &str, res: Resolution, fps: u16) {
     }
     let last = *indices.iter().max().expect("frames");
     let ours = project_frames(env, res, fps, last);
-    // The simulator skips a frame it cannot render in time (as a real sensor loses what is not
-    // read), so on a loaded machine either run may lack a few frames: compare the frames both
-    // have, and require nearly all of the vendor's.
+    // The vendor's simulator runs in real time and skips a frame it cannot render in time (as
+    // a real sensor loses what is not read); the project's side has every frame up to the
+    // vendor's last, so each vendor frame has its twin.
     let common: Vec<(&OniFrame, u64)> = run
         .frames
         .iter()
@@ -342,8 +348,9 @@ fn streams_like_the_simulator(name: &str, res: Resolution, fps: u16) {
         .filter(|(_, i)| ours.contains_key(i))
         .map(|(f, &i)| (f, i))
         .collect();
-    assert!(
-        common.len() * 10 >= run.frames.len() * 9,
+    assert_eq!(
+        common.len(),
+        run.frames.len(),
         "the project's driver has only {} of the vendor's {} frames (indices {indices:?}, ours {:?})",
         common.len(),
         run.frames.len(),
