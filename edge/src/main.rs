@@ -95,19 +95,25 @@ struct Common {
     /// Overrides `sensor.uri` (openni2).
     #[arg(long, global = true)]
     uri: Option<String>,
-    /// Check the configuration, key and model, then exit.
+    /// Check the configuration, key, epoch file and model, then exit.
     #[arg(long, global = true)]
     check: bool,
+    /// Log lines as plain text (no colour codes unless standard output is a terminal) or as
+    /// one JSON object a line (for journald forwarders and log collectors).
+    #[arg(long, global = true, value_enum, default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
-    match real_main() {
+    let cli = Cli::parse();
+    init_logs(cli.common.log_format);
+    match real_main(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("edge: {e:#}");
@@ -116,8 +122,20 @@ fn main() -> ExitCode {
     }
 }
 
-fn real_main() -> anyhow::Result<()> {
-    let Cli { command, common } = Cli::parse();
+fn init_logs(format: LogFormat) {
+    use std::io::IsTerminal;
+    let logs = tracing_subscriber::fmt().with_env_filter(
+        tracing_subscriber::EnvFilter::try_from_default_env()
+            .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+    );
+    match format {
+        LogFormat::Json => logs.json().init(),
+        LogFormat::Text => logs.with_ansi(std::io::stdout().is_terminal()).init(),
+    }
+}
+
+fn real_main(cli: Cli) -> anyhow::Result<()> {
+    let Cli { command, common } = cli;
     let cli = common;
     let mut cfg = UnitConfig::load(&cli.config)?;
     if let Some(v) = cli.unit_id {

@@ -1,7 +1,8 @@
 //! The unit's boot epoch as an installer meets it: the `edge` program refuses to start
 //! without a good epoch file (naming it and what to do), creates one with `edge init-state`,
 //! and takes a new epoch on every start whatever the wall clock says: two starts in a row,
-//! the second with the clock set back by a day (libfaketime), never repeat a nonce.
+//! the second with the clock set back by a day (libfaketime), never repeat a nonce. Its logs
+//! carry no colour codes when they go to a file, and are JSON lines with `--log-format json`.
 
 use std::collections::{BTreeSet, HashMap};
 use std::net::UdpSocket;
@@ -224,9 +225,24 @@ fn epoch_of_two_starts_in_a_row_differs_and_a_clock_set_back_by_a_day_changes_no
     }
     let mut triples = BTreeSet::new();
     let mut epochs = Vec::new();
-    for env in [&[][..], back_a_day, &[]] {
-        let o = u.edge(&["run"], env);
+    let runs: [(&[&str], &[(&str, &str)]); 3] = [
+        (&["run"], &[]),
+        (&["run"], back_a_day),
+        (&["--log-format", "json", "run"], &[]),
+    ];
+    for (args, env) in runs {
+        let o = u.edge(args, env);
         assert!(o.status.success(), "{}", stderr(&o));
+        // Logs for journald and files: no colour codes off a terminal; JSON lines on request.
+        let logs = String::from_utf8_lossy(&o.stdout);
+        assert!(!logs.contains('\x1b'), "colour codes in {logs}");
+        assert!(!logs.trim().is_empty(), "no log lines");
+        if args.contains(&"json") {
+            for line in logs.lines() {
+                let v: serde_json::Value = serde_json::from_str(line).expect(line);
+                assert!(v["level"].is_string() && v["fields"].is_object(), "{line}");
+            }
+        }
         let got = u.received(&mut peer);
         assert!(
             got.iter().any(|(_, m)| matches!(m, Uplink::Skeletons(_))),
