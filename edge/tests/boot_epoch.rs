@@ -14,6 +14,9 @@ use edge::source::recording::{record, RecordLimit};
 use edge::source::{DepthFrame, DepthSource, Intrinsics, SourceError};
 use protocol::{open_frame, Direction, Header, Peer, UnitId, UnitKey, Uplink};
 
+/// Environment variables of a child process.
+type Env<'a> = &'a [(&'a str, &'a str)];
+
 const LIBFAKETIME: &str = "/usr/lib/x86_64-linux-gnu/faketime/libfaketime.so.1";
 
 /// An empty room 2.6 m below the camera for `count` frames.
@@ -225,7 +228,7 @@ fn epoch_of_two_starts_in_a_row_differs_and_a_clock_set_back_by_a_day_changes_no
     }
     let mut triples = BTreeSet::new();
     let mut epochs = Vec::new();
-    let runs: [(&[&str], &[(&str, &str)]); 3] = [
+    let runs: [(&[&str], Env); 3] = [
         (&["run"], &[]),
         (&["run"], back_a_day),
         (&["--log-format", "json", "run"], &[]),
