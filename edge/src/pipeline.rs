@@ -32,6 +32,10 @@ use crate::skeletons::{FrameConfig, FrameProcessor, Processed};
 use crate::source::{DepthFrame, DepthSource, SourceError};
 use crate::uplink::{Link, LinkStats};
 
+/// Most people a unit reports per frame by default: more than fit under a ceiling sensor's
+/// view (about 3 x 2 m of floor at 2.8 m), sent as several `Skeletons` messages of 4.
+pub const MAX_PEOPLE_PER_FRAME: usize = 16;
+
 /// Everything the loop needs besides the source and the model.
 #[derive(Debug, Clone)]
 pub struct PipelineConfig {
@@ -81,7 +85,7 @@ impl PipelineConfig {
             finder: FinderConfig::ceiling(),
             background: None,
             learn_frames: 30,
-            max_people: protocol::MAX_PEOPLE,
+            max_people: MAX_PEOPLE_PER_FRAME,
             queue: 2,
             status_every: Duration::from_secs(1),
             hello_every: Duration::from_secs(10),
@@ -312,12 +316,12 @@ pub fn run<S: DepthSource + Send + 'static>(
             ) {
                 Processed::Learning => report.learning += 1,
                 Processed::Skipped => {}
-                Processed::Skeletons(msg) => {
+                Processed::People { capture_us, people } => {
                     session.set_intrinsics(processor.intrinsics(), now_us(), &mut out);
                     let latency_us =
                         u32::try_from(frame.received.elapsed().as_micros()).unwrap_or(u32::MAX);
-                    session.skeletons(msg.capture_us, latency_us, &msg.people, &mut out);
-                    report.people_sent += msg.people.len() as u64;
+                    session.skeletons(capture_us, latency_us, &people, &mut out);
+                    report.people_sent += people.len() as u64;
                     report.processed += 1;
                 }
             },

@@ -1,4 +1,4 @@
-//! One depth frame to one `Skeletons` message: the background is learned from the first
+//! One depth frame to the people in it, ready for `Skeletons` messages: the background is learned from the first
 //! frames, then every frame goes through people finding and the pose model, and each person
 //! keeps a wire index while the unit keeps seeing them.
 //!
@@ -9,9 +9,7 @@
 //! This owns no clock, socket or thread: the pipeline ([`crate::pipeline`]) feeds it live
 //! frames, and simulations feed it frames in simulated time through the very same code.
 
-use protocol::{
-    Intrinsics as WireIntrinsics, Joints, Person, Skeletons, VisibilityMask, JOINT_COUNT,
-};
+use protocol::{Intrinsics as WireIntrinsics, Joints, Person, VisibilityMask, JOINT_COUNT};
 
 use crate::model::glimpse::Camera;
 use crate::people::background::{Background, BackgroundLearner};
@@ -28,7 +26,8 @@ pub struct FrameConfig {
     pub background: Option<Background>,
     /// Frames to learn the background from.
     pub learn_frames: usize,
-    /// Most people per frame sent (largest first; the wire allows 4 per message).
+    /// Most people per frame (largest first); beyond the 4 one `Skeletons` message holds,
+    /// the session sends further messages with the same capture time.
     pub max_people: usize,
 }
 
@@ -40,8 +39,13 @@ pub enum Processed {
     Learning,
     /// People finding or the model failed on it (logged); nothing to send.
     Skipped,
-    /// The message to send (`latency_us` is left 0 for the caller, who knows the clock).
-    Skeletons(Skeletons),
+    /// The people of the frame (possibly none), for the session to send.
+    People {
+        /// Unit time of the capture, us.
+        capture_us: u64,
+        /// Everyone found, largest first, with their wire index.
+        people: Vec<Person>,
+    },
 }
 
 /// The per-frame state of a unit: background, people finder, wire indices.
@@ -145,11 +149,7 @@ impl FrameProcessor {
             }
         };
         let ids = self.indexer.assign(&centroids);
-        let mut msg = Skeletons {
-            capture_us,
-            latency_us: 0,
-            people: heapless::Vec::new(),
-        };
+        let mut out = Vec::with_capacity(people.len());
         for ((e, id), p) in estimates.iter().zip(ids).zip(&people) {
             let visible: [bool; JOINT_COUNT] = e.visibility.map(|a| a > 0.5);
             let person = Person {
@@ -163,11 +163,12 @@ impl FrameProcessor {
                 // less certainly a person.
                 score: ((p.area / 0.1).min(1.0) * 255.0).round() as u8,
             };
-            if msg.people.push(person).is_err() {
-                break;
-            }
+            out.push(person);
         }
-        Processed::Skeletons(msg)
+        Processed::People {
+            capture_us,
+            people: out,
+        }
     }
 }
 

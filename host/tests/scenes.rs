@@ -447,3 +447,81 @@ fn two_tracks_of_one_person_are_merged_into_the_older_id() {
     assert_eq!(live[0].id, 1);
     assert_eq!(f.stats().merged, 1);
 }
+
+#[test]
+fn six_people_under_one_unit_sent_as_two_frames_of_one_capture_are_six_tracks() {
+    // A unit sees more people than one message holds: it sends 4 and then 2 with the same
+    // capture time. Standing 0.45 m apart (inside the association gate), the second part's
+    // people must not be taken for the first part's.
+    let unit = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
+    let site = site_of(std::slice::from_ref(&unit));
+    let mut fusion = Fusion::new(&site, FusionConfig::default());
+    let to_cam = unit.pose.inverse();
+    let spots: Vec<[f64; 2]> = (0..6)
+        .map(|i| [1.55 + 0.45 * (i % 3) as f64, 1.75 + 0.5 * (i / 3) as f64])
+        .collect();
+    let people: Vec<Person> = spots
+        .iter()
+        .enumerate()
+        .map(|(i, &at)| {
+            let world = host::script::standing(at, 0.0);
+            let cam = world.map(|p| {
+                let c = to_cam * Point3::from(p);
+                [c.x as f32, c.y as f32, c.z as f32]
+            });
+            Person {
+                index: i as u8,
+                joints: Joints::from_metres(&cam),
+                visible: VisibilityMask::ALL,
+                confidence: [230; JOINT_COUNT],
+                score: 230,
+            }
+        })
+        .collect();
+    let mut seq = 0;
+    let mut ids_of: BTreeMap<usize, BTreeSet<u64>> = BTreeMap::new();
+    for f in 0..90i64 {
+        let t = 1_000_000 + f * 33_333;
+        let mut updated = Vec::new();
+        for part in people.chunks(protocol::MAX_PEOPLE) {
+            seq += 1;
+            let frame = ViewFrame {
+                unit: unit.id,
+                epoch: 1,
+                seq,
+                capture_us: t,
+                arrival_us: t + 20_000,
+                skeletons: Skeletons {
+                    capture_us: t as u64,
+                    latency_us: 20_000,
+                    people: part.iter().copied().collect(),
+                },
+            };
+            updated.extend(fusion.update(&frame).tracks);
+        }
+        if f < 30 {
+            continue;
+        }
+        // Every person has a track of their own, updated once per capture.
+        assert_eq!(updated.len(), 6, "capture {f}: {} updates", updated.len());
+        for tr in &updated {
+            let c = tr.floor_position();
+            let (who, d) = spots
+                .iter()
+                .enumerate()
+                .map(|(i, s)| (i, (s[0] - c[0]).hypot(s[1] - c[1])))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap();
+            assert!(d < 0.1, "track {} {d} m from everyone", tr.id);
+            ids_of.entry(who).or_default().insert(tr.id);
+        }
+    }
+    let confirmed = fusion
+        .tracks()
+        .into_iter()
+        .filter(|t| t.state == TrackState::Confirmed)
+        .count();
+    assert_eq!(confirmed, 6);
+    assert_eq!(ids_of.len(), 6, "{ids_of:?}");
+    assert!(ids_of.values().all(|ids| ids.len() == 1), "{ids_of:?}");
+}

@@ -575,7 +575,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                 finder: FinderConfig::ceiling(),
                 background: None,
                 learn_frames: 30,
-                max_people: protocol::MAX_PEOPLE,
+                max_people: edge::pipeline::MAX_PEOPLE_PER_FRAME,
             }),
             session,
             epoch,
@@ -670,19 +670,20 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                 };
                 u.report.frames += 1;
                 let capture = u.clock(t);
-                let Processed::Skeletons(msg) = u.processor.process(&estimator, &frame, capture)
+                let Processed::People { capture_us, people } =
+                    u.processor.process(&estimator, &frame, capture)
                 else {
                     continue;
                 };
                 u.report.skeletons_sent += 1;
-                u.report.people_sent += msg.people.len() as u64;
+                u.report.people_sent += people.len() as u64;
                 let mut datagrams = Vec::new();
                 let intrinsics = u.processor.intrinsics();
                 u.session
                     .set_intrinsics(intrinsics, capture, &mut datagrams);
                 let latency_us = cfg.processing_us as u32;
                 u.session
-                    .skeletons(msg.capture_us, latency_us, &msg.people, &mut datagrams);
+                    .skeletons(capture_us, latency_us, &people, &mut datagrams);
                 if attacker_copy.is_none() {
                     attacker_copy = datagrams.last().cloned();
                 }

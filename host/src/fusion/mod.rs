@@ -355,6 +355,10 @@ pub struct Fusion {
     /// Newest capture time fused so far.
     now_us: i64,
     stats: FusionStats,
+    /// Per unit, the capture time of its last frame and the tracks that frame updated: a unit
+    /// sends more than 4 people as several frames of one capture time, and the people of one
+    /// capture are distinct, so a later part may not update those tracks again.
+    last_capture: HashMap<UnitId, (i64, Vec<TrackId>)>,
     // Scratch space kept between frames so the hot path does not allocate for it.
     obs: Vec<Observation>,
     costs: Vec<f64>,
@@ -384,6 +388,7 @@ impl Fusion {
             next_id: 1,
             now_us: i64::MIN,
             stats: FusionStats::default(),
+            last_capture: HashMap::new(),
             obs: Vec::new(),
             costs: Vec::new(),
         }
@@ -446,8 +451,16 @@ impl Fusion {
         self.costs.resize(n * m, hungarian::FORBIDDEN);
         let floor2 = self.cfg.assoc_floor_m * self.cfg.assoc_floor_m;
         let gate2 = self.cfg.gate_m * self.cfg.gate_m;
+        // Earlier parts of this same capture (a unit seeing more than 4 people).
+        let same_capture: Vec<TrackId> = match self.last_capture.get(&frame.unit) {
+            Some((at, ids)) if *at == t => ids.clone(),
+            _ => Vec::new(),
+        };
         for (i, o) in self.obs.iter().enumerate() {
             for (k, tr) in self.tracks.iter().enumerate() {
+                if same_capture.contains(&tr.id) {
+                    continue;
+                }
                 let dt = ((t - tr.t_us) as f64 / 1e6).max(0.0);
                 let c = tr.centroid_over(o.core_mask, dt);
                 let d2 = (c[0] - o.centroid[0]).powi(2) + (c[1] - o.centroid[1]).powi(2);
@@ -484,18 +497,20 @@ impl Fusion {
                 None => {}
             }
         }
-        // One view frame saw these people side by side: they are distinct.
-        if touched.len() > 1 {
-            let ids: Vec<TrackId> = touched.iter().map(|&k| self.tracks[k].id).collect();
-            for &k in &touched {
-                let me = self.tracks[k].id;
-                for &other in &ids {
+        // One capture saw these people side by side: they are distinct.
+        let ids: Vec<TrackId> = touched.iter().map(|&k| self.tracks[k].id).collect();
+        let all: Vec<TrackId> = same_capture.iter().chain(&ids).copied().collect();
+        if all.len() > 1 {
+            for tr in self.tracks.iter_mut().filter(|tr| all.contains(&tr.id)) {
+                let me = tr.id;
+                for &other in &all {
                     if other != me {
-                        note_apart(&mut self.tracks[k].apart, other, t);
+                        note_apart(&mut tr.apart, other, t);
                     }
                 }
             }
         }
+        self.last_capture.insert(frame.unit, (t, all));
         self.merge_duplicates(&touched, t, &mut out.changes);
         for &k in &touched {
             if let Some(tr) = self.tracks.get(k) {
