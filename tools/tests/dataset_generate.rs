@@ -8,7 +8,7 @@ use tools::dataset::generate::{
 };
 use tools::dataset::itop::{parse_id, ItopReader, WriteOptions};
 use tools::dataset::Split;
-use tools::world::body::{itop_bone_lengths, joint, Skeleton};
+use tools::world::body::{itop_bone_lengths, joint, ShapeRanges, Skeleton};
 use tools::world::camera::View;
 use tools::world::generate_frame;
 use tools::world::pose::Pose;
@@ -86,18 +86,19 @@ fn frames_show_their_subject_with_its_body() {
         assert_eq!(parse_id(&id), Some((subject.id, (i / n) as u32)));
         assert_eq!(subject.id, 80 + (i % n) as u8);
         let sample = gen.sample(i).expect("sample");
-        // The hip width is rigid (pose-independent): the frame's joints have the subject's.
+        // The shoulder width is rigid (pose-independent): the frame's joints have the
+        // subject's.
         let sk = Skeleton::pose(&subject.body, &Pose::standing());
         let want = itop_bone_lengths(&sk.itop_joints(&subject.body.dims));
         let got = itop_bone_lengths(&sample.labels.real_world);
-        let (w, g) = (want[5][0], got[5][0]);
-        assert!((w - g).abs() < 1e-4, "frame {i} hip width: {w} vs {g}");
+        let (w, g) = (want[1][0], got[1][0]);
+        assert!((w - g).abs() < 1e-4, "frame {i} shoulder width: {w} vs {g}");
         let other = &gen.subjects()[((i + 1) % n) as usize];
         let sk = Skeleton::pose(&other.body, &Pose::standing());
-        let o = itop_bone_lengths(&sk.itop_joints(&other.body.dims))[5][0];
+        let o = itop_bone_lengths(&sk.itop_joints(&other.body.dims))[1][0];
         assert!(
             (o - g).abs() > 1e-3,
-            "frame {i}: another subject has the same hips"
+            "frame {i}: another subject has the same shoulders"
         );
         // Segmentation holds the subject's parts only.
         let f = itop_frame(&sample, id.clone()).expect("itop");
@@ -138,11 +139,14 @@ fn subject_pools_are_deterministic_disjoint_and_cover_the_statures() {
         let mut st: Vec<f32> = pool.iter().map(|s| s.body.shape.stature).collect();
         st.sort_by(f32::total_cmp);
         let n = st.len() as f32;
-        let (lo, hi) = (1.45f32, 2.0f32);
-        // One subject per stratum of the 1.45-2.0 m range.
+        let r = ShapeRanges::adults();
+        let (lo, hi) = r.stature;
+        assert_eq!((lo, hi), (1.45, 2.0));
+        // One subject per stratum of the 1.45-2.0 m range (strata of the uniform draw that
+        // `stature_of` maps to statures).
         for (k, s) in st.iter().enumerate() {
-            let a = lo + (hi - lo) * k as f32 / n;
-            let b = lo + (hi - lo) * (k + 1) as f32 / n;
+            let a = r.stature_of(lo + (hi - lo) * k as f32 / n);
+            let b = r.stature_of(lo + (hi - lo) * (k + 1) as f32 / n);
             assert!(
                 *s >= a - 1e-5 && *s <= b + 1e-5,
                 "stature {s} outside [{a}, {b}]"
@@ -169,15 +173,17 @@ fn synthetic_v2_is_fixed_disjoint_and_sized() {
         for split in [Split::Train, Split::Test] {
             let s = benchmark::set(view, split);
             assert_eq!((s.view, s.split), (view, split));
-            // gen-benchmark is gen-dataset with these seeds and sizes (and the default
-            // `--sensor rev1`): the frozen sensor model rev 1 (tests/benchmark_frozen.rs holds
-            // its bytes).
+            // gen-benchmark is gen-dataset with these seeds and sizes, the default
+            // `--sensor rev1` (the frozen sensor model rev 1) and `--body v2` (the frozen
+            // bodies); tests/benchmark_frozen.rs holds its bytes.
             let want = SetSpec {
                 sensor: SensorParams::synthetic_v2(),
                 ..SetSpec::new(view, split, s.frames, s.frame_seed)
-            };
+            }
+            .with_shapes(ShapeRanges::synthetic_v2());
             assert_eq!(s.spec(), want);
             assert_ne!(s.spec().sensor, SensorParams::rev2());
+            assert_ne!(s.spec().subjects.shapes, ShapeRanges::adults());
         }
     }
     let tr = benchmark::TRAIN_SUBJECTS;

@@ -235,9 +235,12 @@ fn bad_frames_are_errors() {
     assert!(rtw_train::train(&[], &small_rtw()).is_err());
 }
 
-/// Writes a tiny synthetic ITOP set of the top view.
+/// Writes a tiny synthetic ITOP set of the top view, with synthetic-v2's bodies: the margins
+/// below were set on these few frames, and other bodies draw other scenes.
 fn write_synthetic(dir: &Path, split: Split, frames: usize, seed: u64) {
-    let g = Generator::new(SetSpec::new(View::Top, split, frames, seed)).unwrap();
+    let spec = SetSpec::new(View::Top, split, frames, seed)
+        .with_shapes(crate::world::body::ShapeRanges::synthetic_v2());
+    let g = Generator::new(spec).unwrap();
     let f = g.batch(0..frames as u64).unwrap();
     write_set(dir, View::Top, split, &f, WriteOptions::default()).unwrap();
 }

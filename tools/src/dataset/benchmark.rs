@@ -2,10 +2,11 @@
 //!
 //! This module owns the definition; `docs/synthetic-v2.md` explains it. Every set is a
 //! [`SetSpec::new`] default set (the world's default scenes, rigs, shapes and validity rule)
-//! with the sizes and seeds below and the frozen sensor model rev 1
-//! ([`SensorParams::synthetic_v2`]), so `tools gen-benchmark` and
-//! `tools gen-dataset --view V --split S --frames N --seed SEED` (whose default `--sensor` is
-//! rev1) write the same
+//! with the sizes and seeds below, the frozen sensor model rev 1
+//! ([`SensorParams::synthetic_v2`]) and the frozen bodies ([`ShapeRanges::synthetic_v2`]), so
+//! `tools gen-benchmark` and
+//! `tools gen-dataset --view V --split S --frames N --seed SEED --body v2` (whose default
+//! `--sensor` is rev1) write the same
 //! bytes (the test `tools/tests/benchmark_frozen.rs` holds them to the bytes published).
 //!
 //! Disjointness of train and test:
@@ -26,6 +27,7 @@ use std::ops::Range;
 
 use super::generate::{SetSpec, DEFAULT_SHAPE_SEED};
 use super::Split;
+use crate::world::body::ShapeRanges;
 use crate::world::camera::View;
 use crate::world::sensor::SensorParams;
 
@@ -63,6 +65,7 @@ impl BenchmarkSet {
             sensor: SensorParams::synthetic_v2(),
             ..SetSpec::new(self.view, self.split, self.frames, self.frame_seed)
         }
+        .with_shapes(ShapeRanges::synthetic_v2())
     }
 }
 

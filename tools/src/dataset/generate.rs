@@ -111,7 +111,9 @@ impl SubjectPool {
                 rng.set_stream(u64::from(id));
                 let mut shape = BodyShape::random(&mut rng, &self.shapes);
                 let u: f32 = rng.random_range(0.0..1.0);
-                shape.stature = lo + (hi - lo) * (stratum as f32 + u) / n as f32;
+                shape.stature = self
+                    .shapes
+                    .stature_of(lo + (hi - lo) * (stratum as f32 + u) / n as f32);
                 let body = Body::new(shape)?;
                 let neutral = Pose::standing();
                 let (a, b) = (
@@ -170,6 +172,14 @@ impl SetSpec {
             subjects: SubjectPool::for_split(split, DEFAULT_SHAPE_SEED),
         }
     }
+
+    /// The set with the subjects' and the scenes' bodies drawn from `shapes` (e.g.
+    /// [`ShapeRanges::synthetic_v2`] for synthetic-v2's bodies).
+    pub fn with_shapes(mut self, shapes: ShapeRanges) -> Self {
+        self.scene.shapes = shapes;
+        self.subjects.shapes = shapes;
+        self
+    }
 }
 
 /// Generates frame `index` under `seed` like [`crate::world::generate_frame`], with
@@ -182,6 +192,20 @@ pub fn subject_frame(
     index: u64,
     subject: Option<&Subject>,
 ) -> Result<Sample, DatasetError> {
+    let (spec, mut rng) = subject_scene(cfg, seed, index, subject)?;
+    Ok(crate::world::sample_of(&spec, sensor, rule, &mut rng)?)
+}
+
+/// The scene of [`subject_frame`] before it is rendered, and the frame's random stream as
+/// the scene draw leaves it (the sensor noise seed is its next draw). The subject's labels
+/// are a rigid move of `spec.scene_at(0.0).people[0].joints`, so label statistics need no
+/// render.
+pub fn subject_scene(
+    cfg: &SceneConfig,
+    seed: u64,
+    index: u64,
+    subject: Option<&Subject>,
+) -> Result<(SceneSpec, ChaCha8Rng), DatasetError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(index);
     let looks = &mut crate::world::look_rng(seed, index);
@@ -209,7 +233,7 @@ pub fn subject_frame(
             spec
         }
     };
-    Ok(crate::world::sample_of(&spec, sensor, rule, &mut rng)?)
+    Ok((spec, rng))
 }
 
 /// Converts a 320 x 240 sample to an ITOP frame with `id`.
@@ -292,6 +316,13 @@ impl Generator {
             index,
             Some(s),
         )
+    }
+
+    /// The scene of frame `index` before rendering (see [`subject_scene`]).
+    pub fn scene(&self, index: u64) -> Result<SceneSpec, DatasetError> {
+        let (s, _) = self.subject_of(index);
+        let (spec, _) = subject_scene(&self.spec.scene, self.spec.frame_seed, index, Some(s))?;
+        Ok(spec)
     }
 
     /// Frame `index` in ITOP form.

@@ -80,6 +80,21 @@ pub const JOINT_NAMES: [&str; NUM_JOINTS] = [
 /// The reference lengths reproduce real ITOP's median label bone lengths exactly.
 pub const REFERENCE_STATURE: f32 = 1.77;
 
+/// Which body parameter set a body is built with.
+///
+/// Synthetic-v2 was generated with [`BodyVersion::V2`] and stays reproducible with it; new data
+/// uses [`BodyVersion::V3`], whose labels have real ITOP's median bone lengths (see
+/// [`ShapeRanges::stature_of`] and [`Dimensions::hip_label_follow`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum BodyVersion {
+    /// Synthetic-v2's bodies: statures uniform over the range, hip labels fixed on the pelvis.
+    #[default]
+    V2,
+    /// Statures with ITOP's median inside the same range; hip labels turn with the thigh's
+    /// flexion.
+    V3,
+}
+
 /// Free shape parameters of one person.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BodyShape {
@@ -99,6 +114,8 @@ pub struct BodyShape {
     pub clothing: f32,
     /// Head size relative to the norm; about 0.94-1.06.
     pub head_size: f32,
+    /// Body parameter set.
+    pub version: BodyVersion,
 }
 
 impl Default for BodyShape {
@@ -112,6 +129,7 @@ impl Default for BodyShape {
             girth: 1.0,
             clothing: 0.01,
             head_size: 1.0,
+            version: BodyVersion::V2,
         }
     }
 }
@@ -129,17 +147,49 @@ pub struct ShapeRanges {
     pub proportion: f32,
     /// Half-width of the breadth factors around 1 (shoulders, hips).
     pub breadth: f32,
+    /// Body parameter set of the shapes drawn (it also decides the stature distribution).
+    pub version: BodyVersion,
 }
 
 impl ShapeRanges {
-    /// The full adult range of the issue: 1.45-2.0 m, slim to heavy, light to loose clothes.
+    /// The full adult range of the issue: 1.45-2.0 m, slim to heavy, light to loose clothes;
+    /// [`BodyVersion::V3`] bodies, statures with median [`REFERENCE_STATURE`].
     pub fn adults() -> Self {
+        Self {
+            version: BodyVersion::V3,
+            ..Self::synthetic_v2()
+        }
+    }
+
+    /// Synthetic-v2's shapes (frozen): the adult range with [`BodyVersion::V2`] bodies, statures
+    /// uniform over 1.45-2.0 m.
+    pub fn synthetic_v2() -> Self {
         Self {
             stature: (1.45, 2.0),
             girth: (0.8, 1.5),
             clothing: (0.0, 0.05),
             proportion: 0.05,
             breadth: 0.1,
+            version: BodyVersion::V2,
+        }
+    }
+
+    /// The stature of `x`, a value drawn uniformly from [`Self::stature`]. V2 takes `x` as it
+    /// is (median 1.725 m over 1.45-2.0 m, while ITOP's people and the reference lengths have
+    /// 1.77 m: every bone came out 2.5 % short). V3 maps the lower half of the range onto
+    /// `lo..REFERENCE_STATURE` and the upper half onto `REFERENCE_STATURE..hi`, linearly, so
+    /// the range and its variety stay and the median is the reference stature.
+    pub fn stature_of(&self, x: f32) -> f32 {
+        let (lo, hi) = self.stature;
+        let m = REFERENCE_STATURE;
+        if self.version == BodyVersion::V2 || !(lo < m && m < hi) {
+            return x;
+        }
+        let mid = 0.5 * (lo + hi);
+        if x <= mid {
+            lo + (x - lo) * (m - lo) / (mid - lo)
+        } else {
+            m + (x - mid) * (hi - m) / (hi - mid)
         }
     }
 
@@ -164,7 +214,7 @@ impl BodyShape {
         let shoulder_breadth = f(b);
         let hip_breadth = f(b);
         Self {
-            stature: rng.random_range(r.stature.0..=r.stature.1),
+            stature: r.stature_of(rng.random_range(r.stature.0..=r.stature.1)),
             leg_ratio,
             arm_ratio,
             shoulder_breadth,
@@ -172,6 +222,7 @@ impl BodyShape {
             girth: rng.random_range(r.girth.0..=r.girth.1),
             clothing: rng.random_range(r.clothing.0..=r.clothing.1),
             head_size,
+            version: r.version,
         }
     }
 
@@ -245,6 +296,13 @@ pub struct Dimensions {
     pub hip_breadth: f32,
     /// Overall length scale (stature / reference).
     pub scale: f32,
+    /// Share of its thigh's flexion that a hip label turns through about the hip-joint centre
+    /// (0: fixed on the pelvis). A label fixed on the pelvis 6.8 cm from the pivot shortens
+    /// hip-knee by 6 cm on a seated person, while real ITOP's hip-knee spread (5-95 %
+    /// 0.487-0.533 m) is no wider than its statures': its labels keep the thigh rigid. Turning
+    /// with the thigh (1) keeps hip-knee; neck-hip centre lengthens on a seated person instead
+    /// (about 6 cm at 90 degrees) and hip width a little when the thighs flex unequally.
+    pub hip_label_follow: f32,
 }
 
 impl Dimensions {
@@ -286,6 +344,10 @@ impl Dimensions {
             shoulder_breadth: sb,
             hip_breadth: hb,
             scale: k,
+            hip_label_follow: match s.version {
+                BodyVersion::V2 => 0.0,
+                BodyVersion::V3 => 1.0,
+            },
         })
     }
 
@@ -520,17 +582,33 @@ impl Skeleton {
         }
     }
 
+    /// The ITOP hip joint of `side`: a point of the pelvis, turned about the hip-joint centre by
+    /// [`Dimensions::hip_label_follow`] of the thigh's flexion.
+    fn hip_label(&self, d: &Dimensions, side: usize) -> Point3<f32> {
+        let s = side_sign(side);
+        let label = mirror(d.hip_label, s);
+        if d.hip_label_follow == 0.0 {
+            return self.pelvis * Point3::from(label);
+        }
+        let centre = Vector3::new(s * d.hip_half_width, 0.0, 0.0);
+        // Flexion of the thigh in the pelvis frame (see `limb_rotation`'s bone direction).
+        let bone = (self.pelvis.rotation.inverse() * self.thigh[side].rotation)
+            * Vector3::new(0.0, -1.0, 0.0);
+        let flex = bone.z.atan2(-bone.y);
+        let turned = centre + rx(-d.hip_label_follow * flex) * (label - centre);
+        self.pelvis * Point3::from(turned)
+    }
+
     /// The 15 ITOP joints, following ITOP's label conventions.
     pub fn itop_joints(&self, d: &Dimensions) -> [Point3<f32>; NUM_JOINTS] {
         let o = Point3::origin();
         let at = |f: &Isometry3<f32>, v: Vector3<f32>| f * Point3::from(v);
         let mut j = [o; NUM_JOINTS];
         for side in 0..2 {
-            let s = side_sign(side);
             j[joint::R_SHOULDER + side] = self.upper_arm[side] * o;
             j[joint::R_ELBOW + side] = self.forearm[side] * o;
             j[joint::R_HAND + side] = at(&self.hand[side], Vector3::new(0.0, -d.hand_label, 0.0));
-            j[joint::R_HIP + side] = at(&self.pelvis, mirror(d.hip_label, s));
+            j[joint::R_HIP + side] = self.hip_label(d, side);
             j[joint::R_KNEE + side] = self.shin[side] * o;
             j[joint::R_FOOT + side] = at(&self.foot[side], d.foot_label);
         }
