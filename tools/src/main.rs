@@ -100,6 +100,20 @@ enum Command {
         /// the real frames: docs/sensor-model.md).
         #[arg(long, value_enum, default_value_t = SensorArg::Rev1)]
         sensor: SensorArg,
+        /// Body parameter set: v3 (the default: labels with real ITOP's median bone lengths)
+        /// or v2 (frozen: synthetic-v2's bodies).
+        #[arg(long, value_enum, default_value_t = BodyArg::V3)]
+        body: BodyArg,
+    },
+    /// Share of the valid frames of one ITOP labels file that have a pose in another within
+    /// 5 / 10 / 15 cm (mean per-joint distance of torso-centred poses, camera frame).
+    Coverage {
+        /// Labels file whose poses are to be covered (e.g. a test set's ITOP_*_labels.h5).
+        #[arg(long)]
+        a: PathBuf,
+        /// Labels file whose poses cover them (e.g. a train set's).
+        #[arg(long)]
+        b: PathBuf,
     },
     /// Generate the fixed benchmark synthetic-v2 (all four sets) in --out.
     GenBenchmark {
@@ -147,6 +161,21 @@ impl From<SensorArg> for tools::world::sensor::SensorParams {
         match s {
             SensorArg::Rev1 => Self::synthetic_v2(),
             SensorArg::Rev2 => Self::rev2(),
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum BodyArg {
+    V2,
+    V3,
+}
+
+impl From<BodyArg> for tools::world::body::ShapeRanges {
+    fn from(b: BodyArg) -> Self {
+        match b {
+            BodyArg::V2 => Self::synthetic_v2(),
+            BodyArg::V3 => Self::adults(),
         }
     }
 }
@@ -306,10 +335,18 @@ fn main() -> Result<()> {
             out,
             deflate,
             sensor,
+            body,
         } => {
-            let mut spec = SetSpec::new(view.into(), split.into(), frames, seed);
+            let mut spec =
+                SetSpec::new(view.into(), split.into(), frames, seed).with_shapes(body.into());
             spec.sensor = sensor.into();
             generate(&spec, &out, write_options(deflate)?)?;
+            Ok(())
+        }
+        Command::Coverage { a, b } => {
+            use tools::dataset::coverage;
+            let c = coverage::coverage(&a, &b, &coverage::THRESHOLDS)?;
+            print!("{}", coverage::report(&a, &b, &c));
             Ok(())
         }
         Command::GenBenchmark { out } => {

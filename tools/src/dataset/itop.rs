@@ -184,92 +184,13 @@ impl ItopReader {
     /// Opens a depth-map file and its labels file.
     pub fn open(depth_path: &Path, labels_path: &Path) -> Result<Self, DatasetError> {
         let depth = DepthMapFile::open(depth_path)?;
-        let lf = open_file(labels_path)?;
-        let n = depth.len();
-        let same_count = |c: &Checked, path: &Path, name: &str| {
-            if c.frames == n {
-                Ok(())
-            } else {
-                Err(DatasetError::dataset(
-                    path,
-                    name,
-                    format!(
-                        "{} frames; expected {n}, the frame count of `data` in {}",
-                        c.frames,
-                        depth_path.display()
-                    ),
-                ))
-            }
-        };
-        let mut label_sets = Vec::new();
-        for e in [&ID, &IS_VALID, &VISIBLE, &IMAGE, &WORLD, &SEGMENTATION] {
-            let c = check(&lf, labels_path, e)?;
-            same_count(&c, labels_path, e.name)?;
-            label_sets.push(c);
-        }
-        let [lid, valid, vis, img, world, seg]: [Checked; 6] = label_sets
-            .try_into()
-            .map_err(|_| DatasetError::Invalid("internal: label dataset count".into()))?;
         let ids = depth.ids().to_vec();
-        let label_ids = read_strings(&lid, labels_path, ID.name)?;
-        if let Some(i) = (0..n).find(|&i| ids[i] != label_ids[i]) {
-            return Err(DatasetError::dataset(
-                labels_path,
-                ID.name,
-                format!(
-                    "frame {i} has id {:?}; expected {:?}, the same id as in {} (same frames, same order)",
-                    label_ids[i],
-                    ids[i],
-                    depth_path.display()
-                ),
-            ));
-        }
-        let valid = read_ints(&valid, labels_path, IS_VALID.name)?;
-        let vis = read_ints(&vis, labels_path, VISIBLE.name)?;
-        let img = read_ints(&img, labels_path, IMAGE.name)?;
-        let world = read_floats(&world, labels_path, WORLD.name)?;
-        let sizes_ok = valid.len() == n
-            && vis.len() == n * NUM_JOINTS
-            && img.len() == n * NUM_JOINTS * 2
-            && world.len() == n * NUM_JOINTS * 3;
-        if !sizes_ok {
-            return Err(DatasetError::file(
-                labels_path,
-                "label datasets returned fewer values than their shapes say",
-            ));
-        }
-        let mut labels = Vec::with_capacity(n);
-        for (i, id) in ids.into_iter().enumerate() {
-            let mut l = FrameLabels {
-                id,
-                is_valid: valid[i] != 0,
-                visible_joints: [false; NUM_JOINTS],
-                image_coordinates: [[0; 2]; NUM_JOINTS],
-                real_world_coordinates: [[0.0; 3]; NUM_JOINTS],
-            };
-            for j in 0..NUM_JOINTS {
-                l.visible_joints[j] = vis[i * NUM_JOINTS + j] != 0;
-                for a in 0..2 {
-                    let v = img[(i * NUM_JOINTS + j) * 2 + a];
-                    l.image_coordinates[j][a] = i32::try_from(v).map_err(|_| {
-                        DatasetError::dataset(
-                            labels_path,
-                            IMAGE.name,
-                            format!("frame {i} joint {j}: {v} does not fit a 32-bit pixel index"),
-                        )
-                    })?;
-                }
-                for a in 0..3 {
-                    l.real_world_coordinates[j][a] = world[(i * NUM_JOINTS + j) * 3 + a];
-                }
-            }
-            labels.push(l);
-        }
+        let (labels, segmentation) = read_labels_checked(labels_path, Some((&ids, depth_path)))?;
         Ok(Self {
             depth_path: depth_path.to_path_buf(),
             labels_path: labels_path.to_path_buf(),
             depth,
-            segmentation: seg.ds,
+            segmentation,
             labels,
         })
     }
@@ -359,6 +280,105 @@ impl ItopReader {
     pub fn read_all(&self) -> Result<Vec<ItopFrame>, DatasetError> {
         self.read_frames(0..self.len())
     }
+}
+
+/// Reads and checks a labels file on its own (every dataset's dtype and shape, one frame
+/// count), for tools that compare labels without the depth maps.
+pub fn read_labels(labels_path: &Path) -> Result<Vec<FrameLabels>, DatasetError> {
+    Ok(read_labels_checked(labels_path, None)?.0)
+}
+
+/// The labels of `labels_path` and its segmentation dataset; with `depth`, the frame count
+/// and ids must be the depth-map file's.
+fn read_labels_checked(
+    labels_path: &Path,
+    depth: Option<(&[String], &Path)>,
+) -> Result<(Vec<FrameLabels>, hdf5::Dataset), DatasetError> {
+    let lf = open_file(labels_path)?;
+    let id_set = check(&lf, labels_path, &ID)?;
+    let n = depth.map_or(id_set.frames, |(ids, _)| ids.len());
+    let same_count = |c: &Checked, name: &str| {
+        if c.frames == n {
+            return Ok(());
+        }
+        let whose = match depth {
+            Some((_, d)) => format!("the frame count of `data` in {}", d.display()),
+            None => format!("the frame count of `{}`", ID.name),
+        };
+        Err(DatasetError::dataset(
+            labels_path,
+            name,
+            format!("{} frames; expected {n}, {whose}", c.frames),
+        ))
+    };
+    same_count(&id_set, ID.name)?;
+    let mut label_sets = vec![id_set];
+    for e in [&IS_VALID, &VISIBLE, &IMAGE, &WORLD, &SEGMENTATION] {
+        let c = check(&lf, labels_path, e)?;
+        same_count(&c, e.name)?;
+        label_sets.push(c);
+    }
+    let [lid, valid, vis, img, world, seg]: [Checked; 6] = label_sets
+        .try_into()
+        .map_err(|_| DatasetError::Invalid("internal: label dataset count".into()))?;
+    let label_ids = read_strings(&lid, labels_path, ID.name)?;
+    if let Some((ids, depth_path)) = depth {
+        if let Some(i) = (0..n).find(|&i| ids[i] != label_ids[i]) {
+            return Err(DatasetError::dataset(
+                labels_path,
+                ID.name,
+                format!(
+                    "frame {i} has id {:?}; expected {:?}, the same id as in {} (same frames, same order)",
+                    label_ids[i],
+                    ids[i],
+                    depth_path.display()
+                ),
+            ));
+        }
+    }
+    let valid = read_ints(&valid, labels_path, IS_VALID.name)?;
+    let vis = read_ints(&vis, labels_path, VISIBLE.name)?;
+    let img = read_ints(&img, labels_path, IMAGE.name)?;
+    let world = read_floats(&world, labels_path, WORLD.name)?;
+    let sizes_ok = label_ids.len() == n
+        && valid.len() == n
+        && vis.len() == n * NUM_JOINTS
+        && img.len() == n * NUM_JOINTS * 2
+        && world.len() == n * NUM_JOINTS * 3;
+    if !sizes_ok {
+        return Err(DatasetError::file(
+            labels_path,
+            "label datasets returned fewer values than their shapes say",
+        ));
+    }
+    let mut labels = Vec::with_capacity(n);
+    for (i, id) in label_ids.into_iter().enumerate() {
+        let mut l = FrameLabels {
+            id,
+            is_valid: valid[i] != 0,
+            visible_joints: [false; NUM_JOINTS],
+            image_coordinates: [[0; 2]; NUM_JOINTS],
+            real_world_coordinates: [[0.0; 3]; NUM_JOINTS],
+        };
+        for j in 0..NUM_JOINTS {
+            l.visible_joints[j] = vis[i * NUM_JOINTS + j] != 0;
+            for a in 0..2 {
+                let v = img[(i * NUM_JOINTS + j) * 2 + a];
+                l.image_coordinates[j][a] = i32::try_from(v).map_err(|_| {
+                    DatasetError::dataset(
+                        labels_path,
+                        IMAGE.name,
+                        format!("frame {i} joint {j}: {v} does not fit a 32-bit pixel index"),
+                    )
+                })?;
+            }
+            for a in 0..3 {
+                l.real_world_coordinates[j][a] = world[(i * NUM_JOINTS + j) * 3 + a];
+            }
+        }
+        labels.push(l);
+    }
+    Ok((labels, seg.ds))
 }
 
 /// HDF5 filters of the writer.

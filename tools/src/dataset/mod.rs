@@ -11,10 +11,12 @@
 //! - [`generate`]: subjects (fixed body shapes with ids), set specifications, the streaming
 //!   in-memory generator (rayon, deterministic for a seed) and writing a set to disk.
 //! - [`benchmark`]: the fixed synthetic benchmark `synthetic-v2` (seeds and sizes).
+//! - [`coverage`]: how well one set's poses cover another's (nearest torso-centred pose).
 //! - [`preview`]: PNG previews of generated frames (depth, part labels, skeleton).
 //! - [`sensor_check`]: the sensor model held against real PrimeSense frames.
 
 pub mod benchmark;
+pub mod coverage;
 pub mod generate;
 pub mod itop;
 pub mod preview;
