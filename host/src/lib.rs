@@ -16,6 +16,8 @@
 //! - [`ingest`]: datagrams to [`ingest::ViewFrame`]s on the host clock, counted drops, unit
 //!   health, the host's clock and hello requests;
 //! - [`clock`]: per-unit clock offset and drift from the time exchange;
+//! - [`liveness`]: units gone silent, sensor faults and reboots, from the ingest's health, as
+//!   pipeline inputs that raise events;
 //! - [`fusion`]: views to tracks (Hungarian association, per-joint Kalman filters, bone
 //!   lengths, lifecycle);
 //! - [`events`]: zones, count lines, falls and bed exits from the tracks;
@@ -43,6 +45,7 @@ pub mod events;
 pub mod fusion;
 pub mod ingest;
 pub mod keys;
+pub mod liveness;
 pub mod load;
 pub mod output;
 pub mod pipeline;

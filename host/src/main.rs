@@ -467,11 +467,15 @@ fn replay(
     );
     for e in &report.replayed_events {
         println!(
-            "  event {:>4} at {:>12} us: {:<18} track {:<4} {}",
+            "  event {:>4} at {:>12} us: {:<18} {:<10} {}",
             e.id,
             e.time_us,
             e.kind.name(),
-            e.track,
+            match (e.track, e.unit) {
+                (Some(t), _) => format!("track {t}"),
+                (None, Some(u)) => format!("unit {u}"),
+                (None, None) => String::new(),
+            },
             e.zone.as_deref().unwrap_or("")
         );
     }

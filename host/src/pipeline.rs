@@ -2,6 +2,7 @@
 //!
 //! ```text
 //! Input::Frame(ViewFrame) | Input::Tick(now) -> Fusion -> FusedUpdate -> Events -> [Event]
+//! Input::Unit(UnitSignal)                                          -> Events -> [Event]
 //! ```
 //!
 //! The live service and `host replay` both drive this same type, and the recorder stores its
@@ -11,6 +12,7 @@
 use crate::events::{Event, Events};
 use crate::fusion::{FusedUpdate, Fusion, FusionConfig, TrackSnapshot};
 use crate::ingest::ViewFrame;
+use crate::liveness::UnitSignal;
 use crate::site::Site;
 
 /// One input of the pipeline.
@@ -21,6 +23,8 @@ pub enum Input {
     Frame(ViewFrame),
     /// The periodic lifecycle tick at host time `now_us`.
     Tick(i64),
+    /// A change in a unit's liveness (offline, sensor fault, reboot, and their clearing).
+    Unit(UnitSignal),
 }
 
 /// What one input produced.
@@ -62,6 +66,15 @@ impl Pipeline {
 
     /// Runs one input.
     pub fn step(&mut self, input: &Input) -> Step {
+        if let Input::Unit(s) = input {
+            return Step {
+                update: FusedUpdate {
+                    time_us: s.time_us,
+                    ..FusedUpdate::default()
+                },
+                events: vec![self.events.unit(s)],
+            };
+        }
         let update = match input {
             Input::Frame(v) => self.fusion.update(v),
             Input::Tick(now) => FusedUpdate {
@@ -69,6 +82,7 @@ impl Pipeline {
                 changes: self.fusion.tick(*now),
                 ..FusedUpdate::default()
             },
+            Input::Unit(_) => FusedUpdate::default(),
         };
         let events = self.events.update(&update);
         Step { update, events }

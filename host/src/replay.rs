@@ -50,6 +50,8 @@ pub struct ReplayReport {
     pub frames: u64,
     /// Ticks replayed.
     pub ticks: u64,
+    /// Unit liveness changes replayed.
+    pub unit_changes: u64,
     /// Updates recorded, and produced by the replay.
     pub updates: (u64, u64),
     /// Updates compared (the shorter of the two series) and how many differed.
@@ -170,6 +172,7 @@ pub fn replay(
                 match input {
                     crate::pipeline::Input::Frame(_) => r.frames += 1,
                     crate::pipeline::Input::Tick(_) => r.ticks += 1,
+                    crate::pipeline::Input::Unit(_) => r.unit_changes += 1,
                 }
                 let step = p.step(&input);
                 on_step(&step);
@@ -210,7 +213,7 @@ pub fn replay(
                 r.events_differing += 1;
                 if r.first_difference.is_none() {
                     r.first_difference = Some(format!(
-                        "event {}: recorded {} of track {} at {} us, replayed {} of track {} at {} us",
+                        "event {}: recorded {} of track {:?} at {} us, replayed {} of track {:?} at {} us",
                         r.events_compared,
                         a.kind.name(),
                         a.track,

@@ -2,7 +2,8 @@
 //! events), and the broadcasts that every consumer subscribes to.
 //!
 //! ```text
-//! UdpSocket -> ingest task (open, count, clock) --mpsc--> pipeline task --broadcast--> consumers
+//! UdpSocket -> ingest task (open, count, clock,  --mpsc--> pipeline task --broadcast--> consumers
+//!               unit liveness)
 //!                 |  clock / hello requests back to units   | inputs, updates, events  (log,
 //!                 '-> watch: unit health and drop counts    '  MCAP recorder, JSON output,
 //!                                                              dashboard, MQTT)
@@ -13,6 +14,7 @@
 //! [`run`] returns the final state of both for the caller to report. A consumer that falls
 //! behind loses old updates (broadcast semantics), never slows ingest.
 
+use std::collections::VecDeque;
 use std::future::Future;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -22,7 +24,8 @@ use tokio::sync::{broadcast, mpsc, watch};
 
 use crate::events::{Event, EventKind};
 use crate::fusion::{FusedUpdate, FusionStats, Lifecycle, TrackSnapshot};
-use crate::ingest::{DropCounts, Ingest, Outcome, UnitHealth, ViewFrame};
+use crate::ingest::{DropCounts, Ingest, Outcome, UnitHealth};
+use crate::liveness::{Liveness, LivenessConfig, UnitSignal};
 use crate::pipeline::{Input, Pipeline};
 
 /// The host's monotonic clock, microseconds since the service started.
@@ -84,6 +87,9 @@ impl Outputs {
     }
 }
 
+/// How often units' liveness is checked.
+const LIVENESS_EVERY: Duration = Duration::from_millis(250);
+
 /// Service timing.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ServiceConfig {
@@ -93,6 +99,8 @@ pub struct ServiceConfig {
     pub report_every: Duration,
     /// View frames queued between ingest and fusion before new ones are dropped.
     pub queue: usize,
+    /// When units count as offline or their sensors as faulty.
+    pub liveness: LivenessConfig,
 }
 
 impl Default for ServiceConfig {
@@ -101,6 +109,7 @@ impl Default for ServiceConfig {
             tick: Duration::from_millis(20),
             report_every: Duration::from_secs(1),
             queue: 4096,
+            liveness: LivenessConfig::default(),
         }
     }
 }
@@ -132,7 +141,7 @@ pub async fn run(
     clock: HostClock,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Summary> {
-    let (tx, mut rx) = mpsc::channel::<ViewFrame>(cfg.queue.max(1));
+    let (tx, mut rx) = mpsc::channel::<Input>(cfg.queue.max(1));
     let mut pipeline: Pipeline = pipeline.into();
     let out = outputs.clone();
     let fusion_task = tokio::spawn(async move {
@@ -142,7 +151,7 @@ pub async fn run(
         loop {
             let input = tokio::select! {
                 v = rx.recv() => match v {
-                    Some(view) => Input::Frame(view),
+                    Some(input) => input,
                     None => break,
                 },
                 _ = tick.tick() => Input::Tick(i64::try_from(clock.now_us()).unwrap_or(i64::MAX)),
@@ -174,6 +183,10 @@ pub async fn run(
         let mut backlog_drops = 0u64;
         let mut send_errors = 0u64;
         let mut recv_errors = 0u64;
+        let mut liveness = Liveness::new(cfg.liveness, clock.now_us());
+        let mut last_liveness = Instant::now();
+        // Liveness changes wait here if fusion's queue is full: an alarm is never dropped.
+        let mut signals: VecDeque<UnitSignal> = VecDeque::new();
         tokio::pin!(shutdown);
         let report = |ing: &Ingest, backlog: u64, send: u64| IngestReport {
             time_us: clock.now_us(),
@@ -191,7 +204,7 @@ pub async fn run(
                     Ok((n, from)) => {
                         let now = clock.now_us();
                         if let Outcome::View(v) = ingest.handle(&buf[..n], from, now, &mut out) {
-                            if tx.try_send(v).is_err() {
+                            if tx.try_send(Input::Frame(v)).is_err() {
                                 backlog_drops += 1;
                             }
                         }
@@ -208,7 +221,20 @@ pub async fn run(
                         }
                     }
                 },
-                _ = tick.tick() => ingest.poll(clock.now_us(), &mut out),
+                _ = tick.tick() => {
+                    let now = clock.now_us();
+                    ingest.poll(now, &mut out);
+                    if last_liveness.elapsed() >= LIVENESS_EVERY {
+                        last_liveness = Instant::now();
+                        signals.extend(liveness.poll(now, &ingest.health()));
+                    }
+                    while let Some(s) = signals.front() {
+                        if tx.try_send(Input::Unit(*s)).is_err() {
+                            break;
+                        }
+                        signals.pop_front();
+                    }
+                }
             }
             for o in out.drain(..) {
                 if let Err(e) = socket.send_to(&o.bytes, o.to).await {
@@ -298,6 +324,18 @@ pub async fn log_events(mut rx: broadcast::Receiver<Arc<Event>>) {
                     ),
                     EventKind::BedExit { stage, .. } => {
                         tracing::warn!(track = e.track, zone, stage = ?stage, "BED EXIT")
+                    }
+                    EventKind::UnitOffline { last_seen_us } => {
+                        tracing::warn!(unit = e.unit, last_seen_us, "UNIT OFFLINE")
+                    }
+                    EventKind::SensorFault { sensor } => {
+                        tracing::warn!(unit = e.unit, sensor, "SENSOR FAULT")
+                    }
+                    EventKind::UnitRebooted { epoch, previous } => {
+                        tracing::warn!(unit = e.unit, epoch, previous, "unit rebooted")
+                    }
+                    other if e.unit.is_some() => {
+                        tracing::info!(unit = e.unit, event = other.name(), "unit event")
                     }
                     other => tracing::info!(track = e.track, zone, event = other.name(), "event"),
                 }

@@ -326,6 +326,7 @@ async fn a_real_browser_shows_the_people_the_fall_and_the_units() {
         .find(|e| e.kind.name() == "fall")
         .expect("the scene has a fall")
         .clone();
+    let fallen = fall.track.expect("a fall is a person's");
     // Wait (a failure guard, not a measurement) until the hub holds the final state: both
     // people and the fall.
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -345,7 +346,7 @@ async fn a_real_browser_shows_the_people_the_fall_and_the_units() {
                 _ => None,
             })
             .unwrap_or_default();
-        if has_fall && ids.len() == 2 && ids.contains(&fall.track) {
+        if has_fall && ids.len() == 2 && ids.contains(&fallen) {
             break ids;
         }
         assert!(
@@ -405,7 +406,7 @@ async fn a_real_browser_shows_the_people_the_fall_and_the_units() {
         .map(|v| v.parse().unwrap())
         .collect();
     assert_eq!(shown, final_tracks.iter().copied().collect(), "{dom}");
-    let row = tags_with(&dom, "data-track-id", &fall.track.to_string());
+    let row = tags_with(&dom, "data-track-id", &fallen.to_string());
     assert_eq!(row.len(), 1);
     assert!(row[0].contains("data-fallen=\"true\""), "{}", row[0]);
     // The fall in the event list, as an alert, with the other events of the scene.

@@ -321,7 +321,7 @@ async fn a_real_broker_gets_tracks_events_and_health_across_a_restart() {
         match r {
             Received::Event(e) if e.kind.name() == "fall" => falls.push(e),
             Received::Tracks(t)
-                if t.seq > before.seq && t.tracks.iter().any(|p| p.id == fall.track) =>
+                if t.seq > before.seq && t.tracks.iter().any(|p| Some(p.id) == fall.track) =>
             {
                 fresh = Some(t)
             }

@@ -106,7 +106,7 @@ fn scripted_ward_three_units_two_people() {
     let EventKind::Fall { position, .. } = falls[0].kind else {
         unreachable!()
     };
-    assert!(nurse.contains(&falls[0].track), "{info}");
+    assert!(falls[0].track.is_some_and(|t| nurse.contains(&t)), "{info}");
     let truth = nurse_floor_at(&cfg, falls[0].time_us as f64 * 1e-6).unwrap();
     let d = ((position[0] - truth[0]).powi(2) + (position[1] - truth[1]).powi(2)).sqrt();
     assert!(
@@ -121,7 +121,10 @@ fn scripted_ward_three_units_two_people() {
         .filter(|e| matches!(e.kind, EventKind::BedExit { .. }))
         .collect();
     assert_eq!(exits.len(), 1, "{info}");
-    assert!(patient.contains(&exits[0].track), "{info}");
+    assert!(
+        exits[0].track.is_some_and(|t| patient.contains(&t)),
+        "{info}"
+    );
     let timeline_s = cfg.timeline_from_s + exits[0].time_us as f64 * 1e-6 - cfg.empty_s;
     assert!(
         (18.0..31.0).contains(&timeline_s),

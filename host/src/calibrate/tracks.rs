@@ -124,7 +124,9 @@ pub fn load(files: &[PathBuf], filter: &JointFilter) -> Result<Tracks, ReadError
                     });
                 }
             }
-            Record::Input(Input::Tick(_)) | Record::Update(_) | Record::Event(_) => {}
+            Record::Input(Input::Tick(_) | Input::Unit(_))
+            | Record::Update(_)
+            | Record::Event(_) => {}
         }
     }
     t.notes = reader.notes().to_vec();

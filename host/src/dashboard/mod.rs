@@ -606,7 +606,8 @@ mod tests {
             hub.publish(&Message::Event(Event {
                 id,
                 time_us: 0,
-                track: 1,
+                track: Some(1),
+                unit: None,
                 zone: None,
                 kind: crate::events::EventKind::FallCleared {
                     fall_event: 0,

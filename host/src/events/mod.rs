@@ -29,6 +29,7 @@ use protocol::Joint;
 use serde::{Deserialize, Serialize};
 
 use crate::fusion::{FusedUpdate, Lifecycle, TrackId, TrackSnapshot, TrackState};
+use crate::liveness::{UnitChange, UnitSignal};
 use crate::site::{BedExitLevel, Site};
 
 /// One event.
@@ -39,8 +40,11 @@ pub struct Event {
     /// Host time at which the event was decided, us (a capture time of the frame that
     /// settled it, so it does not depend on when the host got round to it).
     pub time_us: i64,
-    /// The person.
-    pub track: TrackId,
+    /// The person (`None` for a unit's event).
+    pub track: Option<TrackId>,
+    /// The unit, for a unit's event (`unit_offline`, `sensor_fault`, ...).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unit: Option<u16>,
     /// The zone concerned, if any.
     pub zone: Option<String>,
     /// What happened, with its own numbers.
@@ -136,6 +140,32 @@ pub enum EventKind {
         /// Every stage reached in this exit, with when, oldest first.
         stages: Vec<(BedStage, i64)>,
     },
+    /// A unit has sent nothing for a while (dead board, cable, crashed process, network):
+    /// nobody under it is watched.
+    UnitOffline {
+        /// Host time of its last accepted frame, us (`None`: never heard from since the host
+        /// started).
+        last_seen_us: Option<u64>,
+    },
+    /// An offline unit is heard from again.
+    UnitOnline {
+        /// Its last frame before the silence, us.
+        silent_since_us: Option<u64>,
+    },
+    /// A unit reports its depth sensor disconnected, stalled or failing.
+    SensorFault {
+        /// The sensor state it reports (`disconnected`, `stalled`, `fault`, ...).
+        sensor: String,
+    },
+    /// The unit's sensor streams again.
+    SensorRecovered,
+    /// A unit started a new boot epoch (a reboot or a restart of its program).
+    UnitRebooted {
+        /// The new epoch.
+        epoch: u32,
+        /// The one before.
+        previous: u32,
+    },
 }
 
 impl EventKind {
@@ -150,6 +180,11 @@ impl EventKind {
             EventKind::Fall { .. } => "fall",
             EventKind::FallCleared { .. } => "fall_cleared",
             EventKind::BedExit { .. } => "bed_exit",
+            EventKind::UnitOffline { .. } => "unit_offline",
+            EventKind::UnitOnline { .. } => "unit_online",
+            EventKind::SensorFault { .. } => "sensor_fault",
+            EventKind::SensorRecovered => "sensor_recovered",
+            EventKind::UnitRebooted { .. } => "unit_rebooted",
         }
     }
 }
@@ -306,7 +341,8 @@ impl Sink {
         self.out.push(Event {
             id,
             time_us,
-            track,
+            track: Some(track),
+            unit: None,
             zone: zone.map(str::to_string),
             kind,
             evidence,
@@ -356,6 +392,30 @@ impl Events {
                 next_id: 1,
                 out: Vec::new(),
             },
+        }
+    }
+
+    /// The event of a change in a unit's liveness.
+    pub fn unit(&mut self, s: &UnitSignal) -> Event {
+        let kind = match s.change {
+            UnitChange::Offline { last_seen_us } => EventKind::UnitOffline { last_seen_us },
+            UnitChange::Online { silent_since_us } => EventKind::UnitOnline { silent_since_us },
+            UnitChange::SensorFault { state } => EventKind::SensorFault {
+                sensor: protocol::SensorState(state).name().to_string(),
+            },
+            UnitChange::SensorRecovered => EventKind::SensorRecovered,
+            UnitChange::Rebooted { epoch, previous } => EventKind::UnitRebooted { epoch, previous },
+        };
+        let id = self.sink.next_id;
+        self.sink.next_id += 1;
+        Event {
+            id,
+            time_us: s.time_us,
+            track: None,
+            unit: Some(s.unit),
+            zone: None,
+            kind,
+            evidence: Vec::new(),
         }
     }
 
@@ -547,7 +607,7 @@ mod tests {
     fn bed_exits(out: &[Event]) -> Vec<TrackId> {
         out.iter()
             .filter(|e| e.kind.name() == "bed_exit")
-            .map(|e| e.track)
+            .filter_map(|e| e.track)
             .collect()
     }
 
@@ -598,7 +658,8 @@ mod tests {
         let e = Event {
             id: 3,
             time_us: 5_000_000,
-            track: 7,
+            track: Some(7),
+            unit: None,
             zone: Some("door".into()),
             kind: EventKind::LineCrossed {
                 direction: Direction::In,

@@ -447,7 +447,8 @@ mod tests {
         let ev = Event {
             id: 1,
             time_us: 9,
-            track: 4,
+            track: Some(4),
+            unit: None,
             zone: None,
             kind: EventKind::Fall {
                 impact_us: 8,

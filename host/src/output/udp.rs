@@ -264,7 +264,8 @@ mod tests {
         let e = Event {
             id: 1,
             time_us: 0,
-            track: 1,
+            track: Some(1),
+            unit: None,
             zone: None,
             kind: EventKind::FallCleared {
                 fall_event: 0,

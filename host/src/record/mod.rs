@@ -44,6 +44,8 @@ pub mod topic {
     pub const FRAMES: &str = "/frames";
     /// Every fusion lifecycle tick ([`super::TickMessage`]), in fusion's order.
     pub const TICKS: &str = "/ticks";
+    /// Every change of a unit's liveness ([`crate::liveness::UnitSignal`]), in fusion's order.
+    pub const UNITS: &str = "/units";
     /// Every fused update ([`crate::output::json::UpdateMessage`]).
     pub const TRACKS: &str = "/tracks";
     /// Every event ([`crate::events::Event`]).
@@ -188,7 +190,8 @@ mod schema {
     pub const FRAME: &str = r#"{"title":"ceiling_pose.Frame","type":"object","properties":{"unit":{"type":"integer"},"epoch":{"type":"integer"},"seq":{"type":"integer"},"capture_us":{"type":"integer"},"arrival_us":{"type":"integer"},"unit_capture_us":{"type":"integer"},"latency_us":{"type":"integer"},"people":{"type":"array","items":{"type":"object","properties":{"index":{"type":"integer"},"joints_mm":{"type":"array","items":{"type":"array","items":{"type":"integer"}}},"visible":{"type":"integer"},"confidence":{"type":"array","items":{"type":"integer"}},"score":{"type":"integer"}}}}}}"#;
     pub const TICK: &str = r#"{"title":"ceiling_pose.Tick","type":"object","properties":{"time_us":{"type":"integer"}}}"#;
     pub const UPDATE: &str = r#"{"title":"ceiling_pose.Update","type":"object","properties":{"time_us":{"type":"integer"},"unit":{"type":["integer","null"]},"tracks":{"type":"array","items":{"type":"object","properties":{"id":{"type":"integer"},"state":{"type":"string"},"time_us":{"type":"integer"},"position":{"type":"array","items":{"type":"number"}},"velocity":{"type":"array","items":{"type":"number"}},"joints":{"type":"array","items":{"type":"array","items":{"type":"number"}}},"sigma_m":{"type":"array","items":{"type":"number"}},"observed":{"type":"integer"},"units":{"type":"array","items":{"type":"integer"}},"hits":{"type":"integer"}}}},"changes":{"type":"array","items":{"type":"object","properties":{"change":{"type":"string"},"track":{"type":"integer"},"from":{"type":"integer"},"into":{"type":"integer"}}}}}}"#;
-    pub const EVENT: &str = r#"{"title":"ceiling_pose.Event","type":"object","properties":{"id":{"type":"integer"},"time_us":{"type":"integer"},"track":{"type":"integer"},"zone":{"type":["string","null"]},"kind":{"type":"string"},"evidence":{"type":"array","items":{"type":"object","properties":{"t_us":{"type":"integer"},"head_m":{"type":"number"},"torso_m":{"type":"number"},"floor":{"type":"array","items":{"type":"number"}}}}}},"additionalProperties":true}"#;
+    pub const UNIT: &str = r#"{"title":"ceiling_pose.Unit","type":"object","properties":{"time_us":{"type":"integer"},"unit":{"type":"integer"},"change":{"type":"string"}},"additionalProperties":true}"#;
+    pub const EVENT: &str = r#"{"title":"ceiling_pose.Event","type":"object","properties":{"id":{"type":"integer"},"time_us":{"type":"integer"},"track":{"type":["integer","null"]},"unit":{"type":"integer"},"zone":{"type":["string","null"]},"kind":{"type":"string"},"evidence":{"type":"array","items":{"type":"object","properties":{"t_us":{"type":"integer"},"head_m":{"type":"number"},"torso_m":{"type":"number"},"floor":{"type":"array","items":{"type":"number"}}}}}},"additionalProperties":true}"#;
 }
 
 /// Recording settings.
@@ -274,6 +277,7 @@ pub enum Item {
 struct Channels {
     frames: u16,
     ticks: u16,
+    units: u16,
     tracks: u16,
     events: u16,
 }
@@ -399,6 +403,7 @@ impl Recorder {
         let ch = Channels {
             frames: channel(topic::FRAMES, schema::FRAME, "ceiling_pose.Frame")?,
             ticks: channel(topic::TICKS, schema::TICK, "ceiling_pose.Tick")?,
+            units: channel(topic::UNITS, schema::UNIT, "ceiling_pose.Unit")?,
             tracks: channel(topic::TRACKS, schema::UPDATE, "ceiling_pose.Update")?,
             events: channel(topic::EVENTS, schema::EVENT, "ceiling_pose.Event")?,
         };
@@ -449,6 +454,11 @@ impl Recorder {
                     |c| c.ticks,
                     *t,
                     serde_json::to_vec(&TickMessage { time_us: *t }).unwrap_or_default(),
+                ),
+                Input::Unit(u) => (
+                    |c| c.units,
+                    u.time_us,
+                    serde_json::to_vec(u).unwrap_or_default(),
                 ),
             },
             Item::Update(u) => (

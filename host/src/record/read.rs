@@ -177,6 +177,8 @@ impl Iterator for Reader {
                 topic::TICKS => {
                     decode::<TickMessage>(path, &m).map(|t| Record::Input(Input::Tick(t.time_us)))
                 }
+                topic::UNITS => decode::<crate::liveness::UnitSignal>(path, &m)
+                    .map(|u| Record::Input(Input::Unit(u))),
                 topic::TRACKS => decode::<UpdateMessage>(path, &m).map(Record::Update),
                 topic::EVENTS => decode::<Event>(path, &m).map(Record::Event),
                 // Channels added by later versions are skipped.

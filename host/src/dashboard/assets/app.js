@@ -9,8 +9,8 @@
 
 const TRAIL_POINTS = 40;   // ~4 s of trail at the host's 10 Hz tracks messages
 const MAX_EVENTS = 100;
-const ALERT_KINDS = new Set(["fall", "bed_exit"]);
-const WARN_KINDS = new Set(["dwell_exceeded", "occupancy_exceeded"]);
+const ALERT_KINDS = new Set(["fall", "bed_exit", "unit_offline", "sensor_fault"]);
+const WARN_KINDS = new Set(["dwell_exceeded", "occupancy_exceeded", "unit_rebooted"]);
 const ZONE_COLOURS = {
   bed: "#4a7bd1", chair: "#7a62c9", door: "#c9a13b", bathroom: "#3ba7a0",
   aisle: "#5b6b7d", shelf: "#8a6a4a", queue: "#b0568f", area: "#55804f",
@@ -65,7 +65,7 @@ function onTracks(m) {
 }
 
 function describe(e) {
-  const who = "person " + e.track;
+  const who = e.track != null ? "person " + e.track : "unit " + e.unit;
   const where = e.zone ? " (" + e.zone + ")" : "";
   switch (e.kind) {
     case "fall": return "FALL: " + who + " down at (" + fmt(e.position[0], 1) + ", " + fmt(e.position[1], 1) + ") m, dropped " + fmt(e.drop_m, 2) + " m" + where;
@@ -76,6 +76,11 @@ function describe(e) {
     case "dwell_exceeded": return who + " in" + where + " for " + fmt(e.dwell_s, 0) + " s (limit " + fmt(e.limit_s, 0) + " s)";
     case "occupancy_exceeded": return e.occupancy + " people in" + where + " (limit " + e.max + ")";
     case "line_crossed": return who + " crossed the line " + e.direction + where + " (in " + e.count_in + ", out " + e.count_out + ")";
+    case "unit_offline": return "UNIT OFFLINE: " + who + (e.last_seen_us != null ? " silent since " + (wallTime(e.last_seen_us) || fmt(e.last_seen_us / 1e6, 1) + " s") : " never heard from") + ": nobody under it is watched";
+    case "unit_online": return who + " back online";
+    case "sensor_fault": return "SENSOR FAULT: " + who + " reports its sensor " + e.sensor;
+    case "sensor_recovered": return who + " sensor streaming again";
+    case "unit_rebooted": return who + " rebooted (epoch " + e.previous + " -> " + e.epoch + ")";
     default: return e.kind + ": " + who + where;
   }
 }
@@ -144,7 +149,8 @@ function renderEvents() {
     const li = document.createElement("li");
     li.dataset.eventId = e.id;
     li.dataset.eventKind = e.kind;
-    li.dataset.track = e.track;
+    if (e.track != null) li.dataset.track = e.track;
+    if (e.unit != null) li.dataset.unit = e.unit;
     li.dataset.severity = ALERT_KINDS.has(e.kind) ? "alert" : WARN_KINDS.has(e.kind) ? "warn" : "info";
     const t = document.createElement("span");
     t.className = "t";
