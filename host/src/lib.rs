@@ -10,6 +10,7 @@
 //!
 //! Data flows one way through one module per concept:
 //! - [`keys`]: the key directory, one file per unit;
+//! - [`enroll`]: `host enroll`, a new unit's key and the bundle for the unit;
 //! - [`site`]: the site file (room, unit poses, zones, rules);
 //! - [`state`]: the host's durable state (its downlink epoch, each unit's highest accepted
 //!   epoch), so nonces never repeat and replays are refused across restarts;
@@ -41,6 +42,7 @@ pub mod bench;
 pub mod calibrate;
 pub mod clock;
 pub mod dashboard;
+pub mod enroll;
 pub mod events;
 pub mod fusion;
 pub mod ingest;

@@ -108,6 +108,29 @@ enum Cmd {
         #[arg(long)]
         no_mqtt: bool,
     },
+    /// Enrol a unit: a new key in the key directory (0600) and a bundle for the unit (its key,
+    /// its unit.toml with this host's address and its id, its boot epoch file). The key is
+    /// never printed. Run it as the host's service user.
+    Enroll {
+        /// The unit's id, 1..=65535.
+        #[arg(long)]
+        unit: u16,
+        /// A name for people (room, bed, ceiling tile).
+        #[arg(long)]
+        name: String,
+        /// The host's address as the unit reaches it (ip:port).
+        #[arg(long)]
+        host_addr: SocketAddr,
+        /// The host's key directory.
+        #[arg(long, default_value = "/etc/ceiling-pose-host/keys")]
+        keys: PathBuf,
+        /// The host's state directory (the bundle's epoch starts where the host left it).
+        #[arg(long, default_value = "/var/lib/ceiling-pose-host")]
+        state_dir: PathBuf,
+        /// The bundle directory to create.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Create the host's state file for keys no host has used yet (an existing one is kept).
     InitState {
         /// The host's state directory (created if missing).
@@ -186,6 +209,29 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     init_logs(args.log_format);
     match args.cmd {
+        Cmd::Enroll {
+            unit,
+            name,
+            host_addr,
+            keys,
+            state_dir,
+            out,
+        } => {
+            let done = host::enroll::enroll(&host::enroll::Enrolment {
+                unit,
+                name,
+                host_addr,
+                keys_dir: keys,
+                state_dir: Some(state_dir),
+                out: out.clone(),
+            })?;
+            println!(
+                "enrolled unit {unit}: host key {}; bundle {} (copy unit.toml and unit.key to                  /etc/ceiling-pose/ and epoch to /var/lib/ceiling-pose/ on the unit, then                  delete the bundle); the host loads the new key at its next start",
+                done.host_key.display(),
+                out.display()
+            );
+            Ok(())
+        }
         Cmd::InitState { state_dir } => {
             std::fs::create_dir_all(&state_dir)
                 .with_context(|| format!("creating {}", state_dir.display()))?;

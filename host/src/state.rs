@@ -153,6 +153,19 @@ impl HostState {
         })
     }
 
+    /// The highest epoch the state file in `dir` records for `unit`, without starting a run
+    /// (`None`: no file yet, or nothing recorded for the unit).
+    ///
+    /// # Errors
+    /// The file exists but cannot be read or is corrupted.
+    pub fn recorded_epoch(dir: &Path, unit: UnitId) -> Result<Option<u32>, StateError> {
+        match read(&Self::path_in(dir)) {
+            Ok(stored) => Ok(stored.units.get(&unit.0.to_string()).copied()),
+            Err(StateError::Missing { .. }) => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+
     /// This run's downlink epoch.
     pub fn downlink_epoch(&self) -> u32 {
         self.stored.downlink_epoch

@@ -299,3 +299,45 @@ fn more_people_than_one_frame_holds_all_reach_the_host_with_one_capture_time_and
     assert_eq!(seen, [0, 1, 2, 3, 4, 5]);
     assert_eq!(host.unit_health(UNIT).map(|h| h.received), Some(3));
 }
+
+#[test]
+fn an_enrolled_unit_starts_from_its_bundle_and_its_first_epoch_is_accepted() {
+    let dir = tempfile::tempdir().unwrap();
+    let (keys_dir, state_dir) = (dir.path().join("keys"), dir.path().join("state"));
+    std::fs::create_dir_all(&state_dir).unwrap();
+    HostState::create(&state_dir).unwrap();
+    let done = host::enroll::enroll(&host::enroll::Enrolment {
+        unit: UNIT.0,
+        name: "ward 3, bed 1".into(),
+        host_addr: "10.0.0.2:7700".parse().unwrap(),
+        keys_dir: keys_dir.clone(),
+        state_dir: Some(state_dir.clone()),
+        out: dir.path().join("bundle"),
+    })
+    .unwrap();
+    // The unit's side reads the bundle as the unit does: its configuration and key...
+    let text = std::fs::read_to_string(&done.bundle[0]).unwrap();
+    let mut cfg = edge::config::UnitConfig::parse(&text, "unit.toml").unwrap();
+    cfg.check().unwrap();
+    assert_eq!(cfg.unit_id, UNIT.0);
+    assert_eq!(cfg.host, "10.0.0.2:7700");
+    cfg.key_file = done.bundle[1].clone();
+    let key = cfg.key().unwrap();
+    // ... and its epoch file, installed in its state directory.
+    let unit_state = dir.path().join("unit-state");
+    std::fs::create_dir_all(&unit_state).unwrap();
+    std::fs::copy(&done.bundle[2], EpochFile::path_in(&unit_state)).unwrap();
+    let epoch = EpochFile::begin(&EpochFile::path_in(&unit_state)).unwrap();
+    assert_eq!(epoch.current(), 1);
+    let mut sc = session_config();
+    sc.key = key;
+    let mut hello = Vec::new();
+    UnitSession::start(sc, epoch.current(), 0, &mut hello);
+    // The host with the keys it loads from its directory accepts the unit's first frame.
+    let keys = host::keys::load_dir(&keys_dir).unwrap();
+    let state = HostState::begin(&state_dir).unwrap();
+    let (e, closed) = (state.downlink_epoch(), state.closed_epochs().clone());
+    let mut ingest = Ingest::resume(&keys, e, &closed, Box::new(state), IngestConfig::default());
+    let mut out = Vec::new();
+    assert!(accepted(&ingest.handle(&hello[0], from(), 1_000, &mut out)));
+}
