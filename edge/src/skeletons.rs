@@ -69,14 +69,7 @@ impl FrameProcessor {
             cfg,
             learner: None,
             indexer: Indexer::default(),
-            intrinsics: WireIntrinsics {
-                fx: 0.0,
-                fy: 0.0,
-                cx: 0.0,
-                cy: 0.0,
-                width: 0,
-                height: 0,
-            },
+            intrinsics: WireIntrinsics::UNKNOWN,
         }
     }
 

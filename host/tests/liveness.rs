@@ -58,6 +58,24 @@ async fn unit_until(
     }
 }
 
+/// The next event of `kind` within `secs` seconds.
+async fn next_event(
+    events: &mut tokio::sync::broadcast::Receiver<std::sync::Arc<host::events::Event>>,
+    kind: &str,
+    secs: u64,
+) -> host::events::Event {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    loop {
+        let e = tokio::time::timeout_at(deadline.into(), events.recv())
+            .await
+            .unwrap_or_else(|_| panic!("no {kind} within {secs} s"))
+            .unwrap();
+        if e.kind.name() == kind {
+            return (*e).clone();
+        }
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_unit_raises_unit_offline_within_5_s_recorded_and_cleared_when_back() {
     let mut cfg = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
@@ -105,16 +123,7 @@ async fn a_silent_unit_raises_unit_offline_within_5_s_recorded_and_cleared_when_
     unit_until(&mut unit, &sock, host_addr, clock, 2_000_000).await;
     let silent_from = Instant::now();
     // The unit goes silent: offline within 5 s.
-    let deadline = Instant::now() + Duration::from_secs(8);
-    let offline = loop {
-        let e = tokio::time::timeout_at(deadline.into(), events.recv())
-            .await
-            .expect("no unit_offline within 8 s")
-            .unwrap();
-        if matches!(e.kind, EventKind::UnitOffline { .. }) {
-            break e;
-        }
-    };
+    let offline = next_event(&mut events, "unit_offline", 8).await;
     let after = silent_from.elapsed();
     assert!(
         after < Duration::from_secs(5),
@@ -138,17 +147,11 @@ async fn a_silent_unit_raises_unit_offline_within_5_s_recorded_and_cleared_when_
         clock.now_us() + 1_000_000,
     )
     .await;
-    let deadline = Instant::now() + Duration::from_secs(5);
-    loop {
-        let e = tokio::time::timeout_at(deadline.into(), events.recv())
-            .await
-            .expect("no unit_online")
-            .unwrap();
-        if let EventKind::UnitOnline { silent_since_us } = e.kind {
-            assert_eq!(silent_since_us, Some(last_seen_us.unwrap()));
-            break;
-        }
-    }
+    let online = next_event(&mut events, "unit_online", 5).await;
+    let EventKind::UnitOnline { silent_since_us } = online.kind else {
+        unreachable!()
+    };
+    assert_eq!(silent_since_us, last_seen_us);
     // A restart of the unit's program: a new epoch, unit_rebooted.
     let mut rebooted_cfg = cfg.clone();
     rebooted_cfg.epoch += 1;
@@ -161,17 +164,14 @@ async fn a_silent_unit_raises_unit_offline_within_5_s_recorded_and_cleared_when_
         clock.now_us() + 1_000_000,
     )
     .await;
-    let deadline = Instant::now() + Duration::from_secs(5);
-    loop {
-        let e = tokio::time::timeout_at(deadline.into(), events.recv())
-            .await
-            .expect("no unit_rebooted")
-            .unwrap();
-        if let EventKind::UnitRebooted { epoch, previous } = e.kind {
-            assert_eq!((previous, epoch), (cfg.epoch, cfg.epoch + 1));
-            break;
+    let rebooted = next_event(&mut events, "unit_rebooted", 5).await;
+    assert_eq!(
+        rebooted.kind,
+        EventKind::UnitRebooted {
+            epoch: cfg.epoch + 1,
+            previous: cfg.epoch
         }
-    }
+    );
 
     let _ = stop_tx.send(());
     service.await.unwrap().unwrap();

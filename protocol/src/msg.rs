@@ -85,6 +85,18 @@ pub struct Intrinsics {
     pub height: u16,
 }
 
+impl Intrinsics {
+    /// All zero: not known yet (a unit's `Hello` before its first frame).
+    pub const UNKNOWN: Intrinsics = Intrinsics {
+        fx: 0.0,
+        fy: 0.0,
+        cx: 0.0,
+        cy: 0.0,
+        width: 0,
+        height: 0,
+    };
+}
+
 /// Sent by a unit at boot and periodically, so a host that (re)starts learns what it talks to.
 /// The unit id, boot epoch and protocol version are those of the frame header.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, MaxSize)]

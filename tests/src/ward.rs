@@ -311,14 +311,7 @@ fn hello(digest: u32) -> Hello {
             family: ModelFamily::REF,
             weights_digest: digest,
         },
-        intrinsics: protocol::Intrinsics {
-            fx: 0.0,
-            fy: 0.0,
-            cx: 0.0,
-            cy: 0.0,
-            width: 0,
-            height: 0,
-        },
+        intrinsics: protocol::Intrinsics::UNKNOWN,
         nominal_fps: 30,
     }
 }
