@@ -57,6 +57,9 @@ enum Command {
     /// Create the boot epoch file (`STATE_DIR/epoch`) for a newly enrolled key. Never for a
     /// key that has been used: a lost file means a new key.
     InitState,
+    /// Forget the saved background (`people.background`), so the next start learns the room
+    /// again (after furniture moved); restart the service afterwards, with the room empty.
+    RelearnBackground,
 }
 
 #[derive(Debug, clap::Args)]
@@ -172,6 +175,21 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         cfg.sensor.uri = Some(v);
     }
     let (host, bind) = cfg.check()?;
+    if let Some(Command::RelearnBackground) = command {
+        match cfg.people.background.as_deref() {
+            Some(p) if p.exists() => {
+                std::fs::remove_file(p)
+                    .map_err(|e| anyhow::anyhow!("people.background: {}: {e}", p.display()))?;
+                println!(
+                    "removed {}: the next start learns the background (keep the room empty)",
+                    p.display()
+                );
+            }
+            Some(p) => println!("no saved background at {}", p.display()),
+            None => println!("people.background is not set: every start learns the background"),
+        }
+        return Ok(());
+    }
     if let Some(Command::InitState) = command {
         let path = cfg.epoch_file();
         EpochFile::create(&path)?;
@@ -204,13 +222,19 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
     // `.rtw`: the random tree walk; otherwise REF weights.
     let estimator = edge::pose_model::load(&cfg.model.path, cfg.model.iterations)
         .map_err(|e| anyhow::anyhow!("model.path: {e}"))?;
-    let background = cfg
-        .people
-        .background
-        .as_deref()
-        .filter(|p| p.exists())
-        .map(Background::load)
-        .transpose()?;
+    // A saved background is used; a damaged one is relearned (and overwritten once learned),
+    // since the room is there to learn it from again.
+    let background = match cfg.people.background.as_deref().filter(|p| p.exists()) {
+        None => None,
+        Some(p) => match Background::load(p) {
+            Ok(bg) => Some(bg),
+            Err(e) if cli.check => return Err(e.into()),
+            Err(e) => {
+                tracing::warn!("{e}: learning the background again");
+                None
+            }
+        },
+    };
     if cli.check {
         // Read-only: a check must not use up an epoch, but a run without the file would fail.
         let epoch_file = cfg.epoch_file();
@@ -237,6 +261,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
     pc.bind = bind;
     pc.nominal_fps = cfg.sensor.fps;
     pc.background = background;
+    pc.background_file = cfg.people.background.clone();
     if cfg.sensor.view == "side" {
         pc.finder = FinderConfig::front();
     }

@@ -53,6 +53,8 @@ pub struct PipelineConfig {
     pub finder: FinderConfig,
     /// A saved background; `None` learns one from the first `learn_frames` frames.
     pub background: Option<Background>,
+    /// Where a learned background is saved, to be loaded at the next start.
+    pub background_file: Option<PathBuf>,
     /// Frames to learn the background from.
     pub learn_frames: usize,
     /// Most people per frame sent (largest first; beyond 4, further `Skeletons` frames with
@@ -84,6 +86,7 @@ impl PipelineConfig {
             epoch_file,
             finder: FinderConfig::ceiling(),
             background: None,
+            background_file: None,
             learn_frames: 30,
             max_people: MAX_PEOPLE_PER_FRAME,
             queue: 2,
@@ -314,7 +317,17 @@ pub fn run<S: DepthSource + Send + 'static>(
                     .saturating_duration_since(started)
                     .as_micros() as u64,
             ) {
-                Processed::Learning => report.learning += 1,
+                Processed::Learning => {
+                    report.learning += 1;
+                    if let (Some(bg), Some(path)) =
+                        (processor.take_learned(), cfg.background_file.as_ref())
+                    {
+                        match bg.save(path) {
+                            Ok(()) => tracing::info!(path = %path.display(), "background saved"),
+                            Err(e) => tracing::error!("saving the background: {e}"),
+                        }
+                    }
+                }
                 Processed::Skipped => {}
                 Processed::People { capture_us, people } => {
                     session.set_intrinsics(processor.intrinsics(), now_us(), &mut out);

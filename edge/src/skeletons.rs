@@ -56,6 +56,8 @@ pub struct FrameProcessor {
     learner: Option<BackgroundLearner>,
     indexer: Indexer,
     intrinsics: WireIntrinsics,
+    /// A background learned since the last [`FrameProcessor::take_learned`], to save.
+    learned: Option<Background>,
 }
 
 impl FrameProcessor {
@@ -70,6 +72,7 @@ impl FrameProcessor {
             learner: None,
             indexer: Indexer::default(),
             intrinsics: WireIntrinsics::UNKNOWN,
+            learned: None,
         }
     }
 
@@ -77,6 +80,11 @@ impl FrameProcessor {
     /// first), as `Hello` announces them.
     pub fn intrinsics(&self) -> WireIntrinsics {
         self.intrinsics
+    }
+
+    /// The background learned since the last call, once (for the unit to save it).
+    pub fn take_learned(&mut self) -> Option<Background> {
+        self.learned.take()
     }
 
     /// Whether a background is in place (people are being looked for).
@@ -119,6 +127,7 @@ impl FrameProcessor {
             if l.frames() >= self.cfg.learn_frames.max(1) {
                 if let Ok(bg) = l.finish() {
                     tracing::info!("background learned from {} frames", l.frames());
+                    self.learned = Some(bg.clone());
                     self.finder = Some(PeopleFinder::new(self.cfg.finder, bg));
                 }
                 self.learner = None;

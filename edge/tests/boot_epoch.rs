@@ -270,3 +270,37 @@ fn epoch_of_two_starts_in_a_row_differs_and_a_clock_set_back_by_a_day_changes_no
         .unwrap()
         .contains("epoch = 3"));
 }
+
+#[test]
+fn a_learned_background_is_saved_loaded_at_the_next_start_and_relearned_on_request() {
+    let u = Unit::new();
+    let bg = u.dir.path().join("state").join("background.bin");
+    let text = std::fs::read_to_string(&u.cfg).unwrap();
+    std::fs::write(
+        &u.cfg,
+        format!("{text}background = {:?}\n", bg.display().to_string()),
+    )
+    .unwrap();
+    std::fs::create_dir_all(u.dir.path().join("state")).unwrap();
+    assert!(u.edge(&["init-state"], &[]).status.success());
+    let o = u.edge(&["run"], &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("background saved"));
+    let saved = edge::people::background::Background::load(&bg).unwrap();
+    assert_eq!((saved.width, saved.height), (320, 240));
+    // The next start uses it: no learning, so every frame is processed.
+    let o = u.edge(&["run"], &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!String::from_utf8_lossy(&o.stdout).contains("background learned"));
+    // A damaged file is relearned and replaced, not a start-up failure.
+    std::fs::write(&bg, b"garbage").unwrap();
+    let o = u.edge(&["run"], &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let logs = String::from_utf8_lossy(&o.stdout);
+    assert!(logs.contains("learning the background again"), "{logs}");
+    assert!(edge::people::background::Background::load(&bg).is_ok());
+    // On request, forgotten.
+    let o = u.edge(&["relearn-background"], &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!bg.exists());
+}

@@ -153,12 +153,14 @@ impl Background {
     ///
     /// # Errors
     /// [`BackgroundError::Io`].
+    /// The file is replaced atomically (temporary file, fsync, rename, fsync of the
+    /// directory): a unit that loses power while saving keeps the old background.
     pub fn save(&self, path: &Path) -> Result<(), BackgroundError> {
         let io = |source| BackgroundError::Io {
             path: path.display().to_string(),
             source,
         };
-        let mut f = std::fs::File::create(path).map_err(io)?;
+        let mut f = atomic_write_file::AtomicWriteFile::open(path).map_err(io)?;
         let mut bytes = Vec::with_capacity(13 + 4 * self.depth.len());
         bytes.extend_from_slice(MAGIC);
         bytes.push(VERSION);
@@ -167,7 +169,8 @@ impl Background {
         for z in &self.depth {
             bytes.extend_from_slice(&z.to_le_bytes());
         }
-        f.write_all(&bytes).map_err(io)
+        f.write_all(&bytes).map_err(io)?;
+        f.commit().map_err(io)
     }
 
     /// Loads a file written by [`Background::save`].
