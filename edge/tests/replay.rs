@@ -608,3 +608,61 @@ fn sensor_pacing_survives_device_times_that_jump_or_go_back() {
     assert_eq!(got, times);
     assert!(matches!(r.next_frame(), Err(SourceError::Ended)));
 }
+
+#[test]
+fn a_person_already_there_when_the_unit_boots_is_found_at_once_with_the_saved_background() {
+    use edge::people::background::{Background, BackgroundLearner};
+    use edge::people::FinderConfig;
+    use edge::skeletons::{FrameConfig, FrameProcessor, Processed};
+    // The empty room, learned at an earlier start and saved.
+    let dir = tempfile::tempdir().unwrap();
+    let saved = dir.path().join("background.bin");
+    let mut empty = Ward {
+        next: 0,
+        empty: 100,
+        count: 100,
+    };
+    let mut learner = BackgroundLearner::new(320, 240);
+    for _ in 0..10 {
+        let f = empty.next_frame().unwrap();
+        let m: Vec<f32> = f.depth_mm.iter().map(|&d| f32::from(d) / 1000.0).collect();
+        learner.add(&m, 320, 240).unwrap();
+    }
+    learner.finish().unwrap().save(&saved).unwrap();
+    // This start: someone lies under the unit from the first frame on.
+    let mut occupied = Ward {
+        next: 0,
+        empty: 0,
+        count: 5,
+    };
+    let start = |background: Option<Background>| {
+        FrameProcessor::new(FrameConfig {
+            finder: FinderConfig::ceiling(),
+            background,
+            learn_frames: 3,
+            max_people: 16,
+        })
+    };
+    let mut with_saved = start(Some(Background::load(&saved).unwrap()));
+    let first = occupied.next_frame().unwrap();
+    match with_saved.process(&AtCentroid, &first, 0) {
+        Processed::People { people, .. } => assert_eq!(people.len(), 1, "{people:?}"),
+        other => panic!("not found at once: {other:?}"),
+    }
+    // Without it, the person is learned into the background and stays unseen while still:
+    // why the unit saves its background (README, "Installing a unit").
+    let mut without = start(None);
+    let mut occupied = Ward {
+        next: 0,
+        empty: 0,
+        count: 8,
+    };
+    let mut found = 0;
+    for n in 0..8 {
+        let f = occupied.next_frame().unwrap();
+        if let Processed::People { people, .. } = without.process(&AtCentroid, &f, n) {
+            found += people.len();
+        }
+    }
+    assert_eq!(found, 0);
+}
