@@ -273,6 +273,7 @@ pub fn run<S: DepthSource + Send + 'static>(
     link.send_all(&mut out);
     let mut buf = [0u8; 2048];
     let mut epoch_failures = 0u64;
+    let mut epoch_tried: Option<Instant> = None;
     let mut temperature = (Instant::now(), board_temperature());
 
     loop {
@@ -289,7 +290,11 @@ pub fn run<S: DepthSource + Send + 'static>(
             session.downlink(&buf[..n], received, now_us(), &mut out);
             link.send_all(&mut out);
         }
-        if session.wants_new_epoch() {
+        // A failing state file is tried again once a second, not on every frame.
+        if session.wants_new_epoch()
+            && epoch_tried.is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+        {
+            epoch_tried = Some(Instant::now());
             match epoch.advance() {
                 Ok(e) => {
                     tracing::info!(epoch = e, "started a new boot epoch at the host's request");
