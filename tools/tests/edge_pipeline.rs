@@ -4,12 +4,13 @@
 //! The scene is a fixed synthetic ceiling view: the empty room for the first frames (the unit
 //! learns its background from them), then the same room with its people standing still, so
 //! every skeleton frame has the same ground truth. Checked: every frame authenticates and
-//! decodes, sequence numbers only grow, `Hello` / `Status` / `Skeletons` / the clock exchange
+//! decodes, (epoch, sequence) only grows, `Hello` / `Status` / `Skeletons` / the clock exchange
 //! arrive, every person the world shows is reported with the torso within 0.45 m of the truth
 //! (the tolerance of the model shipped with this test: a seeded, untrained network, so it is
 //! the people finding and mean-pose placement that are checked; it tightens with trained
-//! weights), injected packet loss shows up in the status counters, and a disconnect followed
-//! by a re-plug recovers.
+//! weights), injected packet loss shows up in the status counters, a disconnect followed
+//! by a re-plug recovers, and a host's `StartEpoch` (as after a host restart) makes the unit
+//! persist epoch 2 and carry on in it.
 
 use std::collections::HashMap;
 use std::net::UdpSocket;
@@ -107,7 +108,7 @@ fn scene(sim: &SimConfig) -> (SceneSpec, Sensor, Vec<[f32; 3]>) {
 }
 
 #[test]
-fn the_pipeline_streams_sealed_skeletons_and_recovers() {
+fn the_pipeline_streams_sealed_skeletons_recovers_and_starts_a_new_epoch_when_asked() {
     let dir = tempfile::tempdir().unwrap();
     let estimator = model(dir.path());
     let sim_cfg = SimConfig::default(); // real-time pacing at 30 fps
@@ -156,7 +157,8 @@ fn the_pipeline_streams_sealed_skeletons_and_recovers() {
     keyring.insert(unit, Peer::new(&key, Direction::Uplink));
     let mut downlink = Sealer::<Downlink>::new(key.clone(), unit, 1);
     let (mut hellos, mut statuses, mut skeletons, mut with_people) = (0, 0, 0, 0);
-    let mut last_seq = None;
+    let mut last_nonce: Option<(u32, u32)> = None;
+    let (mut asked_new_epoch, mut in_new_epoch) = (false, 0);
     let mut time_response = false;
     let mut max_status_dropped = 0u32;
     let mut worst_torso = 0f32;
@@ -170,11 +172,15 @@ fn the_pipeline_streams_sealed_skeletons_and_recovers() {
             continue;
         };
         let f = open_frame::<Uplink, _>(&mut keyring, &buf[..n]).expect("authentic frame");
+        let nonce = (f.header.epoch, f.header.seq);
         assert!(
-            last_seq.is_none_or(|s| f.header.seq > s),
-            "sequence numbers grow"
+            last_nonce.is_none_or(|l| nonce > l),
+            "(epoch, sequence) grows: {nonce:?} after {last_nonce:?}"
         );
-        last_seq = Some(f.header.seq);
+        last_nonce = Some(nonce);
+        if f.header.epoch == 2 {
+            in_new_epoch += 1;
+        }
         match f.message {
             Uplink::Hello(_) => {
                 hellos += 1;
@@ -238,7 +244,15 @@ fn the_pipeline_streams_sealed_skeletons_and_recovers() {
             phase = 3;
             phase_started = Instant::now();
         } else if phase == 3 && skeletons_after_replug >= 10 && time_response {
-            break;
+            // Last, the host restarted and asks for a new epoch: the unit persists it and
+            // carries on in it.
+            if !asked_new_epoch {
+                let req = downlink.seal_to_vec(&Downlink::StartEpoch).unwrap();
+                host.send_to(&req, from).unwrap();
+                asked_new_epoch = true;
+            } else if in_new_epoch >= 5 {
+                break;
+            }
         }
     }
     stop.store(true, Ordering::Relaxed);
@@ -262,4 +276,8 @@ fn the_pipeline_streams_sealed_skeletons_and_recovers() {
     );
     assert_eq!(r.link.rejected, 0);
     assert!(r.learning >= 10);
+    assert_eq!((r.epoch, r.epochs_started), (2, 1), "{r:?}");
+    assert!(in_new_epoch >= 5);
+    let stored = std::fs::read_to_string(EpochFile::path_in(dir.path())).unwrap();
+    assert!(stored.contains("epoch = 2"), "{stored}");
 }
