@@ -4,7 +4,7 @@
 //! ```toml
 //! [benchmark]
 //! name = "synthetic-v2"
-//! data = "/work/data/synthetic-v2"
+//! data = "data/synthetic-v2"
 //!
 //! [methods.rtw]            # methods appear in the tables in the order of the file
 //! label = "RTW"
@@ -14,7 +14,7 @@
 //! [methods.rtw.top]        # views: front (= side) and top; a view left out is "not trained"
 //! weights = "rtw-top.rtw"  # used when the file exists ...
 //! [methods.rtw.top.train]  # ... otherwise trained into --work from these flags of
-//! data = "/work/data/top20k"   # `tools baseline train` (kind rtw / rf) or `tools train` (ref)
+//! data = "data/top20k"   # `tools baseline train` (kind rtw / rf) or `tools train` (ref)
 //! frames = 500
 //! ```
 //!
