@@ -10,47 +10,16 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
+mod common;
+
+use common::Ward;
 use edge::source::recording::{record, RecordLimit};
-use edge::source::{DepthFrame, DepthSource, Intrinsics, SourceError};
 use protocol::{open_frame, Direction, Header, Peer, UnitId, UnitKey, Uplink};
 
 /// Environment variables of a child process.
 type Env<'a> = &'a [(&'a str, &'a str)];
 
 const LIBFAKETIME: &str = "/usr/lib/x86_64-linux-gnu/faketime/libfaketime.so.1";
-
-/// An empty room 2.6 m below the camera for `count` frames.
-struct EmptyRoom {
-    next: u64,
-    count: u64,
-}
-
-impl DepthSource for EmptyRoom {
-    fn next_frame(&mut self) -> Result<DepthFrame, SourceError> {
-        if self.next == self.count {
-            return Err(SourceError::Ended);
-        }
-        let n = self.next;
-        self.next += 1;
-        Ok(DepthFrame {
-            width: 320,
-            height: 240,
-            depth_mm: vec![2600; 320 * 240],
-            intrinsics: Intrinsics {
-                fx: 285.71,
-                fy: 285.71,
-                cx: 160.0,
-                cy: 120.0,
-            },
-            device_time_us: n * 33_333,
-            received: Instant::now(),
-            frame_number: n,
-        })
-    }
-    fn reopen(&mut self) -> Result<(), SourceError> {
-        Ok(())
-    }
-}
 
 struct Unit {
     dir: tempfile::TempDir,
@@ -68,7 +37,12 @@ impl Unit {
         let dir = tempfile::tempdir().unwrap();
         let rec = dir.path().join("room.cpdepth");
         record(
-            &mut EmptyRoom { next: 0, count: 8 },
+            // The empty room only.
+            &mut Ward {
+                next: 0,
+                empty: 8,
+                count: 8,
+            },
             &rec,
             RecordLimit::Frames(100),
         )

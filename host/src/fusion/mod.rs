@@ -451,14 +451,19 @@ impl Fusion {
         self.costs.resize(n * m, hungarian::FORBIDDEN);
         let floor2 = self.cfg.assoc_floor_m * self.cfg.assoc_floor_m;
         let gate2 = self.cfg.gate_m * self.cfg.gate_m;
-        // Earlier parts of this same capture (a unit seeing more than 4 people).
-        let same_capture: Vec<TrackId> = match self.last_capture.get(&frame.unit) {
-            Some((at, ids)) if *at == t => ids.clone(),
-            _ => Vec::new(),
+        // The tracks earlier parts of this same capture updated (a unit seeing more than 4
+        // people); the unit's list is reused from frame to frame, not reallocated.
+        let mut capture = match self.last_capture.remove(&frame.unit) {
+            Some((at, ids)) if at == t => ids,
+            Some((_, mut ids)) => {
+                ids.clear();
+                ids
+            }
+            None => Vec::new(),
         };
         for (i, o) in self.obs.iter().enumerate() {
             for (k, tr) in self.tracks.iter().enumerate() {
-                if same_capture.contains(&tr.id) {
+                if capture.contains(&tr.id) {
                     continue;
                 }
                 let dt = ((t - tr.t_us) as f64 / 1e6).max(0.0);
@@ -498,19 +503,18 @@ impl Fusion {
             }
         }
         // One capture saw these people side by side: they are distinct.
-        let ids: Vec<TrackId> = touched.iter().map(|&k| self.tracks[k].id).collect();
-        let all: Vec<TrackId> = same_capture.iter().chain(&ids).copied().collect();
-        if all.len() > 1 {
-            for tr in self.tracks.iter_mut().filter(|tr| all.contains(&tr.id)) {
+        capture.extend(touched.iter().map(|&k| self.tracks[k].id));
+        if capture.len() > 1 {
+            for tr in self.tracks.iter_mut().filter(|tr| capture.contains(&tr.id)) {
                 let me = tr.id;
-                for &other in &all {
+                for &other in &capture {
                     if other != me {
                         note_apart(&mut tr.apart, other, t);
                     }
                 }
             }
         }
-        self.last_capture.insert(frame.unit, (t, all));
+        self.last_capture.insert(frame.unit, (t, capture));
         self.merge_duplicates(&touched, t, &mut out.changes);
         for &k in &touched {
             if let Some(tr) = self.tracks.get(k) {
