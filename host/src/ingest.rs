@@ -538,28 +538,7 @@ impl Ingest {
                     ..
                 } = e
                 {
-                    // Authentic, but of an epoch this host closed at its restart: unless the
-                    // unit has started a newer one since (then this is a late frame or a
-                    // replay), it is asked to start one, at most once per `hello_retry_us`.
-                    if let Ok(h) = protocol::Header::parse(datagram) {
-                        if let Some(u) = self.units.get_mut(&h.unit) {
-                            let due = u.epoch.is_none()
-                                && u.start_epoch_sent_us.is_none_or(|t| {
-                                    now_us.saturating_sub(t) >= self.cfg.hello_retry_us
-                                });
-                            if due {
-                                tracing::info!(
-                                    unit = h.unit.0,
-                                    epoch,
-                                    "frame of an epoch closed by the host's restart: asking for a new epoch"
-                                );
-                                u.start_epoch_sent_us = Some(now_us);
-                                if let Some(o) = seal_downlink(u, &Downlink::StartEpoch, from) {
-                                    out.push(o);
-                                }
-                            }
-                        }
-                    }
+                    self.ask_for_new_epoch(datagram, epoch, from, now_us, out);
                 }
                 if let WireError::UnknownUnit { unit } = e {
                     if self.unknown_units.len() < MAX_UNKNOWN_IDS
@@ -689,6 +668,40 @@ impl Ingest {
         match drop_reason {
             Some(r) => self.drop(r),
             None => result,
+        }
+    }
+
+    /// An authentic frame of an epoch this host closed at its restart: unless the unit has
+    /// started a newer one since (then this is a late frame or a replay), it is asked to start
+    /// one, at most once per `hello_retry_us`.
+    fn ask_for_new_epoch(
+        &mut self,
+        datagram: &[u8],
+        epoch: u32,
+        from: SocketAddr,
+        now_us: u64,
+        out: &mut Vec<Outgoing>,
+    ) {
+        let Ok(h) = protocol::Header::parse(datagram) else {
+            return;
+        };
+        let Some(u) = self.units.get_mut(&h.unit) else {
+            return;
+        };
+        let due = u.epoch.is_none()
+            && u.start_epoch_sent_us
+                .is_none_or(|t| now_us.saturating_sub(t) >= self.cfg.hello_retry_us);
+        if !due {
+            return;
+        }
+        tracing::info!(
+            unit = h.unit.0,
+            epoch,
+            "frame of an epoch closed by the host's restart: asking for a new epoch"
+        );
+        u.start_epoch_sent_us = Some(now_us);
+        if let Some(o) = seal_downlink(u, &Downlink::StartEpoch, from) {
+            out.push(o);
         }
     }
 
