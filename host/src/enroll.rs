@@ -141,6 +141,7 @@ pub fn enroll(e: &Enrolment) -> Result<Enrolled, EnrollError> {
         None => 0,
     };
 
+    let config_text = unit_config(e)?;
     let mut bytes = [0u8; 32];
     rand::rng().fill_bytes(&mut bytes);
     let key = UnitKey::from_bytes(bytes);
@@ -151,7 +152,7 @@ pub fn enroll(e: &Enrolment) -> Result<Enrolled, EnrollError> {
     let key_file = e.out.join("unit.key");
     private_file(&key_file, &format!("{hex}\n"))?;
     let config = e.out.join("unit.toml");
-    private_file(&config, &unit_config(e))?;
+    private_file(&config, &config_text)?;
     let epoch_file = e.out.join("epoch");
     private_file(
         &epoch_file,
@@ -169,35 +170,25 @@ pub fn enroll(e: &Enrolment) -> Result<Enrolled, EnrollError> {
     })
 }
 
-/// The unit's configuration: the shipped defaults with its id and the host's address.
-fn unit_config(e: &Enrolment) -> String {
-    format!(
-        "# /etc/ceiling-pose/unit.toml for unit {unit} ({name}), written by `host enroll`.\n\
-         # Every key is documented in edge/src/config.rs.\n\
-         unit_id = {unit}\n\
-         key_file = \"/etc/ceiling-pose/unit.key\"\n\
-         host = \"{host}\"\n\
-         # The bundle's `epoch` file goes here, before the first start.\n\
-         state_dir = \"/var/lib/ceiling-pose\"\n\
-         \n\
-         [sensor]\n\
-         kind = \"xtion\"\n\
-         resolution = \"qvga\"\n\
-         fps = 30\n\
-         view = \"top\"\n\
-         \n\
-         [model]\n\
-         path = \"/usr/share/ceiling-pose/edge-top-q8_0.gguf\"\n\
-         threads = 1\n\
-         iterations = 3\n\
-         \n\
-         [people]\n\
-         background = \"/var/lib/ceiling-pose/background.bin\"\n\
-         learn_frames = 30\n",
-        unit = e.unit,
-        name = e.name,
-        host = e.host_addr,
-    )
+/// The shipped example of a unit's configuration, which the bundle's is made from.
+const UNIT_EXAMPLE: &str = include_str!("../../deploy/unit.toml.example");
+
+/// The unit's configuration: the shipped example (comments kept) with its id and the host's
+/// address.
+fn unit_config(e: &Enrolment) -> Result<String, EnrollError> {
+    let mut doc: toml_edit::DocumentMut =
+        UNIT_EXAMPLE
+            .parse()
+            .map_err(|err: toml_edit::TomlError| EnrollError::Io {
+                path: "deploy/unit.toml.example".into(),
+                source: std::io::Error::new(std::io::ErrorKind::InvalidData, err.to_string()),
+            })?;
+    doc["unit_id"] = toml_edit::value(i64::from(e.unit));
+    doc["host"] = toml_edit::value(e.host_addr.to_string());
+    Ok(format!(
+        "# Unit {} ({}), written by `host enroll`.\n{doc}",
+        e.unit, e.name
+    ))
 }
 
 #[cfg(test)]
