@@ -10,6 +10,12 @@
 //! The bundle's epoch file starts at the highest epoch the host has recorded for this unit id
 //! (`host::state`), so a unit id enrolled again is accepted at once by a host that remembers
 //! the old unit's epochs.
+//!
+//! A key rotation (`host rotate-key`, [`rotate`]) writes the unit's next key beside its
+//! current one (`unit-<id>.next.key`) and a bundle holding only the new `unit.key`: the host,
+//! reloaded, accepts both keys, the unit restarts with the new one (its epoch file stays), and
+//! the host retires the old key at the unit's first frame under the new one
+//! (`host::keys`).
 
 use std::io::Write;
 use std::net::SocketAddr;
@@ -18,7 +24,7 @@ use std::path::{Path, PathBuf};
 use protocol::{UnitId, UnitKey};
 use rand::RngCore;
 
-use crate::keys::{file_name_for, unit_of_file_name};
+use crate::keys::{file_name_for, next_file_name_for, unit_of_file_name};
 use crate::state::HostState;
 
 /// What to enrol.
@@ -64,6 +70,15 @@ pub enum EnrollError {
          first (the unit's old bundle then stops working)"
     )]
     Exists(PathBuf),
+    /// The unit has no key to rotate from.
+    #[error("{0}: no key for this unit; enrol it instead")]
+    NotEnrolled(PathBuf),
+    /// A rotation of this unit's key is under way already.
+    #[error(
+        "{0}: a rotation of this unit's key is under way already; finish it (restart the unit \
+         with that bundle's key) or remove this file to withdraw it"
+    )]
+    Rotating(PathBuf),
     /// The bundle directory holds files.
     #[error("{0}: the bundle directory is not empty; give a new one")]
     BundleNotEmpty(PathBuf),
@@ -142,10 +157,7 @@ pub fn enroll(e: &Enrolment) -> Result<Enrolled, EnrollError> {
     };
 
     let config_text = unit_config(e)?;
-    let mut bytes = [0u8; 32];
-    rand::rng().fill_bytes(&mut bytes);
-    let key = UnitKey::from_bytes(bytes);
-    let hex = hex::encode(key.as_bytes());
+    let hex = new_key_hex();
     private_dir(&e.keys_dir)?;
     private_dir(&e.out)?;
     private_file(&host_key, &format!("{hex}\n"))?;
@@ -168,6 +180,54 @@ pub fn enroll(e: &Enrolment) -> Result<Enrolled, EnrollError> {
         bundle: vec![config, key_file, epoch_file],
         epoch,
     })
+}
+
+/// What a rotation wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Rotated {
+    /// The host's copy of the next key (`unit-<id>.next.key`).
+    pub host_key: PathBuf,
+    /// The bundle's `unit.key`.
+    pub unit_key: PathBuf,
+}
+
+/// Starts a rotation of `unit`'s key: see the module docs.
+///
+/// # Errors
+/// [`EnrollError::NotEnrolled`], [`EnrollError::Rotating`], a non-empty bundle directory, or
+/// the file that could not be written; nothing is written unless every check passed first.
+pub fn rotate(keys_dir: &Path, unit: u16, out: &Path) -> Result<Rotated, EnrollError> {
+    if unit == 0 {
+        return Err(EnrollError::BadUnit);
+    }
+    let unit = UnitId(unit);
+    let current = keys_dir.join(file_name_for(unit));
+    let next = keys_dir.join(next_file_name_for(unit));
+    if !current.is_file() {
+        return Err(EnrollError::NotEnrolled(current));
+    }
+    if next.exists() {
+        return Err(EnrollError::Rotating(next));
+    }
+    if std::fs::read_dir(out).is_ok_and(|mut d| d.next().is_some()) {
+        return Err(EnrollError::BundleNotEmpty(out.to_path_buf()));
+    }
+    let hex = new_key_hex();
+    private_dir(out)?;
+    private_file(&next, &format!("{hex}\n"))?;
+    let unit_key = out.join("unit.key");
+    private_file(&unit_key, &format!("{hex}\n"))?;
+    Ok(Rotated {
+        host_key: next,
+        unit_key,
+    })
+}
+
+/// A new random key, as the 64 hexadecimal digits of a key file.
+fn new_key_hex() -> String {
+    let mut bytes = [0u8; 32];
+    rand::rng().fill_bytes(&mut bytes);
+    hex::encode(UnitKey::from_bytes(bytes).as_bytes())
 }
 
 /// The shipped example of a unit's configuration, which the bundle's is made from.
@@ -214,7 +274,7 @@ mod tests {
         let keys = crate::keys::load_dir(&dir.path().join("keys")).unwrap();
         let bundle_key = std::fs::read_to_string(dir.path().join("bundle-7/unit.key")).unwrap();
         assert_eq!(
-            hex::encode(keys[&UnitId(7)].as_bytes()),
+            hex::encode(keys.current[&UnitId(7)].as_bytes()),
             bundle_key.trim(),
             "host and unit share the key"
         );
@@ -243,7 +303,10 @@ mod tests {
         // Another unit gets another key.
         enroll(&enrolment(dir.path(), 8)).unwrap();
         let keys = crate::keys::load_dir(&dir.path().join("keys")).unwrap();
-        assert_ne!(keys[&UnitId(7)].as_bytes(), keys[&UnitId(8)].as_bytes());
+        assert_ne!(
+            keys.current[&UnitId(7)].as_bytes(),
+            keys.current[&UnitId(8)].as_bytes()
+        );
     }
 
     #[test]
@@ -283,5 +346,39 @@ mod tests {
         assert_eq!(done.epoch, 41);
         let text = std::fs::read_to_string(&done.bundle[2]).unwrap();
         assert!(text.ends_with("epoch = 41\n"), "{text}");
+    }
+
+    #[test]
+    fn a_rotation_writes_the_next_key_for_host_and_unit_and_refuses_a_second() {
+        let dir = tempfile::tempdir().unwrap();
+        let keys_dir = dir.path().join("keys");
+        let e = rotate(&keys_dir, 7, &dir.path().join("rot")).unwrap_err();
+        assert!(matches!(e, EnrollError::NotEnrolled(_)), "{e}");
+        enroll(&enrolment(dir.path(), 7)).unwrap();
+        let before = crate::keys::load_dir(&keys_dir).unwrap();
+        let done = rotate(&keys_dir, 7, &dir.path().join("rot")).unwrap();
+        assert_eq!(done.host_key, keys_dir.join("unit-0007.next.key"));
+        let after = crate::keys::load_dir(&keys_dir).unwrap();
+        assert_eq!(after.current, before.current, "the current key stays");
+        let next = &after.next[&UnitId(7)];
+        assert_ne!(next.as_bytes(), before.current[&UnitId(7)].as_bytes());
+        let bundle_key = std::fs::read_to_string(&done.unit_key).unwrap();
+        assert_eq!(hex::encode(next.as_bytes()), bundle_key.trim());
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            for f in [&done.host_key, &done.unit_key] {
+                let mode = std::fs::metadata(f).unwrap().permissions().mode() & 0o777;
+                assert_eq!(mode, 0o600, "{}", f.display());
+            }
+        }
+        // A second rotation before the first completes is refused and writes nothing.
+        let e = rotate(&keys_dir, 7, &dir.path().join("rot2")).unwrap_err();
+        assert!(
+            matches!(e, EnrollError::Rotating(ref p) if p.ends_with("unit-0007.next.key")),
+            "{e}"
+        );
+        assert!(!dir.path().join("rot2").exists());
+        assert_eq!(crate::keys::load_dir(&keys_dir).unwrap(), after);
     }
 }

@@ -272,6 +272,12 @@ pub struct UnitHealth {
 
 struct UnitState {
     unit: UnitId,
+    /// The key the unit uses (what downlink frames are sealed under).
+    key: UnitKey,
+    /// During a rotation, the key the unit is moving to.
+    next_key: Option<UnitKey>,
+    /// One sequence counter for the unit's downlink over this run, whatever its key: a key
+    /// that comes back (a rotation undone) never sees a (host epoch, sequence) twice.
     sealer: Sealer<Downlink>,
     addr: Option<SocketAddr>,
     epoch: Option<u32>,
@@ -303,6 +309,48 @@ fn ewma(old: Option<f64>, x: f64) -> Option<f64> {
 }
 
 impl UnitState {
+    fn new(
+        unit: UnitId,
+        key: &UnitKey,
+        host_epoch: u32,
+        journaled: Option<u32>,
+        cfg: &IngestConfig,
+    ) -> Self {
+        UnitState {
+            unit,
+            key: key.clone(),
+            next_key: None,
+            sealer: Sealer::new(key.clone(), unit, host_epoch),
+            addr: None,
+            epoch: None,
+            journaled,
+            start_epoch_sent_us: None,
+            first_seq: 0,
+            max_seq: 0,
+            received: 0,
+            last_seen_us: None,
+            clock: ClockModel::new(cfg.clock),
+            outstanding: VecDeque::new(),
+            next_sync_us: 0,
+            fast_left: cfg.time_sync_fast_count,
+            hello: None,
+            hello_requested_us: None,
+            rate_window_start: 0,
+            rate_window_count: 0,
+            frame_rate_hz: 0.0,
+            status: None,
+            latency_us: None,
+            unit_latency_us: None,
+            dropped_time: 0,
+        }
+    }
+
+    /// Seals the downlink under `key` from now on, continuing the sequence.
+    fn seal_under(&mut self, key: &UnitKey) {
+        self.sealer.rekey(key.clone());
+        self.key = key.clone();
+    }
+
     fn restart_epoch(&mut self, epoch: u32, seq: u32, cfg: &IngestConfig) {
         self.epoch = Some(epoch);
         self.first_seq = seq;
@@ -381,12 +429,50 @@ pub trait EpochJournal: Send {
     /// # Errors
     /// What went wrong, for the log.
     fn record(&mut self, unit: UnitId, epoch: u32) -> Result<(), String>;
+
+    /// Records that `unit` completed a key rotation: its next key is now its only key (the
+    /// host's key directory, [`crate::keys::promote`]). An error is logged; the rotation
+    /// stands in memory and completes again after a restart.
+    ///
+    /// # Errors
+    /// What went wrong, for the log.
+    fn rotated(&mut self, unit: UnitId) -> Result<(), String> {
+        let _ = unit;
+        Ok(())
+    }
+}
+
+/// What [`Ingest::set_keys`] changed.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct KeyChanges {
+    /// Units with a key now that had none.
+    pub added: Vec<UnitId>,
+    /// Units whose key was removed: their frames are refused from now on.
+    pub removed: Vec<UnitId>,
+    /// Units whose current key changed outright (enrolled again).
+    pub replaced: Vec<UnitId>,
+    /// Units whose rotation started (a next key given) or was withdrawn.
+    pub rotation: Vec<UnitId>,
+}
+
+impl KeyChanges {
+    /// Whether nothing changed.
+    pub fn is_empty(&self) -> bool {
+        self.added.is_empty()
+            && self.removed.is_empty()
+            && self.replaced.is_empty()
+            && self.rotation.is_empty()
+    }
 }
 
 /// The ingest core for all units of a site.
 pub struct Ingest {
     cfg: IngestConfig,
     journal: Option<Box<dyn EpochJournal>>,
+    host_epoch: u32,
+    /// Highest recorded epochs of units without a key now (removed by a reload, or closed at
+    /// start and not enrolled): a key that comes back resumes from them.
+    closed: BTreeMap<UnitId, u32>,
     peers: Peers,
     units: BTreeMap<UnitId, UnitState>,
     drops: DropCounts,
@@ -447,42 +533,94 @@ impl Ingest {
             peers.0.insert(*unit, peer);
             units.insert(
                 *unit,
-                UnitState {
-                    unit: *unit,
-                    sealer: Sealer::new(key.clone(), *unit, host_epoch),
-                    addr: None,
-                    epoch: None,
-                    journaled,
-                    start_epoch_sent_us: None,
-                    first_seq: 0,
-                    max_seq: 0,
-                    received: 0,
-                    last_seen_us: None,
-                    clock: ClockModel::new(cfg.clock),
-                    outstanding: VecDeque::new(),
-                    next_sync_us: 0,
-                    fast_left: cfg.time_sync_fast_count,
-                    hello: None,
-                    hello_requested_us: None,
-                    rate_window_start: 0,
-                    rate_window_count: 0,
-                    frame_rate_hz: 0.0,
-                    status: None,
-                    latency_us: None,
-                    unit_latency_us: None,
-                    dropped_time: 0,
-                },
+                UnitState::new(*unit, key, host_epoch, journaled, &cfg),
             );
         }
         Ingest {
             cfg,
             journal,
+            host_epoch,
+            closed: closed.clone(),
             peers,
             units,
             drops: DropCounts::default(),
             unknown_units: BTreeMap::new(),
             accepted: 0,
         }
+    }
+
+    /// Takes a new set of keys (the key directory reloaded) without losing any unit's state:
+    /// a unit keeps its replay window, clock model and health; a removed unit's frames are
+    /// refused from now on; `next` starts (or withdraws) each unit's key rotation.
+    pub fn set_keys(
+        &mut self,
+        current: &BTreeMap<UnitId, UnitKey>,
+        next: &BTreeMap<UnitId, UnitKey>,
+    ) -> KeyChanges {
+        let mut changes = KeyChanges::default();
+        let gone: Vec<UnitId> = self
+            .units
+            .keys()
+            .filter(|u| !current.contains_key(u))
+            .copied()
+            .collect();
+        for unit in gone {
+            if let Some(u) = self.units.remove(&unit) {
+                if let Some(j) = u.journaled {
+                    self.closed.insert(unit, j);
+                }
+            }
+            self.peers.0.remove(&unit);
+            changes.removed.push(unit);
+        }
+        for (unit, key) in current {
+            let next_key = next.get(unit);
+            match self.units.get_mut(unit) {
+                None => {
+                    let journaled = self.closed.remove(unit);
+                    let mut peer = match journaled {
+                        Some(e) => Peer::resuming(key, Direction::Uplink, e),
+                        None => Peer::new(key, Direction::Uplink),
+                    };
+                    peer.rotate_to(next_key);
+                    self.peers.0.insert(*unit, peer);
+                    let mut u = UnitState::new(*unit, key, self.host_epoch, journaled, &self.cfg);
+                    u.next_key = next_key.cloned();
+                    self.units.insert(*unit, u);
+                    changes.added.push(*unit);
+                }
+                Some(u) => {
+                    let Some(peer) = self.peers.0.get_mut(unit) else {
+                        continue;
+                    };
+                    if u.key.as_bytes() != key.as_bytes() {
+                        peer.set_key(key);
+                        u.seal_under(key);
+                        changes.replaced.push(*unit);
+                    }
+                    let same_next = match (&u.next_key, next_key) {
+                        (None, None) => true,
+                        (Some(a), Some(b)) => a.as_bytes() == b.as_bytes(),
+                        _ => false,
+                    };
+                    if !same_next {
+                        peer.rotate_to(next_key);
+                        u.next_key = next_key.cloned();
+                        changes.rotation.push(*unit);
+                    }
+                }
+            }
+        }
+        changes
+    }
+
+    /// Units rotating their key now (a next key waits for its first frame).
+    pub fn rotating(&self) -> Vec<UnitId> {
+        self.units
+            .values()
+            .filter(|u| u.next_key.is_some())
+            .map(|u| u.unit)
+            .collect()
     }
 
     /// Drop counters.
@@ -557,6 +695,28 @@ impl Ingest {
         let Some(u) = self.units.get_mut(&h.unit) else {
             return self.drop(DropReason::UnknownUnit);
         };
+        let rotated = self
+            .peers
+            .0
+            .get_mut(&h.unit)
+            .is_some_and(Peer::take_rotation);
+        if let Some(next) = rotated.then(|| u.next_key.take()).flatten() {
+            // The unit spoke under its new key: the old one is retired, here and on disk.
+            u.seal_under(&next);
+            tracing::info!(
+                unit = h.unit.0,
+                "unit now uses its new key; the old key is retired"
+            );
+            if let Some(journal) = self.journal.as_mut() {
+                if let Err(e) = journal.rotated(h.unit) {
+                    tracing::error!(
+                        unit = h.unit.0,
+                        "cannot retire the unit's old key file (the rotation completes again \
+                         after a restart): {e}"
+                    );
+                }
+            }
+        }
         if u.journaled.is_none_or(|j| h.epoch > j) {
             if let Some(journal) = self.journal.as_mut() {
                 if let Err(e) = journal.record(h.unit, h.epoch) {

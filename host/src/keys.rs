@@ -1,9 +1,12 @@
 //! The key directory: one file per unit, `unit-<id>.key`, holding the unit's 256-bit key as
-//! 64 hexadecimal digits.
+//! 64 hexadecimal digits, and during a key rotation a second one, `unit-<id>.next.key`, with
+//! the key the unit is about to change to.
 //!
-//! This module owns reading that directory into a map of unit ids to keys, and nothing else:
-//! the ingest builds its keyring from the map. Every error names the file (or the directory)
-//! it is about, because an installer fixing a site needs to know which file to look at.
+//! This module owns reading that directory into the current and next keys of every unit, and
+//! ending a rotation on disk ([`promote`]: the next key replaces the current one). The ingest
+//! builds its keyring from a [`KeyStore`] and accepts both keys of a rotating unit until the
+//! unit's first frame under the new one. Every error names the file (or the directory) it is
+//! about, because an installer fixing a site needs to know which file to look at.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -52,20 +55,65 @@ pub enum KeyError {
         /// The directory searched.
         dir: PathBuf,
     },
+    /// A next key for a unit that has no current key: nothing to rotate from.
+    #[error(
+        "{}: a next key for unit {unit}, which has no current key (unit-<id>.key); enrol the \
+         unit instead",
+        path.display()
+    )]
+    NextWithoutCurrent {
+        /// The unit.
+        unit: u16,
+        /// The next key's file.
+        path: PathBuf,
+    },
 }
 
-/// The unit id a key file name stands for: `unit-0007.key` -> 7. `None` for other names.
-pub fn unit_of_file_name(name: &str) -> Option<UnitId> {
-    let digits = name.strip_prefix("unit-")?.strip_suffix(".key")?;
+/// Which of a unit's keys a file holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Slot {
+    /// `unit-<id>.key`: the key the unit uses.
+    Current,
+    /// `unit-<id>.next.key`: the key a rotation moves the unit to.
+    Next,
+}
+
+/// The keys of every unit: what [`load_dir`] read.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct KeyStore {
+    /// Each enrolled unit's key.
+    pub current: BTreeMap<UnitId, UnitKey>,
+    /// The next key of each unit whose key is being rotated.
+    pub next: BTreeMap<UnitId, UnitKey>,
+}
+
+/// The unit id and key slot a key file name stands for: `unit-0007.key` -> (7, current),
+/// `unit-0007.next.key` -> (7, next). `None` for other names.
+pub fn slot_of_file_name(name: &str) -> Option<(UnitId, Slot)> {
+    let stem = name.strip_prefix("unit-")?.strip_suffix(".key")?;
+    let (digits, slot) = match stem.strip_suffix(".next") {
+        Some(d) => (d, Slot::Next),
+        None => (stem, Slot::Current),
+    };
     if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
         return None;
     }
-    digits.parse::<u16>().ok().map(UnitId)
+    digits.parse::<u16>().ok().map(|u| (UnitId(u), slot))
+}
+
+/// The unit id a key file name stands for, in either slot; `None` for other names.
+pub fn unit_of_file_name(name: &str) -> Option<UnitId> {
+    slot_of_file_name(name).map(|(u, _)| u)
 }
 
 /// The canonical file name for a unit's key: `unit-0007.key`.
 pub fn file_name_for(unit: UnitId) -> String {
     format!("unit-{:04}.key", unit.0)
+}
+
+/// The canonical file name for a unit's next key: `unit-0007.next.key`.
+pub fn next_file_name_for(unit: UnitId) -> String {
+    format!("unit-{:04}.next.key", unit.0)
 }
 
 /// Parses the contents of one key file.
@@ -93,12 +141,12 @@ pub fn parse_key(path: &Path, text: &str) -> Result<UnitKey, KeyError> {
 ///
 /// # Errors
 /// See [`KeyError`]; each names the file concerned.
-pub fn load_dir(dir: &Path) -> Result<BTreeMap<UnitId, UnitKey>, KeyError> {
+pub fn load_dir(dir: &Path) -> Result<KeyStore, KeyError> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| KeyError::Io { path, source }
     };
-    let mut found: BTreeMap<UnitId, (PathBuf, UnitKey)> = BTreeMap::new();
+    let mut found: BTreeMap<(UnitId, bool), (PathBuf, UnitKey)> = BTreeMap::new();
     for entry in std::fs::read_dir(dir).map_err(io(dir))? {
         let entry = entry.map_err(io(dir))?;
         let path = entry.path();
@@ -106,11 +154,12 @@ pub fn load_dir(dir: &Path) -> Result<BTreeMap<UnitId, UnitKey>, KeyError> {
             continue;
         }
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        let unit =
-            unit_of_file_name(name).ok_or_else(|| KeyError::BadName { path: path.clone() })?;
+        let (unit, slot) =
+            slot_of_file_name(name).ok_or_else(|| KeyError::BadName { path: path.clone() })?;
         let text = std::fs::read_to_string(&path).map_err(io(&path))?;
         let key = parse_key(&path, &text)?;
-        if let Some((first, _)) = found.get(&unit) {
+        let at = (unit, slot == Slot::Next);
+        if let Some((first, _)) = found.get(&at) {
             // read_dir order is arbitrary: report the pair in name order so the message is stable.
             let (first, second) = if *first < path {
                 (first.clone(), path)
@@ -123,14 +172,44 @@ pub fn load_dir(dir: &Path) -> Result<BTreeMap<UnitId, UnitKey>, KeyError> {
                 second,
             });
         }
-        found.insert(unit, (path, key));
+        found.insert(at, (path, key));
     }
-    if found.is_empty() {
+    let mut store = KeyStore::default();
+    for ((unit, next), (path, key)) in found {
+        if !next {
+            store.current.insert(unit, key);
+        } else if store.current.contains_key(&unit) {
+            store.next.insert(unit, key);
+        } else {
+            return Err(KeyError::NextWithoutCurrent { unit: unit.0, path });
+        }
+    }
+    if store.current.is_empty() {
         return Err(KeyError::Empty {
             dir: dir.to_path_buf(),
         });
     }
-    Ok(found.into_iter().map(|(u, (_, k))| (u, k)).collect())
+    Ok(store)
+}
+
+/// Ends a rotation on disk: `unit-<id>.next.key` replaces `unit-<id>.key` (one rename, then
+/// the directory is synced), so a restarted host knows only the key the unit now uses.
+///
+/// # Errors
+/// [`KeyError::Io`] naming the file.
+pub fn promote(dir: &Path, unit: UnitId) -> Result<(), KeyError> {
+    let next = dir.join(next_file_name_for(unit));
+    let current = dir.join(file_name_for(unit));
+    std::fs::rename(&next, &current).map_err(|source| KeyError::Io {
+        path: next.clone(),
+        source,
+    })?;
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|source| KeyError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })
 }
 
 #[cfg(test)]
@@ -154,6 +233,13 @@ mod tests {
         assert_eq!(unit_of_file_name("unit-+7.key"), None);
         assert_eq!(unit_of_file_name("unit-.key"), None);
         assert_eq!(file_name_for(UnitId(7)), "unit-0007.key");
+        assert_eq!(
+            slot_of_file_name("unit-0007.next.key"),
+            Some((UnitId(7), Slot::Next))
+        );
+        assert_eq!(next_file_name_for(UnitId(7)), "unit-0007.next.key");
+        assert_eq!(slot_of_file_name("unit-0007.old.key"), None);
+        assert_eq!(slot_of_file_name("unit-.next.key"), None);
     }
 
     #[test]
@@ -164,10 +250,38 @@ mod tests {
         std::fs::write(d.join("README.md"), "not a key").unwrap();
         let keys = load_dir(&d).unwrap();
         assert_eq!(
-            keys.keys().copied().collect::<Vec<_>>(),
+            keys.current.keys().copied().collect::<Vec<_>>(),
             [UnitId(7), UnitId(12)]
         );
-        assert_eq!(keys[&UnitId(7)].as_bytes()[31], 0x1f);
+        assert_eq!(keys.current[&UnitId(7)].as_bytes()[31], 0x1f);
+        assert!(keys.next.is_empty());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_rotation_loads_both_keys_and_promote_ends_it() {
+        let d = temp_dir("rotate");
+        let next_hex = HEX.replace('0', "e");
+        std::fs::write(d.join("unit-0007.key"), HEX).unwrap();
+        std::fs::write(d.join("unit-0007.next.key"), &next_hex).unwrap();
+        let keys = load_dir(&d).unwrap();
+        assert_eq!(hex::encode(keys.current[&UnitId(7)].as_bytes()), HEX);
+        assert_eq!(hex::encode(keys.next[&UnitId(7)].as_bytes()), next_hex);
+        promote(&d, UnitId(7)).unwrap();
+        let keys = load_dir(&d).unwrap();
+        assert_eq!(hex::encode(keys.current[&UnitId(7)].as_bytes()), next_hex);
+        assert!(keys.next.is_empty());
+        assert!(!d.join("unit-0007.next.key").exists());
+        // Nothing to promote: the error names the file.
+        let e = promote(&d, UnitId(7)).unwrap_err().to_string();
+        assert!(e.contains("unit-0007.next.key"), "{e}");
+        // A next key with no current key is refused, naming it.
+        std::fs::write(d.join("unit-0009.next.key"), HEX).unwrap();
+        let e = load_dir(&d).unwrap_err().to_string();
+        assert!(
+            e.contains("unit-0009.next.key") && e.contains("unit 9"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&d).unwrap();
     }
 

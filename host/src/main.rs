@@ -19,12 +19,14 @@ use tracing_subscriber::EnvFilter;
 
 use host::fusion::FusionConfig;
 use host::ingest::{Ingest, IngestConfig};
+use host::keys::KeyStore;
 use host::output::json::{Message, UpdateMessage};
 use host::pipeline::Pipeline;
 use host::record::{RecordConfig, Recorder};
+use host::service::Reload;
 use host::service::{self, HostClock, Outputs, ServiceConfig};
 use host::site::Site;
-use host::state::HostState;
+use host::state::{HostJournal, HostState};
 
 #[derive(Parser)]
 #[command(name = "host", about = "The ceiling-pose site host")]
@@ -131,6 +133,21 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Start a rotation of a unit's key: its next key beside the current one in the key
+    /// directory (0600) and a bundle with the unit's new unit.key. Reload the host
+    /// (SIGHUP), then install the new key on the unit and restart it: the host accepts both
+    /// keys until the unit's first frame under the new one, then retires the old key.
+    RotateKey {
+        /// The unit's id.
+        #[arg(long)]
+        unit: u16,
+        /// The host's key directory.
+        #[arg(long, default_value = "/etc/ceiling-pose-host/keys")]
+        keys: PathBuf,
+        /// The bundle directory to create.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Create the host's state file for keys no host has used yet (an existing one is kept).
     InitState {
         /// The host's state directory (created if missing).
@@ -226,9 +243,24 @@ fn main() -> anyhow::Result<()> {
                 out: out.clone(),
             })?;
             println!(
-                "enrolled unit {unit}: host key {}; bundle {} (copy unit.toml and unit.key to                  /etc/ceiling-pose/ and epoch to /var/lib/ceiling-pose/ on the unit, then                  delete the bundle); the host loads the new key at its next start",
+                "enrolled unit {unit}: host key {}; bundle {} (copy unit.toml and unit.key to \
+                 /etc/ceiling-pose/ and epoch to /var/lib/ceiling-pose/ on the unit, then \
+                 delete the bundle); a running host takes the new key when reloaded (SIGHUP)",
                 done.host_key.display(),
                 out.display()
+            );
+            Ok(())
+        }
+        Cmd::RotateKey { unit, keys, out } => {
+            let done = host::enroll::rotate(&keys, unit, &out)?;
+            println!(
+                "rotating unit {unit}'s key: next key {}; bundle {}. Now: 1. reload the host \
+                 (SIGHUP) so it accepts both keys; 2. copy {} to /etc/ceiling-pose/unit.key on \
+                 the unit (keep its epoch file) and restart it; 3. delete the bundle. The host \
+                 retires the old key at the unit's first frame under the new one.",
+                done.host_key.display(),
+                out.display(),
+                done.unit_key.display()
             );
             Ok(())
         }
@@ -559,15 +591,9 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         // Fails now on an unreadable password file, not when the broker is first reached.
         host::output::mqtt::options(m, &site.name)?;
     }
-    let keys = host::keys::load_dir(&keys)?;
-    for u in &site.units {
-        if !keys.contains_key(&u.id) {
-            tracing::warn!(
-                unit = u.id.0,
-                "the site places this unit but there is no key for it"
-            );
-        }
-    }
+    let keys_dir = keys;
+    let keys = host::keys::load_dir(&keys_dir)?;
+    warn_unkeyed(&site, &keys);
     // Before anything is sealed: this run's downlink epoch, persisted, and the units' epochs
     // the last run accepted (closed now: their frames could be replays).
     let state = HostState::begin(&state_dir)?;
@@ -604,7 +630,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         let socket = tokio::net::UdpSocket::bind(listen)
             .await
             .with_context(|| format!("binding UDP {listen}"))?;
-        tracing::info!(%listen, site = %site.name, units = keys.len(), "host listening");
+        tracing::info!(%listen, site = %site.name, units = keys.current.len(), "host listening");
         let outputs = Outputs::new(1024);
         let logger = tokio::spawn(service::log_tracks(outputs.updates.subscribe()));
         let event_log = tokio::spawn(service::log_events(outputs.events.subscribe()));
@@ -658,6 +684,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 let feed = tokio::spawn(host::dashboard::feed(
                     hub.clone(),
                     site.clone(),
+                    outputs.site.subscribe(),
                     outputs.updates.subscribe(),
                     outputs.events.subscribe(),
                     outputs.health.subscribe(),
@@ -713,13 +740,31 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             }
         });
         let (epoch, closed) = (state.downlink_epoch(), state.closed_epochs().clone());
-        let ingest = Ingest::resume(
-            &keys,
+        let mut ingest = Ingest::resume(
+            &keys.current,
             epoch,
             &closed,
-            Box::new(state),
+            Box::new(HostJournal {
+                state,
+                keys_dir: keys_dir.clone(),
+            }),
             IngestConfig::default(),
         );
+        ingest.set_keys(&keys.current, &keys.next);
+        if !keys.next.is_empty() {
+            let rotating: Vec<u16> = keys.next.keys().map(|u| u.0).collect();
+            tracing::info!(units = ?rotating, "key rotations under way: both keys accepted");
+        }
+        // SIGHUP (systemctl reload): the key directory and the site file again; a file that
+        // does not load is refused with its error and the old one stays in force.
+        let (reload_tx, reloads) = tokio::sync::mpsc::channel(4);
+        let reloader = tokio::spawn(reload_on_hangup(
+            reload_tx,
+            keys_dir,
+            keys,
+            site_path,
+            site.clone(),
+        ));
         let pipeline = Pipeline::new(&site, FusionConfig::default());
         // Ctrl-C, or SIGTERM from systemd: stop cleanly, closing the recording.
         let shutdown = async {
@@ -742,16 +787,18 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             let _ = tokio::signal::ctrl_c().await;
             tracing::info!("shutting down");
         };
-        let summary = service::run(
+        let summary = service::run_reloadable(
             socket,
             ingest,
             pipeline,
             outputs.clone(),
             ServiceConfig::default(),
             clock,
+            reloads,
             shutdown,
         )
         .await?;
+        reloader.abort();
         drop(outputs);
         let _ = logger.await;
         let _ = event_log.await;
@@ -797,4 +844,87 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         );
         Ok(())
     })
+}
+
+fn warn_unkeyed(site: &Site, keys: &KeyStore) {
+    for u in &site.units {
+        if !keys.current.contains_key(&u.id) {
+            tracing::warn!(
+                unit = u.id.0,
+                "the site places this unit but there is no key for it"
+            );
+        }
+    }
+}
+
+/// On every SIGHUP, loads the key directory and the site file again and hands what changed
+/// to the service. Either file failing to load is logged with its error and skipped: the
+/// host goes on with what it has.
+async fn reload_on_hangup(
+    tx: tokio::sync::mpsc::Sender<Reload>,
+    keys_dir: PathBuf,
+    mut keys: KeyStore,
+    site_path: PathBuf,
+    mut site: Site,
+) {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        let mut hup = match signal(SignalKind::hangup()) {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::warn!(cause = %e, "no SIGHUP handler: reloading needs a restart");
+                return;
+            }
+        };
+        while hup.recv().await.is_some() {
+            tracing::info!("SIGHUP: reloading the key directory and the site file");
+            match host::keys::load_dir(&keys_dir) {
+                Ok(k) if k == keys => tracing::info!("keys unchanged"),
+                Ok(k) => {
+                    keys = k.clone();
+                    if tx.send(Reload::Keys(k)).await.is_err() {
+                        return;
+                    }
+                }
+                Err(e) => tracing::error!("keys not reloaded, the old ones stay in force: {e}"),
+            }
+            let loaded = std::fs::read_to_string(&site_path)
+                .map_err(|e| format!("{}: {e}", site_path.display()))
+                .and_then(|text| {
+                    Site::parse(&text, &site_path)
+                        .map(|s| (s, text))
+                        .map_err(|e| e.to_string())
+                });
+            match loaded {
+                Ok((s, _)) if s == site => tracing::info!("site file unchanged"),
+                Ok((s, text)) => {
+                    if s.mqtt != site.mqtt || s.name != site.name {
+                        tracing::warn!(
+                            "the site's name and [mqtt] settings take effect at the next start"
+                        );
+                    }
+                    warn_unkeyed(&s, &keys);
+                    tracing::info!(
+                        units = s.units.len(),
+                        zones = s.zones.len(),
+                        "site file reloaded"
+                    );
+                    site = s.clone();
+                    let reload = Reload::Site {
+                        site: std::sync::Arc::new(s),
+                        text: text.into(),
+                    };
+                    if tx.send(reload).await.is_err() {
+                        return;
+                    }
+                }
+                Err(e) => {
+                    tracing::error!("site file not reloaded, the old one stays in force: {e}")
+                }
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = (tx, keys_dir, keys, site_path, site);
 }

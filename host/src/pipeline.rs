@@ -9,6 +9,8 @@
 //! inputs in order, so replaying a recording gives the same tracks and events. Nothing here
 //! reads a clock: ticks carry their time.
 
+use std::sync::Arc;
+
 use crate::events::{Event, Events};
 use crate::fusion::{FusedUpdate, Fusion, FusionConfig, TrackSnapshot};
 use crate::ingest::ViewFrame;
@@ -25,6 +27,20 @@ pub enum Input {
     Tick(i64),
     /// A change in a unit's liveness (offline, sensor fault, reboot, and their clearing).
     Unit(UnitSignal),
+    /// The site file, reloaded while the host runs.
+    Site(SiteReload),
+}
+
+/// A site file reloaded while the host runs (SIGHUP): unit placements, zones, beds and
+/// thresholds change from this input on; tracks and what is under way for them stay.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SiteReload {
+    /// Host time of the reload, us.
+    pub time_us: i64,
+    /// The checked site.
+    pub site: Arc<Site>,
+    /// The file's text, for the recording.
+    pub text: Arc<str>,
 }
 
 /// What one input produced.
@@ -66,14 +82,26 @@ impl Pipeline {
 
     /// Runs one input.
     pub fn step(&mut self, input: &Input) -> Step {
-        if let Input::Unit(s) = input {
-            return Step {
-                update: FusedUpdate {
-                    time_us: s.time_us,
-                    ..FusedUpdate::default()
-                },
-                events: vec![self.events.unit(s)],
-            };
+        let quiet = |time_us| FusedUpdate {
+            time_us,
+            ..FusedUpdate::default()
+        };
+        match input {
+            Input::Unit(s) => {
+                return Step {
+                    update: quiet(s.time_us),
+                    events: vec![self.events.unit(s)],
+                }
+            }
+            Input::Site(r) => {
+                self.fusion.reload(&r.site);
+                self.events.reload(&r.site);
+                return Step {
+                    update: quiet(r.time_us),
+                    events: Vec::new(),
+                };
+            }
+            Input::Frame(_) | Input::Tick(_) => {}
         }
         let update = match input {
             Input::Frame(v) => self.fusion.update(v),
@@ -82,7 +110,7 @@ impl Pipeline {
                 changes: self.fusion.tick(*now),
                 ..FusedUpdate::default()
             },
-            Input::Unit(_) => FusedUpdate::default(),
+            Input::Unit(_) | Input::Site(_) => FusedUpdate::default(),
         };
         let events = self.events.update(&update);
         Step { update, events }

@@ -52,6 +52,8 @@ pub struct ReplayReport {
     pub ticks: u64,
     /// Unit liveness changes replayed.
     pub unit_changes: u64,
+    /// Site files reloaded while the host ran.
+    pub site_reloads: u64,
     /// Updates recorded, and produced by the replay.
     pub updates: (u64, u64),
     /// Updates compared (the shorter of the two series) and how many differed.
@@ -173,6 +175,7 @@ pub fn replay(
                     crate::pipeline::Input::Frame(_) => r.frames += 1,
                     crate::pipeline::Input::Tick(_) => r.ticks += 1,
                     crate::pipeline::Input::Unit(_) => r.unit_changes += 1,
+                    crate::pipeline::Input::Site(_) => r.site_reloads += 1,
                 }
                 let step = p.step(&input);
                 on_step(&step);

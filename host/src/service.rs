@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! UdpSocket -> ingest task (open, count, clock,  --mpsc--> pipeline task --broadcast--> consumers
-//!               unit liveness)
+//!               unit liveness, key reloads)      (+ site reloads, in order)
 //!                 |  clock / hello requests back to units   | inputs, updates, events  (log,
 //!                 '-> watch: unit health and drop counts    '  MCAP recorder, JSON output,
 //!                                                              dashboard, MQTT)
@@ -25,8 +25,14 @@ use tokio::sync::{broadcast, mpsc, watch};
 use crate::events::{Event, EventKind};
 use crate::fusion::{FusedUpdate, FusionStats, Lifecycle, TrackSnapshot};
 use crate::ingest::{DropCounts, Ingest, Outcome, UnitHealth};
-use crate::liveness::{Liveness, LivenessConfig, UnitSignal};
-use crate::pipeline::{Input, Pipeline};
+use crate::keys::KeyStore;
+use crate::liveness::{Liveness, LivenessConfig};
+use crate::pipeline::{Input, Pipeline, SiteReload};
+use crate::site::Site;
+
+fn ids(units: &[protocol::UnitId]) -> Vec<u16> {
+    units.iter().map(|u| u.0).collect()
+}
 
 /// The host's monotonic clock, microseconds since the service started.
 #[derive(Debug, Clone, Copy)]
@@ -72,6 +78,23 @@ pub struct Outputs {
     pub events: broadcast::Sender<Arc<Event>>,
     /// The latest ingest report (about once a second).
     pub health: watch::Sender<IngestReport>,
+    /// The site file in force when it was reloaded while the host runs; `None` until then.
+    pub site: watch::Sender<Option<Arc<Site>>>,
+}
+
+/// What the operator changed while the host runs (SIGHUP), each checked before it is sent:
+/// a file that does not load is refused where it is read and the old one stays in force.
+#[derive(Debug, Clone)]
+pub enum Reload {
+    /// The key directory: new units, removed units, rotations.
+    Keys(KeyStore),
+    /// The site file: placements, zones, beds, thresholds.
+    Site {
+        /// The checked site.
+        site: Arc<Site>,
+        /// Its text, for the recording.
+        text: Arc<str>,
+    },
 }
 
 impl Outputs {
@@ -83,6 +106,7 @@ impl Outputs {
             updates: broadcast::channel(capacity.max(1)).0,
             events: broadcast::channel(capacity.max(1)).0,
             health: watch::channel(IngestReport::default()).0,
+            site: watch::channel(None).0,
         }
     }
 }
@@ -134,11 +158,36 @@ pub struct Summary {
 /// Only if a task panicked; socket errors are logged and survived.
 pub async fn run(
     socket: UdpSocket,
+    ingest: Ingest,
+    pipeline: impl Into<Pipeline>,
+    outputs: Outputs,
+    cfg: ServiceConfig,
+    clock: HostClock,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<Summary> {
+    // Nothing is ever sent: the sender is dropped at once and the channel reads as closed.
+    let (_, reloads) = mpsc::channel(1);
+    run_reloadable(
+        socket, ingest, pipeline, outputs, cfg, clock, reloads, shutdown,
+    )
+    .await
+}
+
+/// [`run`], taking [`Reload`]s while it runs: keys apply at once in ingest (no unit loses
+/// its state), a site goes to the pipeline in order with the frames (no track is dropped)
+/// and is published on [`Outputs::site`].
+///
+/// # Errors
+/// Only if a task panicked; socket errors are logged and survived.
+#[allow(clippy::too_many_arguments)]
+pub async fn run_reloadable(
+    socket: UdpSocket,
     mut ingest: Ingest,
     pipeline: impl Into<Pipeline>,
     outputs: Outputs,
     cfg: ServiceConfig,
     clock: HostClock,
+    mut reloads: mpsc::Receiver<Reload>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Summary> {
     let (tx, mut rx) = mpsc::channel::<Input>(cfg.queue.max(1));
@@ -161,6 +210,9 @@ pub async fn run(
             // No subscriber is not an error, on any channel.
             let _ = out.inputs.send(input.clone());
             let step = pipeline.step(&input);
+            if let Input::Site(r) = &*input {
+                out.site.send_replace(Some(r.site.clone()));
+            }
             let publish = step.has_update();
             if publish {
                 let _ = out.updates.send(Arc::new(step.update));
@@ -185,8 +237,10 @@ pub async fn run(
         let mut recv_errors = 0u64;
         let mut liveness = Liveness::new(cfg.liveness, clock.now_us());
         let mut last_liveness = Instant::now();
-        // Liveness changes wait here if fusion's queue is full: an alarm is never dropped.
-        let mut signals: VecDeque<UnitSignal> = VecDeque::new();
+        // Liveness changes and site reloads wait here if fusion's queue is full: an alarm or
+        // a reload is never dropped.
+        let mut control: VecDeque<Input> = VecDeque::new();
+        let mut reloads_open = true;
         tokio::pin!(shutdown);
         let report = |ing: &Ingest, backlog: u64, send: u64| IngestReport {
             time_us: clock.now_us(),
@@ -226,14 +280,35 @@ pub async fn run(
                     ingest.poll(now, &mut out);
                     if last_liveness.elapsed() >= LIVENESS_EVERY {
                         last_liveness = Instant::now();
-                        signals.extend(liveness.poll(now, &ingest.health()));
+                        control.extend(liveness.poll(now, &ingest.health()).into_iter().map(Input::Unit));
                     }
-                    while let Some(s) = signals.front() {
-                        if tx.try_send(Input::Unit(*s)).is_err() {
-                            break;
-                        }
-                        signals.pop_front();
+                }
+                r = reloads.recv(), if reloads_open => match r {
+                    None => reloads_open = false,
+                    Some(Reload::Keys(keys)) => {
+                        let c = ingest.set_keys(&keys.current, &keys.next);
+                        tracing::info!(
+                            added = ?ids(&c.added),
+                            removed = ?ids(&c.removed),
+                            replaced = ?ids(&c.replaced),
+                            rotation_changed = ?ids(&c.rotation),
+                            rotating = ?ids(&ingest.rotating()),
+                            "keys reloaded"
+                        );
                     }
+                    Some(Reload::Site { site, text }) => {
+                        control.push_back(Input::Site(SiteReload {
+                            time_us: i64::try_from(clock.now_us()).unwrap_or(i64::MAX),
+                            site,
+                            text,
+                        }));
+                    }
+                },
+            }
+            while let Some(input) = control.pop_front() {
+                if let Err(e) = tx.try_send(input) {
+                    control.push_front(e.into_inner());
+                    break;
                 }
             }
             for o in out.drain(..) {

@@ -196,6 +196,26 @@ impl EpochJournal for HostState {
     }
 }
 
+/// What the running host records durably for its ingest: units' epochs in the state file,
+/// completed key rotations in the key directory ([`crate::keys::promote`]).
+#[derive(Debug)]
+pub struct HostJournal {
+    /// The state file.
+    pub state: HostState,
+    /// The key directory.
+    pub keys_dir: PathBuf,
+}
+
+impl EpochJournal for HostJournal {
+    fn record(&mut self, unit: UnitId, epoch: u32) -> Result<(), String> {
+        self.state.record(unit, epoch)
+    }
+
+    fn rotated(&mut self, unit: UnitId) -> Result<(), String> {
+        crate::keys::promote(&self.keys_dir, unit).map_err(|e| e.to_string())
+    }
+}
+
 fn read(path: &Path) -> Result<Stored, StateError> {
     let bytes = match std::fs::read(path) {
         Ok(b) => b,

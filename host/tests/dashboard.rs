@@ -301,6 +301,57 @@ fn chromium(exe: &std::path::Path, profile: &std::path::Path, args: &[&str], url
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reloaded_site_file_redraws_the_floor_plan() {
+    let dir = scratch("dashboard-site-reload");
+    let (site, text, _) = recorded_fall_scene(&dir.join("rec"), 1.0);
+    let outputs = Outputs::new(64);
+    let hub = Hub::new(16, 10);
+    let feeder = tokio::spawn(feed(
+        hub.clone(),
+        site.clone(),
+        outputs.site.subscribe(),
+        outputs.updates.subscribe(),
+        outputs.events.subscribe(),
+        outputs.health.subscribe(),
+        HostClock::start(),
+        10.0,
+    ));
+    let zones = |hub: &Hub| -> Option<Vec<String>> {
+        let first = hub.snapshot().into_iter().next()?;
+        let v: serde_json::Value = serde_json::from_str(&first).ok()?;
+        Some(
+            v["zones"]
+                .as_array()?
+                .iter()
+                .filter_map(|z| Some(z["name"].as_str()?.to_string()))
+                .collect(),
+        )
+    };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while zones(&hub).is_none_or(|z| z.is_empty()) && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let before = zones(&hub).unwrap();
+    assert!(before.contains(&"aisle".to_string()), "{before:?}");
+    let text2 = text.replace("name = \"aisle\"", "name = \"corridor\"");
+    let site2 = host::site::Site::parse(&text2, std::path::Path::new("reloaded.toml")).unwrap();
+    outputs.site.send_replace(Some(std::sync::Arc::new(site2)));
+    while zones(&hub).is_none_or(|z| !z.contains(&"corridor".to_string()))
+        && Instant::now() < deadline
+    {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let after = zones(&hub).unwrap();
+    assert!(
+        after.contains(&"corridor".to_string()) && !after.contains(&"aisle".to_string()),
+        "{after:?}"
+    );
+    drop(outputs);
+    feeder.await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_real_browser_shows_the_people_the_fall_and_the_units() {
     let Some(exe) = program("chromium", "chromium") else {
         return;
@@ -312,6 +363,7 @@ async fn a_real_browser_shows_the_people_the_fall_and_the_units() {
     let feeder = tokio::spawn(feed(
         hub.clone(),
         site.clone(),
+        outputs.site.subscribe(),
         outputs.updates.subscribe(),
         outputs.events.subscribe(),
         outputs.health.subscribe(),

@@ -2,6 +2,8 @@
 //! broadcast) receives protocol-sealed frames from three simulated units whose clocks are
 //! ±200 ms off, answers their clock requests, and refuses an attacker's datagrams.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
@@ -10,43 +12,8 @@ use host::fusion::{Fusion, FusionConfig, TrackState};
 use host::ingest::{DropReason, Ingest, IngestConfig};
 use host::service::{self, HostClock, Outputs, ServiceConfig};
 use host::sim::{site_for, SimUnit, SimUnitConfig, Walker};
-use protocol::{Sealer, UnitId, UnitKey, Uplink, JOINT_COUNT};
+use protocol::{Sealer, UnitId, UnitKey, Uplink};
 use tokio::net::UdpSocket;
-
-/// One simulated unit on a real socket: hello, 30 Hz skeletons of one standing person, and
-/// answers to the host's requests on its own (offset) clock.
-async fn unit_task(
-    mut unit: SimUnit,
-    host: std::net::SocketAddr,
-    clock: HostClock,
-    person: [[f64; 3]; JOINT_COUNT],
-    stop: Arc<tokio::sync::Notify>,
-) {
-    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    let hello = unit.hello();
-    sock.send_to(&unit.seal(&hello), host).await.unwrap();
-    let mut frame = tokio::time::interval(Duration::from_millis(33));
-    let mut buf = [0u8; 1024];
-    loop {
-        tokio::select! {
-            () = stop.notified() => break,
-            _ = frame.tick() => {
-                if let Some(sk) = unit.capture(clock.now_us(), &[person]) {
-                    let bytes = unit.seal(&Uplink::Skeletons(sk));
-                    let _ = sock.send_to(&bytes, host).await;
-                }
-            }
-            r = sock.recv_from(&mut buf) => {
-                if let Ok((n, _)) = r {
-                    let received = clock.now_us();
-                    if let Some(reply) = unit.answer(&buf[..n], received, clock.now_us()) {
-                        let _ = sock.send_to(&reply, host).await;
-                    }
-                }
-            }
-        }
-    }
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_units_and_an_attacker_over_loopback() {
@@ -92,7 +59,7 @@ async fn three_units_and_an_attacker_over_loopback() {
     let stop = Arc::new(tokio::sync::Notify::new());
     let mut units = Vec::new();
     for c in cfgs.clone() {
-        units.push(tokio::spawn(unit_task(
+        units.push(tokio::spawn(common::unit_task(
             SimUnit::new(c, 9),
             host_addr,
             clock,

@@ -199,6 +199,13 @@ impl<M: Message> Sealer<M> {
         }
     }
 
+    /// Seals under `key` from the next frame on, continuing this epoch's sequence: the
+    /// sender of a peer whose key was rotated. Counting on means no (epoch, sequence) is used
+    /// twice even if a key comes back.
+    pub fn rekey(&mut self, key: UnitKey) {
+        self.key = key;
+    }
+
     /// The unit id this sealer writes into headers.
     pub fn unit(&self) -> UnitId {
         self.unit
@@ -340,16 +347,27 @@ pub fn open<M: Message>(key: &UnitKey, frame: &[u8]) -> Result<Frame<M>, Error> 
     Ok(Frame { header, message })
 }
 
-/// What a receiver keeps per peer: the direction's cipher and the replay window.
+/// What a receiver keeps per peer: the direction's cipher and the replay window, and during a
+/// key rotation the peer's next key.
+///
+/// A rotation: the receiver is given the peer's next key with [`Peer::rotate_to`] and accepts
+/// frames under either key; the first authentic frame under the next key makes it the only
+/// key ([`Peer::take_rotation`] tells the receiver once), so a retired key opens nothing more.
+/// One replay window spans both keys: the peer's epochs keep rising across its change of key.
 #[derive(Clone)]
 pub struct Peer {
+    dir: Direction,
     cipher: ChaCha20Poly1305,
+    next: Option<ChaCha20Poly1305>,
+    rotated: bool,
     window: ReplayWindow,
 }
 
 impl fmt::Debug for Peer {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Peer")
+            .field("dir", &self.dir)
+            .field("rotating", &self.next.is_some())
             .field("window", &self.window)
             .finish_non_exhaustive()
     }
@@ -360,7 +378,10 @@ impl Peer {
     /// keeps one `Downlink` peer for its host).
     pub fn new(key: &UnitKey, dir: Direction) -> Self {
         Peer {
+            dir,
             cipher: key.cipher(dir),
+            next: None,
+            rotated: false,
             window: ReplayWindow::new(),
         }
     }
@@ -370,9 +391,31 @@ impl Peer {
     /// [`ReplayWindow::closed_through`].
     pub fn resuming(key: &UnitKey, dir: Direction, epoch: u32) -> Self {
         Peer {
-            cipher: key.cipher(dir),
             window: ReplayWindow::closed_through(epoch),
+            ..Peer::new(key, dir)
         }
+    }
+
+    /// Starts a key rotation: frames under `next` are accepted beside those under the current
+    /// key until the first of them arrives. `None` ends a rotation that never completed.
+    pub fn rotate_to(&mut self, next: Option<&UnitKey>) {
+        self.next = next.map(|k| k.cipher(self.dir));
+    }
+
+    /// Replaces the key outright (a re-enrolled peer); the replay window is kept.
+    pub fn set_key(&mut self, key: &UnitKey) {
+        self.cipher = key.cipher(self.dir);
+        self.next = None;
+    }
+
+    /// Whether a rotation is under way (a next key waits for its first frame).
+    pub fn rotating(&self) -> bool {
+        self.next.is_some()
+    }
+
+    /// Whether a frame under the next key completed a rotation since the last call.
+    pub fn take_rotation(&mut self) -> bool {
+        core::mem::take(&mut self.rotated)
     }
 
     /// The replay window, e.g. to report the newest sequence seen.
@@ -431,7 +474,14 @@ pub fn open_frame<M: Message, K: Keyring + ?Sized>(
         .peer(header.unit)
         .ok_or(Error::UnknownUnit { unit: header.unit })?;
     let mut plain = [0u8; MAX_UDP_PAYLOAD];
-    let (header, n) = decrypt(&peer.cipher, frame, &mut plain)?;
+    let (header, n, under_next) = match (decrypt(&peer.cipher, frame, &mut plain), &peer.next) {
+        (Ok((h, n)), _) => (h, n, false),
+        (Err(Error::BadTag), Some(next)) => {
+            let (h, n) = decrypt(next, frame, &mut plain)?;
+            (h, n, true)
+        }
+        (Err(e), _) => return Err(e),
+    };
     peer.window
         .accept(header.epoch, header.seq)
         .map_err(|kind| Error::Replay {
@@ -439,6 +489,12 @@ pub fn open_frame<M: Message, K: Keyring + ?Sized>(
             epoch: header.epoch,
             seq: header.seq,
         })?;
+    if under_next {
+        if let Some(next) = peer.next.take() {
+            peer.cipher = next;
+            peer.rotated = true;
+        }
+    }
     let message = decode_payload(header.version, &plain[..n])?;
     Ok(Frame { header, message })
 }

@@ -183,3 +183,54 @@ fn a_frame_captured_before_the_receivers_restart_is_a_replay_after_it() {
     open_frame::<Uplink, _>(&mut ring, &next.seal_to_vec(&one_person()).unwrap()).unwrap();
     assert!(open_frame::<Uplink, _>(&mut ring, &captured).is_err());
 }
+
+#[test]
+fn a_key_rotation_accepts_both_keys_until_the_new_one_is_used_then_only_it() {
+    let mut ring = keyring();
+    fn unit7(r: &mut std::collections::HashMap<UnitId, Peer>) -> &mut Peer {
+        r.get_mut(&UnitId(7)).unwrap()
+    }
+    let mut old = Sealer::<Uplink>::new(key(), UnitId(7), 3);
+    let mut new = Sealer::<Uplink>::new(other_key(), UnitId(7), 4);
+    // Before the rotation the new key opens nothing (and moves nothing).
+    let early = new.seal_to_vec(&one_person()).unwrap();
+    assert_eq!(
+        open_frame::<Uplink, _>(&mut ring, &early),
+        Err(Error::BadTag)
+    );
+    unit7(&mut ring).rotate_to(Some(&other_key()));
+    assert!(unit7(&mut ring).rotating());
+    // During it the old key still works, and does not end the rotation.
+    open_frame::<Uplink, _>(&mut ring, &old.seal_to_vec(&one_person()).unwrap()).unwrap();
+    assert!(!unit7(&mut ring).take_rotation());
+    // A forger's key opens nothing during a rotation and ends nothing.
+    let n = {
+        let mut buf = [0u8; MAX_UDP_PAYLOAD];
+        let forged = UnitKey::from_bytes([0xab; 32]);
+        let n = seal_with_header(&forged, &header(50), &one_person(), &mut buf).unwrap();
+        assert_eq!(
+            open_frame::<Uplink, _>(&mut ring, &buf[..n]),
+            Err(Error::BadTag)
+        );
+        n
+    };
+    assert!(n > 0 && unit7(&mut ring).rotating());
+    // The unit restarts under the new key (its next epoch): accepted, the rotation completes.
+    open_frame::<Uplink, _>(&mut ring, &early).unwrap();
+    let p = unit7(&mut ring);
+    assert!(p.take_rotation());
+    assert!(!p.take_rotation(), "told once");
+    assert!(!p.rotating());
+    open_frame::<Uplink, _>(&mut ring, &new.seal_to_vec(&one_person()).unwrap()).unwrap();
+    // The retired key opens nothing more, even in a newer epoch.
+    let mut retired = Sealer::<Uplink>::new(key(), UnitId(7), 9);
+    assert_eq!(
+        open_frame::<Uplink, _>(&mut ring, &retired.seal_to_vec(&one_person()).unwrap()),
+        Err(Error::BadTag)
+    );
+    // One replay window spans both keys: the new key's first frame is not accepted twice.
+    assert!(matches!(
+        open_frame::<Uplink, _>(&mut ring, &early),
+        Err(Error::Replay { .. })
+    ));
+}

@@ -337,7 +337,13 @@ fn an_enrolled_unit_starts_from_its_bundle_and_its_first_epoch_is_accepted() {
     let keys = host::keys::load_dir(&keys_dir).unwrap();
     let state = HostState::begin(&state_dir).unwrap();
     let (e, closed) = (state.downlink_epoch(), state.closed_epochs().clone());
-    let mut ingest = Ingest::resume(&keys, e, &closed, Box::new(state), IngestConfig::default());
+    let mut ingest = Ingest::resume(
+        &keys.current,
+        e,
+        &closed,
+        Box::new(state),
+        IngestConfig::default(),
+    );
     let mut out = Vec::new();
     assert!(accepted(&ingest.handle(&hello[0], from(), 1_000, &mut out)));
 }

@@ -210,18 +210,22 @@ impl Hub {
 
 /// Turns the host's outputs into dashboard messages until the updates and events channels
 /// close, then closes the hub: the floor plan (again when a unit's intrinsics become
-/// known), every event as raised, health on every report and the tracks `rate_hz` times a
-/// second.
+/// known, and when `sites` brings a reloaded site file), every event as raised, health on
+/// every report and the tracks `rate_hz` times a second.
+#[allow(clippy::too_many_arguments)]
 pub async fn feed(
     hub: Hub,
     site: Site,
+    mut sites: watch::Receiver<Option<Arc<Site>>>,
     mut updates: broadcast::Receiver<Arc<FusedUpdate>>,
     mut events: broadcast::Receiver<Arc<Event>>,
     mut health: watch::Receiver<IngestReport>,
     clock: HostClock,
     rate_hz: f64,
 ) {
+    let mut site = site;
     let mut intrinsics = BTreeMap::new();
+    let mut sites_open = true;
     hub.publish(&Message::Site(floor::site_message(&site, &intrinsics)));
     // A report made before this task subscribed counts too (subscribing marks it seen).
     health.mark_changed();
@@ -245,6 +249,16 @@ pub async fn feed(
                     tracing::warn!(skipped = n, "dashboard feed lost events");
                 }
                 Err(broadcast::error::RecvError::Closed) => events_open = false,
+            },
+            r = sites.changed(), if sites_open => match r {
+                Ok(()) => {
+                    let reloaded = sites.borrow_and_update().clone();
+                    if let Some(s) = reloaded {
+                        site = (*s).clone();
+                        hub.publish(&Message::Site(floor::site_message(&site, &intrinsics)));
+                    }
+                }
+                Err(_) => sites_open = false,
             },
             r = health.changed(), if health_open => match r {
                 Ok(()) => {

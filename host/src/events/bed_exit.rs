@@ -107,6 +107,19 @@ impl Beds {
         }
     }
 
+    /// Takes `site`'s beds and thresholds (a reloaded site file); a bed that keeps its name
+    /// keeps its occupant and where its exit stands.
+    pub fn reload(&mut self, site: &Site) {
+        let mut fresh = Beds::new(site);
+        for b in &mut fresh.beds {
+            if let Some(pos) = self.beds.iter().position(|o| o.zone.name == b.zone.name) {
+                b.phase = self.beds.swap_remove(pos).phase;
+            }
+        }
+        fresh.newest = self.newest;
+        *self = fresh;
+    }
+
     /// Takes one confirmed track update.
     pub fn observe(&mut self, t: &TrackSnapshot, h: &History, sink: &mut Sink) {
         let now = t.time_us;

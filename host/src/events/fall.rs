@@ -80,6 +80,13 @@ impl Falls {
         }
     }
 
+    /// Takes `site`'s thresholds and zones (a reloaded site file); falls under way stay
+    /// under way.
+    pub fn reload(&mut self, site: &Site) {
+        self.cfg = site.events.fall.clone();
+        self.zones = site.zones.clone();
+    }
+
     /// The thresholds at floor point `p`; `None` where falls are not detected.
     fn at(&self, p: [f64; 2]) -> Option<Thresholds> {
         let mut th = Thresholds {

@@ -90,6 +90,23 @@ impl Lines {
         }
     }
 
+    /// Takes `site`'s count lines (a reloaded site file); a line that keeps its zone's name
+    /// keeps its counts and which side everyone is on.
+    pub fn reload(&mut self, site: &Site) {
+        let mut fresh = Lines::new(site);
+        for l in &mut fresh.lines {
+            if let Some(pos) = self.lines.iter().position(|o| o.zone == l.zone) {
+                let old = self.lines.swap_remove(pos);
+                l.count_in = old.count_in;
+                l.count_out = old.count_out;
+                if (old.a, old.b) == (l.a, l.b) {
+                    l.people = old.people;
+                }
+            }
+        }
+        *self = fresh;
+    }
+
     /// Takes one confirmed track update.
     pub fn observe(&mut self, t: &TrackSnapshot, h: &History, sink: &mut Sink) {
         let p = t.floor_position();

@@ -395,6 +395,15 @@ impl Events {
         }
     }
 
+    /// Takes the zones, rules and thresholds of `site` (a reloaded site file) without losing
+    /// what is under way: track histories, who is in which zone and bed, falls in progress.
+    pub fn reload(&mut self, site: &Site) {
+        self.zones.reload(site);
+        self.lines.reload(site);
+        self.falls.reload(site);
+        self.beds.reload(site);
+    }
+
     /// The event of a change in a unit's liveness.
     pub fn unit(&mut self, s: &UnitSignal) -> Event {
         let kind = match s.change {

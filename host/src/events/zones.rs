@@ -84,6 +84,20 @@ impl Zones {
         }
     }
 
+    /// Takes `site`'s zones and debounce (a reloaded site file); a zone that keeps its name
+    /// keeps who is inside it, so nobody is reported entering again.
+    pub fn reload(&mut self, site: &Site) {
+        let mut fresh = Zones::new(site);
+        for z in &mut fresh.zones {
+            if let Some(pos) = self.zones.iter().position(|o| o.zone.name == z.zone.name) {
+                let old = self.zones.swap_remove(pos);
+                z.members = old.members;
+                z.over_max = old.over_max;
+            }
+        }
+        *self = fresh;
+    }
+
     /// Takes one confirmed track update.
     pub fn observe(&mut self, t: &TrackSnapshot, h: &History, sink: &mut Sink) {
         let [x, y] = t.floor_position();

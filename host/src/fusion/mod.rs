@@ -367,8 +367,21 @@ pub struct Fusion {
 impl Fusion {
     /// A tracker for the units `site` places.
     pub fn new(site: &Site, cfg: FusionConfig) -> Self {
-        let units = site
-            .units
+        Fusion {
+            cfg,
+            units: Self::views(site),
+            tracks: Vec::new(),
+            next_id: 1,
+            now_us: i64::MIN,
+            stats: FusionStats::default(),
+            last_capture: HashMap::new(),
+            obs: Vec::new(),
+            costs: Vec::new(),
+        }
+    }
+
+    fn views(site: &Site) -> HashMap<UnitId, UnitView> {
+        site.units
             .iter()
             .map(|u| {
                 (
@@ -380,18 +393,13 @@ impl Fusion {
                     },
                 )
             })
-            .collect();
-        Fusion {
-            cfg,
-            units,
-            tracks: Vec::new(),
-            next_id: 1,
-            now_us: i64::MIN,
-            stats: FusionStats::default(),
-            last_capture: HashMap::new(),
-            obs: Vec::new(),
-            costs: Vec::new(),
-        }
+            .collect()
+    }
+
+    /// Takes the unit placements of `site` (a reloaded site file); every track stays. Frames
+    /// of a unit the site no longer places are dropped from now on.
+    pub fn reload(&mut self, site: &Site) {
+        self.units = Self::views(site);
     }
 
     /// The configuration.

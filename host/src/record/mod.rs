@@ -46,6 +46,8 @@ pub mod topic {
     pub const TICKS: &str = "/ticks";
     /// Every change of a unit's liveness ([`crate::liveness::UnitSignal`]), in fusion's order.
     pub const UNITS: &str = "/units";
+    /// Every reload of the site file ([`super::SiteMessage`]), in fusion's order.
+    pub const SITE: &str = "/site";
     /// Every fused update ([`crate::output::json::UpdateMessage`]).
     pub const TRACKS: &str = "/tracks";
     /// Every event ([`crate::events::Event`]).
@@ -184,12 +186,22 @@ pub struct TickMessage {
     pub time_us: i64,
 }
 
+/// The site file reloaded while the host ran.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SiteMessage {
+    /// Host time of the reload, us.
+    pub time_us: i64,
+    /// The new site file's text.
+    pub site_toml: String,
+}
+
 /// JSON Schemas of the channels, for Foxglove's message views.
 mod schema {
     pub const SESSION: &str = r#"{"title":"ceiling_pose.Session","type":"object","properties":{"format":{"type":"string"},"host_version":{"type":"string"},"site_name":{"type":"string"},"site_toml":{"type":"string"},"started_unix_ns":{"type":"integer"},"file_index":{"type":"integer"}}}"#;
     pub const FRAME: &str = r#"{"title":"ceiling_pose.Frame","type":"object","properties":{"unit":{"type":"integer"},"epoch":{"type":"integer"},"seq":{"type":"integer"},"capture_us":{"type":"integer"},"arrival_us":{"type":"integer"},"unit_capture_us":{"type":"integer"},"latency_us":{"type":"integer"},"people":{"type":"array","items":{"type":"object","properties":{"index":{"type":"integer"},"joints_mm":{"type":"array","items":{"type":"array","items":{"type":"integer"}}},"visible":{"type":"integer"},"confidence":{"type":"array","items":{"type":"integer"}},"score":{"type":"integer"}}}}}}"#;
     pub const TICK: &str = r#"{"title":"ceiling_pose.Tick","type":"object","properties":{"time_us":{"type":"integer"}}}"#;
     pub const UPDATE: &str = r#"{"title":"ceiling_pose.Update","type":"object","properties":{"time_us":{"type":"integer"},"unit":{"type":["integer","null"]},"tracks":{"type":"array","items":{"type":"object","properties":{"id":{"type":"integer"},"state":{"type":"string"},"time_us":{"type":"integer"},"position":{"type":"array","items":{"type":"number"}},"velocity":{"type":"array","items":{"type":"number"}},"joints":{"type":"array","items":{"type":"array","items":{"type":"number"}}},"sigma_m":{"type":"array","items":{"type":"number"}},"observed":{"type":"integer"},"units":{"type":"array","items":{"type":"integer"}},"hits":{"type":"integer"}}}},"changes":{"type":"array","items":{"type":"object","properties":{"change":{"type":"string"},"track":{"type":"integer"},"from":{"type":"integer"},"into":{"type":"integer"}}}}}}"#;
+    pub const SITE: &str = r#"{"title":"ceiling_pose.Site","type":"object","properties":{"time_us":{"type":"integer"},"site_toml":{"type":"string"}}}"#;
     pub const UNIT: &str = r#"{"title":"ceiling_pose.Unit","type":"object","properties":{"time_us":{"type":"integer"},"unit":{"type":"integer"},"change":{"type":"string"}},"additionalProperties":true}"#;
     pub const EVENT: &str = r#"{"title":"ceiling_pose.Event","type":"object","properties":{"id":{"type":"integer"},"time_us":{"type":"integer"},"track":{"type":["integer","null"]},"unit":{"type":"integer"},"zone":{"type":["string","null"]},"kind":{"type":"string"},"evidence":{"type":"array","items":{"type":"object","properties":{"t_us":{"type":"integer"},"head_m":{"type":"number"},"torso_m":{"type":"number"},"floor":{"type":"array","items":{"type":"number"}}}}}},"additionalProperties":true}"#;
 }
@@ -278,6 +290,7 @@ struct Channels {
     frames: u16,
     ticks: u16,
     units: u16,
+    site: u16,
     tracks: u16,
     events: u16,
 }
@@ -404,6 +417,7 @@ impl Recorder {
             frames: channel(topic::FRAMES, schema::FRAME, "ceiling_pose.Frame")?,
             ticks: channel(topic::TICKS, schema::TICK, "ceiling_pose.Tick")?,
             units: channel(topic::UNITS, schema::UNIT, "ceiling_pose.Unit")?,
+            site: channel(topic::SITE, schema::SITE, "ceiling_pose.Site")?,
             tracks: channel(topic::TRACKS, schema::UPDATE, "ceiling_pose.Update")?,
             events: channel(topic::EVENTS, schema::EVENT, "ceiling_pose.Event")?,
         };
@@ -439,6 +453,12 @@ impl Recorder {
 
     /// Writes one item.
     pub fn write(&mut self, item: &Item) {
+        if let Item::Input(i) = item {
+            if let Input::Site(r) = &**i {
+                // Later files of the series start with the site now in force.
+                self.session.site_toml = r.text.to_string();
+            }
+        }
         if self.file.is_none() && !self.retry_open() {
             self.stats.failed += 1;
             return;
@@ -459,6 +479,15 @@ impl Recorder {
                     |c| c.units,
                     u.time_us,
                     serde_json::to_vec(u).unwrap_or_default(),
+                ),
+                Input::Site(r) => (
+                    |c| c.site,
+                    r.time_us,
+                    serde_json::to_vec(&SiteMessage {
+                        time_us: r.time_us,
+                        site_toml: r.text.to_string(),
+                    })
+                    .unwrap_or_default(),
                 ),
             },
             Item::Update(u) => (

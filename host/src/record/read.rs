@@ -15,6 +15,7 @@ use super::{topic, FrameMessage, SessionMessage, TickMessage, FORMAT};
 use crate::events::Event;
 use crate::output::json::UpdateMessage;
 use crate::pipeline::Input;
+use crate::site::Site;
 
 /// One recorded message.
 #[derive(Debug, Clone, PartialEq)]
@@ -179,6 +180,15 @@ impl Iterator for Reader {
                 }
                 topic::UNITS => decode::<crate::liveness::UnitSignal>(path, &m)
                     .map(|u| Record::Input(Input::Unit(u))),
+                topic::SITE => decode::<super::SiteMessage>(path, &m).and_then(|s| {
+                    let site = Site::parse(&s.site_toml, Path::new("(recorded site reload)"))
+                        .map_err(|e| bad(e.to_string()))?;
+                    Ok(Record::Input(Input::Site(crate::pipeline::SiteReload {
+                        time_us: s.time_us,
+                        site: std::sync::Arc::new(site),
+                        text: s.site_toml.into(),
+                    })))
+                }),
                 topic::TRACKS => decode::<UpdateMessage>(path, &m).map(Record::Update),
                 topic::EVENTS => decode::<Event>(path, &m).map(Record::Event),
                 // Channels added by later versions are skipped.

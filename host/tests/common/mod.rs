@@ -6,13 +6,53 @@
 pub mod live;
 
 use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
 
 use host::events::Event;
 use host::ingest::ViewFrame;
 use host::pipeline::{Input, Pipeline};
 use host::script::Script;
+use host::service::HostClock;
 use host::sim::{SimUnit, SimUnitConfig};
 use host::site::Site;
+use protocol::{Uplink, JOINT_COUNT};
+use tokio::net::UdpSocket;
+
+/// One simulated unit on a real socket: hello, 30 Hz skeletons of one standing person, and
+/// answers to the host's requests on its own (offset) clock.
+pub async fn unit_task(
+    mut unit: SimUnit,
+    host: std::net::SocketAddr,
+    clock: HostClock,
+    person: [[f64; 3]; JOINT_COUNT],
+    stop: Arc<tokio::sync::Notify>,
+) {
+    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let hello = unit.hello();
+    sock.send_to(&unit.seal(&hello), host).await.unwrap();
+    let mut frame = tokio::time::interval(Duration::from_millis(33));
+    let mut buf = [0u8; 1024];
+    loop {
+        tokio::select! {
+            () = stop.notified() => break,
+            _ = frame.tick() => {
+                if let Some(sk) = unit.capture(clock.now_us(), &[person]) {
+                    let bytes = unit.seal(&Uplink::Skeletons(sk));
+                    let _ = sock.send_to(&bytes, host).await;
+                }
+            }
+            r = sock.recv_from(&mut buf) => {
+                if let Ok((n, _)) = r {
+                    let received = clock.now_us();
+                    if let Some(reply) = unit.answer(&buf[..n], received, clock.now_us()) {
+                        let _ = sock.send_to(&reply, host).await;
+                    }
+                }
+            }
+        }
+    }
+}
 
 /// Host time of script time 0, us.
 pub const T0_US: i64 = 1_000_000;

@@ -1,0 +1,250 @@
+//! `host run` reloads on SIGHUP as systemd's `ExecReload` sends it: a broken site file is
+//! refused with its error while the old one stays in force; a good one (a new zone, a new
+//! unit) and a key rotation take effect without a restart; the track of a person standing
+//! there all along keeps its id; the rotation retires the old key file once the unit speaks
+//! under the new key; the recording replays to the same result.
+
+mod common;
+
+use std::collections::BTreeSet;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::time::Duration;
+
+use host::pipeline::Input;
+use host::record::read::{read, Record};
+use host::service::HostClock;
+use host::sim::{SimUnit, SimUnitConfig, Walker};
+use host::site::Site;
+use protocol::UnitKey;
+
+const OLD: &str = "1111111111111111111111111111111111111111111111111111111111111111";
+const NEW: &str = "2222222222222222222222222222222222222222222222222222222222222222";
+const TWO: &str = "3333333333333333333333333333333333333333333333333333333333333333";
+
+const SITE: &str = r#"
+name = "sighup-test"
+[room]
+outline = [[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]]
+ceiling_m = 2.8
+
+[[unit]]
+id = 1
+position_m = [2.0, 2.0, 2.8]
+rpy_deg = [180.0, 0.0, 0.0]
+"#;
+
+const ADDED: &str = r#"
+[[unit]]
+id = 2
+position_m = [3.0, 2.0, 2.8]
+rpy_deg = [180.0, 0.0, 0.0]
+
+[[zone]]
+name = "nurse-station"
+kind = "area"
+polygon = [[2.0, 1.5], [3.0, 1.5], [3.0, 2.5], [2.0, 2.5]]
+"#;
+
+fn sim_unit(id: u16, key: &str, epoch: u32, site: &Site) -> SimUnit {
+    let mut c = SimUnitConfig::new(id, [0.0, 0.0, 0.0]);
+    c.pose = site.unit(protocol::UnitId(id)).unwrap().camera_to_world;
+    c.key = UnitKey::from_hex(key).unwrap();
+    c.epoch = epoch;
+    c.drop_frame = 0.0;
+    c.miss_person = 0.0;
+    c.view_radius_m = 3.0;
+    SimUnit::new(c, u64::from(id))
+}
+
+fn hup(pid: u32, signal: &str) {
+    let ok = Command::new("kill")
+        .args([signal, &pid.to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "kill {signal} {pid}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_track() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let keys = d.join("keys");
+    std::fs::create_dir(&keys).unwrap();
+    std::fs::write(keys.join("unit-0001.key"), OLD).unwrap();
+    let site_path = d.join("site.toml");
+    std::fs::write(&site_path, SITE).unwrap();
+    let host = env!("CARGO_BIN_EXE_host");
+    let st = Command::new(host)
+        .args(["init-state", "--state-dir"])
+        .arg(d.join("state"))
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{st:?}");
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let addr: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let log = std::fs::File::create(d.join("host.log")).unwrap();
+    let mut child = Command::new(host)
+        .args(["run", "--site"])
+        .arg(&site_path)
+        .arg("--keys")
+        .arg(&keys)
+        .arg("--state-dir")
+        .arg(d.join("state"))
+        .arg("--record")
+        .arg(d.join("rec"))
+        .args(["--listen", &addr.to_string()])
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let clock = HostClock::start();
+    let person = Walker {
+        start: [2.5, 2.0],
+        velocity: [0.0, 0.0],
+        scale: 1.0,
+        phase: 0.0,
+    }
+    .joints_at(0.0);
+    let site1 = Site::parse(SITE, Path::new("site.toml")).unwrap();
+    let site2 = Site::parse(&format!("{SITE}{ADDED}"), Path::new("site.toml")).unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+
+    // Unit 1 under its enrolled key: a confirmed track.
+    let stop_old = Arc::new(tokio::sync::Notify::new());
+    let old_unit = tokio::spawn(common::unit_task(
+        sim_unit(1, OLD, 5, &site1),
+        addr,
+        clock,
+        person,
+        stop_old.clone(),
+    ));
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+
+    // A broken site file: refused, the old one stays in force.
+    std::fs::write(
+        &site_path,
+        "name = \"sighup-test\"\n[room]\nceiling_m = \"high\"\n",
+    )
+    .unwrap();
+    hup(pid, "-HUP");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+
+    // The good file, unit 2 enrolled and unit 1's key rotating: one reload.
+    std::fs::write(&site_path, format!("{SITE}{ADDED}")).unwrap();
+    std::fs::write(keys.join("unit-0001.next.key"), NEW).unwrap();
+    std::fs::write(keys.join("unit-0002.key"), TWO).unwrap();
+    hup(pid, "-HUP");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    // Unit 1 restarts under its new key (its next epoch); unit 2 starts.
+    stop_old.notify_waiters();
+    old_unit.await.unwrap();
+    let stop = Arc::new(tokio::sync::Notify::new());
+    let units = [
+        tokio::spawn(common::unit_task(
+            sim_unit(1, NEW, 6, &site2),
+            addr,
+            clock,
+            person,
+            stop.clone(),
+        )),
+        tokio::spawn(common::unit_task(
+            sim_unit(2, TWO, 1, &site2),
+            addr,
+            clock,
+            person,
+            stop.clone(),
+        )),
+    ];
+    tokio::time::sleep(Duration::from_millis(2000)).await;
+    stop.notify_waiters();
+    for u in units {
+        u.await.unwrap();
+    }
+    hup(pid, "-TERM");
+    let status = tokio::task::spawn_blocking(move || child.wait())
+        .await
+        .unwrap()
+        .unwrap();
+    let log = std::fs::read_to_string(d.join("host.log")).unwrap();
+    assert!(status.success(), "{status:?}\n{log}");
+
+    // The rotation completed on disk: only the new key is left.
+    assert!(!keys.join("unit-0001.next.key").exists(), "{log}");
+    assert_eq!(
+        std::fs::read_to_string(keys.join("unit-0001.key"))
+            .unwrap()
+            .trim(),
+        NEW
+    );
+    assert!(
+        log.contains("site file not reloaded") && log.contains("site.toml"),
+        "the refusal names the file: {log}"
+    );
+
+    // What the host did, from its recording.
+    let files: Vec<_> = {
+        let mut v: Vec<_> = std::fs::read_dir(d.join("rec"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        v.sort();
+        v
+    };
+    let mut reload_us = None;
+    let mut units_seen_after = BTreeSet::new();
+    let (mut before, mut after) = (BTreeSet::new(), BTreeSet::new());
+    let mut entered = Vec::new();
+    for r in read(&files) {
+        match r.unwrap() {
+            Record::Input(Input::Site(s)) => {
+                assert!(
+                    reload_us.is_none(),
+                    "one reload recorded, the refused one not"
+                );
+                assert_eq!(*s.site, site2);
+                reload_us = Some(s.time_us);
+            }
+            Record::Input(Input::Frame(f)) if reload_us.is_some() => {
+                units_seen_after.insert(f.unit.0);
+            }
+            Record::Update(u) => {
+                let ids = u.tracks.iter().map(|t| t.id);
+                match reload_us {
+                    None => before.extend(ids),
+                    Some(_) => after.extend(ids),
+                }
+            }
+            Record::Event(e) if e.kind.name() == "zone_entered" => {
+                entered.push((e.zone.clone(), e.time_us));
+            }
+            _ => {}
+        }
+    }
+    let reload_us = reload_us.expect("the good site file was reloaded");
+    assert_eq!(
+        units_seen_after,
+        BTreeSet::from([1, 2]),
+        "both units accepted: {log}"
+    );
+    assert_eq!(before.len(), 1, "{before:?}");
+    let id = *before.first().unwrap();
+    assert!(after.contains(&id), "track {id} kept its id: {after:?}");
+    assert!(
+        entered
+            .iter()
+            .any(|(z, t)| z.as_deref() == Some("nurse-station") && *t >= reload_us),
+        "the new zone works: {entered:?}"
+    );
+    let report = host::replay::replay(&files, None, |_| {}).unwrap();
+    assert_eq!(report.site_reloads, 1);
+    assert!(report.same(), "{:?}", report.first_difference);
+}
