@@ -57,4 +57,5 @@ pub mod script;
 pub mod service;
 pub mod sim;
 pub mod site;
+pub mod snapshot;
 pub mod state;

@@ -602,10 +602,12 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         epoch = state.downlink_epoch(),
         "host state"
     );
-    let clock = HostClock::start();
+    // The tracks of the last run, if it stopped moments ago: same people, same ids.
+    let (clock, restore) = continue_tracks(&state_dir);
     let started_unix_ns = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64);
+        .map_or(0, |d| d.as_nanos() as u64)
+        .saturating_sub(clock.now_us().saturating_mul(1000));
     let recorder = match &record {
         Some(dir) => {
             // Recorded as loaded, so a recording replays with the site it was made with.
@@ -787,18 +789,32 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             let _ = tokio::signal::ctrl_c().await;
             tracing::info!("shutting down");
         };
-        let summary = service::run_reloadable(
+        let saver = tokio::spawn(save_tracks(outputs.saved.subscribe(), state_dir.clone()));
+        let summary = service::run_controlled(
             socket,
             ingest,
             pipeline,
             outputs.clone(),
             ServiceConfig::default(),
             clock,
-            reloads,
+            service::Control { reloads, restore },
             shutdown,
         )
         .await?;
         reloader.abort();
+        saver.abort();
+        let last = host::snapshot::Snapshot {
+            saved_unix_ms: unix_ms(),
+            host_time_us: clock.now_us(),
+            state: summary.state.clone(),
+        };
+        match host::snapshot::save(&state_dir, &last) {
+            Ok(()) => tracing::info!(
+                tracks = last.state.fusion.track_ids().len(),
+                "tracks saved for a restart"
+            ),
+            Err(e) => tracing::warn!("tracks not saved: {e}"),
+        }
         drop(outputs);
         let _ = logger.await;
         let _ = event_log.await;
@@ -927,4 +943,77 @@ async fn reload_on_hangup(
     }
     #[cfg(not(unix))]
     let _ = (tx, keys_dir, keys, site_path, site);
+}
+
+fn unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+/// The clock and the state to continue from: the last run's save in `state_dir` if it is
+/// recent (`host::snapshot`), else a fresh start. A damaged save is logged, never fatal.
+fn continue_tracks(
+    state_dir: &std::path::Path,
+) -> (
+    HostClock,
+    Option<std::sync::Arc<host::pipeline::PipelineState>>,
+) {
+    use host::snapshot::{load, Loaded};
+    match load(state_dir, unix_ms()) {
+        Ok(Loaded::Continue {
+            snapshot,
+            resume_us,
+        }) => {
+            let ids = snapshot.state.fusion.track_ids();
+            tracing::info!(
+                tracks = ?ids,
+                saved_ms_ago = unix_ms().saturating_sub(snapshot.saved_unix_ms),
+                "continuing the tracks of the last run"
+            );
+            (
+                HostClock::resume(resume_us),
+                Some(std::sync::Arc::new(snapshot.state)),
+            )
+        }
+        Ok(Loaded::TooOld(age_ms)) => {
+            tracing::info!(age_ms, "the last run's tracks are too old to continue");
+            (HostClock::start(), None)
+        }
+        Ok(Loaded::None) => (HostClock::start(), None),
+        Err(e) => {
+            tracing::warn!("starting without the last run's tracks: {e}");
+            (HostClock::start(), None)
+        }
+    }
+}
+
+/// Saves each state the service publishes (every few seconds), off the runtime.
+async fn save_tracks(
+    mut saved: tokio::sync::watch::Receiver<
+        Option<(u64, std::sync::Arc<host::pipeline::PipelineState>)>,
+    >,
+    state_dir: PathBuf,
+) {
+    let mut failing = false;
+    while saved.changed().await.is_ok() {
+        let Some((host_time_us, state)) = saved.borrow_and_update().clone() else {
+            continue;
+        };
+        let dir = state_dir.clone();
+        let snapshot = host::snapshot::Snapshot {
+            saved_unix_ms: unix_ms(),
+            host_time_us,
+            state: (*state).clone(),
+        };
+        let r = tokio::task::spawn_blocking(move || host::snapshot::save(&dir, &snapshot)).await;
+        match r {
+            Ok(Ok(())) => failing = false,
+            Ok(Err(e)) if !failing => {
+                failing = true;
+                tracing::warn!("tracks not saved (a restart will start without them): {e}");
+            }
+            _ => {}
+        }
+    }
 }

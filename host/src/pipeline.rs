@@ -11,8 +11,8 @@
 
 use std::sync::Arc;
 
-use crate::events::{Event, Events};
-use crate::fusion::{FusedUpdate, Fusion, FusionConfig, TrackSnapshot};
+use crate::events::{Event, Events, EventsState};
+use crate::fusion::{FusedUpdate, Fusion, FusionConfig, FusionState, TrackSnapshot};
 use crate::ingest::ViewFrame;
 use crate::liveness::UnitSignal;
 use crate::site::Site;
@@ -29,6 +29,19 @@ pub enum Input {
     Unit(UnitSignal),
     /// The site file, reloaded while the host runs.
     Site(SiteReload),
+    /// The state a restarted host continues from (its first input, when it has one).
+    Restore(Arc<PipelineState>),
+}
+
+/// Everything the pipeline knows about the people in the site: tracks with their ids and
+/// filters, and what the event engine holds for them. A host saves it (`host::snapshot`)
+/// and a restart continues from it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PipelineState {
+    /// The tracker's part.
+    pub fusion: FusionState,
+    /// The event engine's part.
+    pub events: EventsState,
 }
 
 /// A site file reloaded while the host runs (SIGHUP): unit placements, zones, beds and
@@ -101,6 +114,13 @@ impl Pipeline {
                     events: Vec::new(),
                 };
             }
+            Input::Restore(s) => {
+                self.restore((**s).clone());
+                return Step {
+                    update: quiet(s.fusion.time_us()),
+                    events: Vec::new(),
+                };
+            }
             Input::Frame(_) | Input::Tick(_) => {}
         }
         let update = match input {
@@ -110,10 +130,24 @@ impl Pipeline {
                 changes: self.fusion.tick(*now),
                 ..FusedUpdate::default()
             },
-            Input::Unit(_) | Input::Site(_) => FusedUpdate::default(),
+            Input::Unit(_) | Input::Site(_) | Input::Restore(_) => FusedUpdate::default(),
         };
         let events = self.events.update(&update);
         Step { update, events }
+    }
+
+    /// What to save for a restart.
+    pub fn state(&self) -> PipelineState {
+        PipelineState {
+            fusion: self.fusion.state(),
+            events: self.events.state(),
+        }
+    }
+
+    /// Continues from `state` (saved by a host with this site).
+    pub fn restore(&mut self, state: PipelineState) {
+        self.fusion.restore(state.fusion);
+        self.events.restore(state.events);
     }
 
     /// The tracker.

@@ -54,6 +54,8 @@ pub struct ReplayReport {
     pub unit_changes: u64,
     /// Site files reloaded while the host ran.
     pub site_reloads: u64,
+    /// Saved states a restarted host continued from.
+    pub restores: u64,
     /// Updates recorded, and produced by the replay.
     pub updates: (u64, u64),
     /// Updates compared (the shorter of the two series) and how many differed.
@@ -176,6 +178,7 @@ pub fn replay(
                     crate::pipeline::Input::Tick(_) => r.ticks += 1,
                     crate::pipeline::Input::Unit(_) => r.unit_changes += 1,
                     crate::pipeline::Input::Site(_) => r.site_reloads += 1,
+                    crate::pipeline::Input::Restore(_) => r.restores += 1,
                 }
                 let step = p.step(&input);
                 on_step(&step);

@@ -27,26 +27,35 @@ use crate::fusion::{FusedUpdate, FusionStats, Lifecycle, TrackSnapshot};
 use crate::ingest::{DropCounts, Ingest, Outcome, UnitHealth};
 use crate::keys::KeyStore;
 use crate::liveness::{Liveness, LivenessConfig};
-use crate::pipeline::{Input, Pipeline, SiteReload};
+use crate::pipeline::{Input, Pipeline, PipelineState, SiteReload};
 use crate::site::Site;
 
 fn ids(units: &[protocol::UnitId]) -> Vec<u16> {
     units.iter().map(|u| u.0).collect()
 }
 
-/// The host's monotonic clock, microseconds since the service started.
+/// The host's monotonic clock, microseconds since the service started, or since an earlier
+/// run started when this one continues its tracks ([`HostClock::resume`]).
 #[derive(Debug, Clone, Copy)]
-pub struct HostClock(Instant);
+pub struct HostClock(Instant, u64);
 
 impl HostClock {
     /// A clock reading zero now.
     pub fn start() -> Self {
-        HostClock(Instant::now())
+        HostClock(Instant::now(), 0)
+    }
+
+    /// A clock reading `now_us` now: a restarted host continues the time axis its saved
+    /// tracks are on.
+    pub fn resume(now_us: u64) -> Self {
+        HostClock(Instant::now(), now_us)
     }
 
     /// Microseconds since start.
     pub fn now_us(&self) -> u64 {
-        u64::try_from(self.0.elapsed().as_micros()).unwrap_or(u64::MAX)
+        u64::try_from(self.0.elapsed().as_micros())
+            .unwrap_or(u64::MAX)
+            .saturating_add(self.1)
     }
 }
 
@@ -80,6 +89,9 @@ pub struct Outputs {
     pub health: watch::Sender<IngestReport>,
     /// The site file in force when it was reloaded while the host runs; `None` until then.
     pub site: watch::Sender<Option<Arc<Site>>>,
+    /// The pipeline's state every [`ServiceConfig::save_every`], with the host time it was
+    /// taken at: what a host saves to continue its tracks after a restart.
+    pub saved: watch::Sender<Option<(u64, Arc<PipelineState>)>>,
 }
 
 /// What the operator changed while the host runs (SIGHUP), each checked before it is sent:
@@ -107,6 +119,7 @@ impl Outputs {
             events: broadcast::channel(capacity.max(1)).0,
             health: watch::channel(IngestReport::default()).0,
             site: watch::channel(None).0,
+            saved: watch::channel(None).0,
         }
     }
 }
@@ -125,6 +138,8 @@ pub struct ServiceConfig {
     pub queue: usize,
     /// When units count as offline or their sensors as faulty.
     pub liveness: LivenessConfig,
+    /// Interval of the pipeline's state on [`Outputs::saved`].
+    pub save_every: Duration,
 }
 
 impl Default for ServiceConfig {
@@ -134,6 +149,7 @@ impl Default for ServiceConfig {
             report_every: Duration::from_secs(1),
             queue: 4096,
             liveness: LivenessConfig::default(),
+            save_every: Duration::from_secs(5),
         }
     }
 }
@@ -149,6 +165,29 @@ pub struct Summary {
     pub events: u64,
     /// Tracks alive at the end.
     pub tracks: Vec<TrackSnapshot>,
+    /// The pipeline's state at the end, for a restart to continue from.
+    pub state: PipelineState,
+}
+
+/// What the service takes besides the datagrams: reloads while it runs, and the state a
+/// restarted host continues from (fused first, and published, so it is recorded first).
+#[derive(Debug)]
+pub struct Control {
+    /// Reloads (SIGHUP).
+    pub reloads: mpsc::Receiver<Reload>,
+    /// The saved state to continue from.
+    pub restore: Option<Arc<PipelineState>>,
+}
+
+impl Control {
+    /// No reloads, nothing to continue from.
+    pub fn none() -> Self {
+        Control {
+            // The sender is dropped at once: the channel reads as closed.
+            reloads: mpsc::channel(1).1,
+            restore: None,
+        }
+    }
 }
 
 /// Runs ingest and the pipeline (fusion and events; a bare [`crate::fusion::Fusion`] gets
@@ -165,45 +204,65 @@ pub async fn run(
     clock: HostClock,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Summary> {
-    // Nothing is ever sent: the sender is dropped at once and the channel reads as closed.
-    let (_, reloads) = mpsc::channel(1);
-    run_reloadable(
-        socket, ingest, pipeline, outputs, cfg, clock, reloads, shutdown,
+    run_controlled(
+        socket,
+        ingest,
+        pipeline,
+        outputs,
+        cfg,
+        clock,
+        Control::none(),
+        shutdown,
     )
     .await
 }
 
-/// [`run`], taking [`Reload`]s while it runs: keys apply at once in ingest (no unit loses
-/// its state), a site goes to the pipeline in order with the frames (no track is dropped)
-/// and is published on [`Outputs::site`].
+/// [`run`], under `control`: it first continues from the saved state if there is one, then
+/// takes [`Reload`]s while it runs: keys apply at once in ingest (no unit loses its state), a
+/// site goes to the pipeline in order with the frames (no track is dropped) and is published
+/// on [`Outputs::site`].
 ///
 /// # Errors
 /// Only if a task panicked; socket errors are logged and survived.
 #[allow(clippy::too_many_arguments)]
-pub async fn run_reloadable(
+pub async fn run_controlled(
     socket: UdpSocket,
     mut ingest: Ingest,
     pipeline: impl Into<Pipeline>,
     outputs: Outputs,
     cfg: ServiceConfig,
     clock: HostClock,
-    mut reloads: mpsc::Receiver<Reload>,
+    control: Control,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<Summary> {
+    let Control {
+        mut reloads,
+        restore,
+    } = control;
     let (tx, mut rx) = mpsc::channel::<Input>(cfg.queue.max(1));
     let mut pipeline: Pipeline = pipeline.into();
     let out = outputs.clone();
     let fusion_task = tokio::spawn(async move {
         let mut tick = tokio::time::interval(cfg.tick);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut save = tokio::time::interval(cfg.save_every.max(Duration::from_millis(100)));
+        save.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut raised = 0u64;
+        let mut first = restore.map(Input::Restore);
         loop {
-            let input = tokio::select! {
-                v = rx.recv() => match v {
-                    Some(input) => input,
-                    None => break,
+            let input = match first.take() {
+                Some(input) => input,
+                None => tokio::select! {
+                    v = rx.recv() => match v {
+                        Some(input) => input,
+                        None => break,
+                    },
+                    _ = tick.tick() => Input::Tick(i64::try_from(clock.now_us()).unwrap_or(i64::MAX)),
+                    _ = save.tick() => {
+                        out.saved.send_replace(Some((clock.now_us(), Arc::new(pipeline.state()))));
+                        continue;
+                    }
                 },
-                _ = tick.tick() => Input::Tick(i64::try_from(clock.now_us()).unwrap_or(i64::MAX)),
             };
             // Published before it is fused, so the recorder has every input in fusion's order.
             let input = Arc::new(input);
@@ -336,6 +395,7 @@ pub async fn run_reloadable(
         fusion: pipeline.fusion().stats(),
         events,
         tracks: pipeline.tracks(),
+        state: pipeline.state(),
     })
 }
 

@@ -63,7 +63,7 @@ async fn three_units_and_an_attacker_over_loopback() {
             SimUnit::new(c, 9),
             host_addr,
             clock,
-            person,
+            vec![person],
             stop.clone(),
         )));
     }

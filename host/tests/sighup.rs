@@ -8,7 +8,6 @@ mod common;
 
 use std::collections::BTreeSet;
 use std::path::Path;
-use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -58,15 +57,6 @@ fn sim_unit(id: u16, key: &str, epoch: u32, site: &Site) -> SimUnit {
     SimUnit::new(c, u64::from(id))
 }
 
-fn hup(pid: u32, signal: &str) {
-    let ok = Command::new("kill")
-        .args([signal, &pid.to_string()])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok, "kill {signal} {pid}");
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_track() {
     let dir = tempfile::tempdir().unwrap();
@@ -76,36 +66,14 @@ async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_t
     std::fs::write(keys.join("unit-0001.key"), OLD).unwrap();
     let site_path = d.join("site.toml");
     std::fs::write(&site_path, SITE).unwrap();
-    let host = env!("CARGO_BIN_EXE_host");
-    let st = Command::new(host)
-        .args(["init-state", "--state-dir"])
-        .arg(d.join("state"))
-        .output()
-        .unwrap();
-    assert!(st.status.success(), "{st:?}");
-    let port = std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let addr: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
-    let log = std::fs::File::create(d.join("host.log")).unwrap();
-    let mut child = Command::new(host)
-        .args(["run", "--site"])
-        .arg(&site_path)
-        .arg("--keys")
-        .arg(&keys)
-        .arg("--state-dir")
-        .arg(d.join("state"))
-        .arg("--record")
-        .arg(d.join("rec"))
-        .args(["--listen", &addr.to_string()])
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .stdin(Stdio::null())
-        .spawn()
-        .unwrap();
-    let pid = child.id();
+    let rec = d.join("rec");
+    let host = common::HostProcess::start(
+        d,
+        &site_path,
+        &keys,
+        &["--record".as_ref(), rec.as_os_str()],
+    );
+    let addr = host.addr;
     let clock = HostClock::start();
     let person = Walker {
         start: [2.5, 2.0],
@@ -124,7 +92,7 @@ async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_t
         sim_unit(1, OLD, 5, &site1),
         addr,
         clock,
-        person,
+        vec![person],
         stop_old.clone(),
     ));
     tokio::time::sleep(Duration::from_millis(1500)).await;
@@ -135,14 +103,14 @@ async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_t
         "name = \"sighup-test\"\n[room]\nceiling_m = \"high\"\n",
     )
     .unwrap();
-    hup(pid, "-HUP");
+    host.signal("-HUP");
     tokio::time::sleep(Duration::from_millis(500)).await;
 
     // The good file, unit 2 enrolled and unit 1's key rotating: one reload.
     std::fs::write(&site_path, format!("{SITE}{ADDED}")).unwrap();
     std::fs::write(keys.join("unit-0001.next.key"), NEW).unwrap();
     std::fs::write(keys.join("unit-0002.key"), TWO).unwrap();
-    hup(pid, "-HUP");
+    host.signal("-HUP");
     tokio::time::sleep(Duration::from_millis(500)).await;
     // Unit 1 restarts under its new key (its next epoch); unit 2 starts.
     stop_old.notify_waiters();
@@ -153,14 +121,14 @@ async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_t
             sim_unit(1, NEW, 6, &site2),
             addr,
             clock,
-            person,
+            vec![person],
             stop.clone(),
         )),
         tokio::spawn(common::unit_task(
             sim_unit(2, TWO, 1, &site2),
             addr,
             clock,
-            person,
+            vec![person],
             stop.clone(),
         )),
     ];
@@ -169,13 +137,7 @@ async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_t
     for u in units {
         u.await.unwrap();
     }
-    hup(pid, "-TERM");
-    let status = tokio::task::spawn_blocking(move || child.wait())
-        .await
-        .unwrap()
-        .unwrap();
-    let log = std::fs::read_to_string(d.join("host.log")).unwrap();
-    assert!(status.success(), "{status:?}\n{log}");
+    let log = host.stop().await;
 
     // The rotation completed on disk: only the new key is left.
     assert!(!keys.join("unit-0001.next.key").exists(), "{log}");
@@ -191,14 +153,7 @@ async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_t
     );
 
     // What the host did, from its recording.
-    let files: Vec<_> = {
-        let mut v: Vec<_> = std::fs::read_dir(d.join("rec"))
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .collect();
-        v.sort();
-        v
-    };
+    let files = common::recording(&rec);
     let mut reload_us = None;
     let mut units_seen_after = BTreeSet::new();
     let (mut before, mut after) = (BTreeSet::new(), BTreeSet::new());

@@ -124,7 +124,7 @@ pub fn load(files: &[PathBuf], filter: &JointFilter) -> Result<Tracks, ReadError
                     });
                 }
             }
-            Record::Input(Input::Tick(_) | Input::Unit(_) | Input::Site(_))
+            Record::Input(Input::Tick(_) | Input::Unit(_) | Input::Site(_) | Input::Restore(_))
             | Record::Update(_)
             | Record::Event(_) => {}
         }

@@ -43,7 +43,7 @@ pub const HANDOVER_WITHIN_US: i64 = 5_000_000;
 
 const STAGES: [BedStage; 3] = [BedStage::Movement, BedStage::Rising, BedStage::OutOfBed];
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 enum Phase {
     /// Nobody in the bed; a track lying in it since then may become the occupant.
     Empty { candidate: Option<(TrackId, i64)> },
@@ -68,6 +68,10 @@ struct Bed {
     level: BedExitLevel,
     phase: Phase,
 }
+
+/// Each bed's phase, by zone name, and the newest track id seen.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BedsState(Vec<(String, Phase)>, TrackId);
 
 /// The bed-exit detector of a site.
 #[derive(Debug)]
@@ -105,6 +109,27 @@ impl Beds {
                 .collect(),
             newest: 0,
         }
+    }
+
+    /// What to save.
+    pub fn state(&self) -> BedsState {
+        BedsState(
+            self.beds
+                .iter()
+                .map(|b| (b.zone.name.clone(), b.phase.clone()))
+                .collect(),
+            self.newest,
+        )
+    }
+
+    /// Resumes from `state`, bed by zone name.
+    pub fn restore(&mut self, state: BedsState) {
+        for (name, phase) in state.0 {
+            if let Some(b) = self.beds.iter_mut().find(|b| b.zone.name == name) {
+                b.phase = phase;
+            }
+        }
+        self.newest = self.newest.max(state.1);
     }
 
     /// Takes `site`'s beds and thresholds (a reloaded site file); a bed that keeps its name

@@ -33,7 +33,7 @@ const RECOVER_HOLD_US: i64 = 500_000;
 /// A fall's evidence starts this long before the drop, us.
 const EVIDENCE_BEFORE_US: i64 = 3_000_000;
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 enum Phase {
     Up,
     /// Down (since then) without a rapid drop (yet: the head may still be on its way down, so
@@ -62,6 +62,10 @@ struct Thresholds {
     still_s: f64,
 }
 
+/// Every track's fall phase.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FallsState(BTreeMap<TrackId, Phase>);
+
 /// The fall detector of a site.
 #[derive(Debug)]
 pub struct Falls {
@@ -78,6 +82,16 @@ impl Falls {
             zones: site.zones.clone(),
             phases: BTreeMap::new(),
         }
+    }
+
+    /// What to save.
+    pub fn state(&self) -> FallsState {
+        FallsState(self.phases.clone())
+    }
+
+    /// Resumes from `state`.
+    pub fn restore(&mut self, state: FallsState) {
+        self.phases = state.0;
     }
 
     /// Takes `site`'s thresholds and zones (a reloaded site file); falls under way stay

@@ -14,13 +14,13 @@ use super::{Direction, EventKind, History, Sink};
 use crate::fusion::{TrackId, TrackSnapshot};
 use crate::site::Site;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 enum Side {
     Left,
     Right,
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq)]
 struct Settled {
     side: Side,
     /// The last position on that side, clear of the line, and when.
@@ -57,6 +57,10 @@ impl Line {
         ((p[0] - self.a[0]) * d[0] + (p[1] - self.a[1]) * d[1]) / (d[0] * d[0] + d[1] * d[1])
     }
 }
+
+/// Each count line's counts and who is on which side, by zone name.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LinesState(Vec<(String, u64, u64, BTreeMap<TrackId, Settled>)>);
 
 /// The count lines of a site.
 #[derive(Debug)]
@@ -105,6 +109,27 @@ impl Lines {
             }
         }
         *self = fresh;
+    }
+
+    /// What to save.
+    pub fn state(&self) -> LinesState {
+        LinesState(
+            self.lines
+                .iter()
+                .map(|l| (l.zone.clone(), l.count_in, l.count_out, l.people.clone()))
+                .collect(),
+        )
+    }
+
+    /// Resumes from `state`, line by zone name.
+    pub fn restore(&mut self, state: LinesState) {
+        for (zone, count_in, count_out, people) in state.0 {
+            if let Some(l) = self.lines.iter_mut().find(|l| l.zone == zone) {
+                l.count_in = count_in;
+                l.count_out = count_out;
+                l.people = people;
+            }
+        }
     }
 
     /// Takes one confirmed track update.

@@ -263,7 +263,7 @@ impl TraceSample {
 const HISTORY_US: i64 = 15_000_000;
 
 /// One track's recent samples, oldest first, one per update.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, PartialEq)]
 pub struct History {
     samples: VecDeque<TraceSample>,
 }
@@ -368,6 +368,18 @@ pub enum Forget {
     },
 }
 
+/// What the event engine knows about the tracks, saved so a restarted host carries on:
+/// histories, zone and bed occupants, falls under way, count lines, the next event id.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EventsState {
+    histories: BTreeMap<TrackId, History>,
+    zones: zones::ZonesState,
+    lines: lines::LinesState,
+    falls: fall::FallsState,
+    beds: bed_exit::BedsState,
+    next_id: u64,
+}
+
 /// The event engine of one site.
 #[derive(Debug)]
 pub struct Events {
@@ -393,6 +405,28 @@ impl Events {
                 out: Vec::new(),
             },
         }
+    }
+
+    /// What to save.
+    pub fn state(&self) -> EventsState {
+        EventsState {
+            histories: self.histories.clone(),
+            zones: self.zones.state(),
+            lines: self.lines.state(),
+            falls: self.falls.state(),
+            beds: self.beds.state(),
+            next_id: self.sink.next_id,
+        }
+    }
+
+    /// Resumes from `state` (this engine's site decides which zones and beds exist).
+    pub fn restore(&mut self, state: EventsState) {
+        self.histories = state.histories;
+        self.zones.restore(state.zones);
+        self.lines.restore(state.lines);
+        self.falls.restore(state.falls);
+        self.beds.restore(state.beds);
+        self.sink.next_id = self.sink.next_id.max(state.next_id);
     }
 
     /// Takes the zones, rules and thresholds of `site` (a reloaded site file) without losing

@@ -16,7 +16,7 @@ use super::{secs, us, EventKind, ExitReason, Forget, History, Sink};
 use crate::fusion::{TrackId, TrackSnapshot};
 use crate::site::{Site, Zone};
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq)]
 struct Member {
     /// Debounced: inside since `entered_us`.
     inside: bool,
@@ -57,6 +57,10 @@ impl ZoneState {
     }
 }
 
+/// Who is in which zone, by zone name: what a restarted host resumes from.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ZonesState(Vec<(String, BTreeMap<TrackId, Member>, bool)>);
+
 /// The zone detector of a site.
 #[derive(Debug)]
 pub struct Zones {
@@ -96,6 +100,26 @@ impl Zones {
             }
         }
         *self = fresh;
+    }
+
+    /// What to save.
+    pub fn state(&self) -> ZonesState {
+        ZonesState(
+            self.zones
+                .iter()
+                .map(|z| (z.zone.name.clone(), z.members.clone(), z.over_max))
+                .collect(),
+        )
+    }
+
+    /// Resumes from `state`, zone by zone name (zones no longer in the site are skipped).
+    pub fn restore(&mut self, state: ZonesState) {
+        for (name, members, over_max) in state.0 {
+            if let Some(z) = self.zones.iter_mut().find(|z| z.zone.name == name) {
+                z.members = members;
+                z.over_max = over_max;
+            }
+        }
     }
 
     /// Takes one confirmed track update.

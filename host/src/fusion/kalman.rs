@@ -3,7 +3,7 @@
 //! which is what makes a 15-joint update cost a few hundred flops.
 
 /// One joint: position and velocity in world metres and metres per second.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct JointFilter {
     /// Position, world metres.
     pub pos: [f64; 3],

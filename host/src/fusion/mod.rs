@@ -38,7 +38,7 @@ use kalman::JointFilter;
 pub type TrackId = u64;
 
 /// Where a track is in its life.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum TrackState {
     /// Seen too few times to be trusted as a person.
     Tentative,
@@ -265,13 +265,13 @@ struct Observation {
     score: u8,
 }
 
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize, PartialEq)]
 struct BoneStat {
     mean: f64,
     n: u32,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 struct Track {
     id: TrackId,
     state: TrackState,
@@ -345,6 +345,27 @@ impl Track {
     }
 }
 
+/// What the tracker knows, saved so a restarted host continues its tracks with their ids.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FusionState {
+    tracks: Vec<Track>,
+    next_id: TrackId,
+    now_us: i64,
+    last_capture: Vec<(UnitId, i64, Vec<TrackId>)>,
+}
+
+impl FusionState {
+    /// The newest capture time it had fused, us.
+    pub fn time_us(&self) -> i64 {
+        self.now_us
+    }
+
+    /// Its tracks' ids.
+    pub fn track_ids(&self) -> Vec<TrackId> {
+        self.tracks.iter().map(|t| t.id).collect()
+    }
+}
+
 /// The tracker: all tracks of a site.
 #[derive(Debug)]
 pub struct Fusion {
@@ -394,6 +415,39 @@ impl Fusion {
                 )
             })
             .collect()
+    }
+
+    /// What to save.
+    pub fn state(&self) -> FusionState {
+        let mut last_capture: Vec<_> = self
+            .last_capture
+            .iter()
+            .map(|(u, (t, ids))| (*u, *t, ids.clone()))
+            .collect();
+        last_capture.sort_by_key(|(u, _, _)| *u);
+        FusionState {
+            tracks: self.tracks.clone(),
+            next_id: self.next_id,
+            now_us: self.now_us,
+            last_capture,
+        }
+    }
+
+    /// Resumes from `state`: its tracks, with their ids, and the ids after them.
+    pub fn restore(&mut self, state: FusionState) {
+        self.tracks = state.tracks;
+        self.next_id = self.next_id.max(state.next_id);
+        self.now_us = self.now_us.max(state.now_us);
+        self.last_capture = state
+            .last_capture
+            .into_iter()
+            .map(|(u, t, ids)| (u, (t, ids)))
+            .collect();
+    }
+
+    /// Number of live tracks.
+    pub fn track_count(&self) -> usize {
+        self.tracks.len()
     }
 
     /// Takes the unit placements of `site` (a reloaded site file); every track stays. Frames

@@ -48,6 +48,9 @@ pub mod topic {
     pub const UNITS: &str = "/units";
     /// Every reload of the site file ([`super::SiteMessage`]), in fusion's order.
     pub const SITE: &str = "/site";
+    /// The saved state a restarted host continued from ([`crate::pipeline::PipelineState`]),
+    /// its session's first input.
+    pub const RESTORE: &str = "/restore";
     /// Every fused update ([`crate::output::json::UpdateMessage`]).
     pub const TRACKS: &str = "/tracks";
     /// Every event ([`crate::events::Event`]).
@@ -201,6 +204,7 @@ mod schema {
     pub const FRAME: &str = r#"{"title":"ceiling_pose.Frame","type":"object","properties":{"unit":{"type":"integer"},"epoch":{"type":"integer"},"seq":{"type":"integer"},"capture_us":{"type":"integer"},"arrival_us":{"type":"integer"},"unit_capture_us":{"type":"integer"},"latency_us":{"type":"integer"},"people":{"type":"array","items":{"type":"object","properties":{"index":{"type":"integer"},"joints_mm":{"type":"array","items":{"type":"array","items":{"type":"integer"}}},"visible":{"type":"integer"},"confidence":{"type":"array","items":{"type":"integer"}},"score":{"type":"integer"}}}}}}"#;
     pub const TICK: &str = r#"{"title":"ceiling_pose.Tick","type":"object","properties":{"time_us":{"type":"integer"}}}"#;
     pub const UPDATE: &str = r#"{"title":"ceiling_pose.Update","type":"object","properties":{"time_us":{"type":"integer"},"unit":{"type":["integer","null"]},"tracks":{"type":"array","items":{"type":"object","properties":{"id":{"type":"integer"},"state":{"type":"string"},"time_us":{"type":"integer"},"position":{"type":"array","items":{"type":"number"}},"velocity":{"type":"array","items":{"type":"number"}},"joints":{"type":"array","items":{"type":"array","items":{"type":"number"}}},"sigma_m":{"type":"array","items":{"type":"number"}},"observed":{"type":"integer"},"units":{"type":"array","items":{"type":"integer"}},"hits":{"type":"integer"}}}},"changes":{"type":"array","items":{"type":"object","properties":{"change":{"type":"string"},"track":{"type":"integer"},"from":{"type":"integer"},"into":{"type":"integer"}}}}}}"#;
+    pub const RESTORE: &str = r#"{"title":"ceiling_pose.Restore","type":"object","properties":{"fusion":{"type":"object"},"events":{"type":"object"}}}"#;
     pub const SITE: &str = r#"{"title":"ceiling_pose.Site","type":"object","properties":{"time_us":{"type":"integer"},"site_toml":{"type":"string"}}}"#;
     pub const UNIT: &str = r#"{"title":"ceiling_pose.Unit","type":"object","properties":{"time_us":{"type":"integer"},"unit":{"type":"integer"},"change":{"type":"string"}},"additionalProperties":true}"#;
     pub const EVENT: &str = r#"{"title":"ceiling_pose.Event","type":"object","properties":{"id":{"type":"integer"},"time_us":{"type":"integer"},"track":{"type":["integer","null"]},"unit":{"type":"integer"},"zone":{"type":["string","null"]},"kind":{"type":"string"},"evidence":{"type":"array","items":{"type":"object","properties":{"t_us":{"type":"integer"},"head_m":{"type":"number"},"torso_m":{"type":"number"},"floor":{"type":"array","items":{"type":"number"}}}}}},"additionalProperties":true}"#;
@@ -291,6 +295,7 @@ struct Channels {
     ticks: u16,
     units: u16,
     site: u16,
+    restore: u16,
     tracks: u16,
     events: u16,
 }
@@ -418,6 +423,7 @@ impl Recorder {
             ticks: channel(topic::TICKS, schema::TICK, "ceiling_pose.Tick")?,
             units: channel(topic::UNITS, schema::UNIT, "ceiling_pose.Unit")?,
             site: channel(topic::SITE, schema::SITE, "ceiling_pose.Site")?,
+            restore: channel(topic::RESTORE, schema::RESTORE, "ceiling_pose.Restore")?,
             tracks: channel(topic::TRACKS, schema::UPDATE, "ceiling_pose.Update")?,
             events: channel(topic::EVENTS, schema::EVENT, "ceiling_pose.Event")?,
         };
@@ -479,6 +485,11 @@ impl Recorder {
                     |c| c.units,
                     u.time_us,
                     serde_json::to_vec(u).unwrap_or_default(),
+                ),
+                Input::Restore(s) => (
+                    |c| c.restore,
+                    s.fusion.time_us(),
+                    serde_json::to_vec(&**s).unwrap_or_default(),
                 ),
                 Input::Site(r) => (
                     |c| c.site,

@@ -180,6 +180,8 @@ impl Iterator for Reader {
                 }
                 topic::UNITS => decode::<crate::liveness::UnitSignal>(path, &m)
                     .map(|u| Record::Input(Input::Unit(u))),
+                topic::RESTORE => decode::<crate::pipeline::PipelineState>(path, &m)
+                    .map(|s| Record::Input(Input::Restore(std::sync::Arc::new(s)))),
                 topic::SITE => decode::<super::SiteMessage>(path, &m).and_then(|s| {
                     let site = Site::parse(&s.site_toml, Path::new("(recorded site reload)"))
                         .map_err(|e| bad(e.to_string()))?;

@@ -25,7 +25,7 @@ pub async fn unit_task(
     mut unit: SimUnit,
     host: std::net::SocketAddr,
     clock: HostClock,
-    person: [[f64; 3]; JOINT_COUNT],
+    people: Vec<[[f64; 3]; JOINT_COUNT]>,
     stop: Arc<tokio::sync::Notify>,
 ) {
     let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
@@ -37,7 +37,7 @@ pub async fn unit_task(
         tokio::select! {
             () = stop.notified() => break,
             _ = frame.tick() => {
-                if let Some(sk) = unit.capture(clock.now_us(), &[person]) {
+                if let Some(sk) = unit.capture(clock.now_us(), &people) {
                     let bytes = unit.seal(&Uplink::Skeletons(sk));
                     let _ = sock.send_to(&bytes, host).await;
                 }
@@ -171,4 +171,102 @@ pub fn run(site: &Site, people: &[Script], seconds: f64, seed: u64) -> Vec<Event
         .iter()
         .flat_map(|i| p.step(i).events)
         .collect()
+}
+
+/// A `host run` process for the tests that drive the binary: its state directory initialised,
+/// its log (stdout and stderr) in `host.log` of `dir`, listening on a free loopback port.
+pub struct HostProcess {
+    /// The process.
+    pub child: std::process::Child,
+    /// Where it listens.
+    pub addr: std::net::SocketAddr,
+    log: std::path::PathBuf,
+}
+
+impl HostProcess {
+    /// Starts `host run --site SITE --keys KEYS --state-dir DIR/state --listen ...` plus
+    /// `extra` arguments.
+    pub fn start(dir: &Path, site: &Path, keys: &Path, extra: &[&std::ffi::OsStr]) -> Self {
+        let port = std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let addr = format!("127.0.0.1:{port}").parse().unwrap();
+        Self::start_on(dir, site, keys, addr, extra)
+    }
+
+    /// [`HostProcess::start`] on `addr`.
+    pub fn start_on(
+        dir: &Path,
+        site: &Path,
+        keys: &Path,
+        addr: std::net::SocketAddr,
+        extra: &[&std::ffi::OsStr],
+    ) -> Self {
+        let host = env!("CARGO_BIN_EXE_host");
+        let state = dir.join("state");
+        if !state.join("host-state.toml").exists() {
+            let st = std::process::Command::new(host)
+                .args(["init-state", "--state-dir"])
+                .arg(&state)
+                .output()
+                .unwrap();
+            assert!(st.status.success(), "{st:?}");
+        }
+        let log = dir.join("host.log");
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log)
+            .unwrap();
+        let child = std::process::Command::new(host)
+            .args(["run", "--site"])
+            .arg(site)
+            .arg("--keys")
+            .arg(keys)
+            .arg("--state-dir")
+            .arg(&state)
+            .args(["--listen", &addr.to_string()])
+            .args(extra)
+            .stdout(file.try_clone().unwrap())
+            .stderr(file)
+            .stdin(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        HostProcess { child, addr, log }
+    }
+
+    /// Sends `signal` (`-HUP`, `-TERM`).
+    pub fn signal(&self, signal: &str) {
+        let ok = std::process::Command::new("kill")
+            .args([signal, &self.child.id().to_string()])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill {signal}");
+    }
+
+    /// Stops it with SIGTERM (as systemd does) and returns its log; panics unless it exited
+    /// cleanly.
+    pub async fn stop(mut self) -> String {
+        self.signal("-TERM");
+        let status = tokio::task::spawn_blocking(move || self.child.wait())
+            .await
+            .unwrap()
+            .unwrap();
+        let log = std::fs::read_to_string(&self.log).unwrap_or_default();
+        assert!(status.success(), "{status:?}\n{log}");
+        log
+    }
+}
+
+/// The recording files of `dir`, in name order.
+pub fn recording(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    v.sort();
+    v
 }
