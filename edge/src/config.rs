@@ -22,6 +22,7 @@
 //! [people]
 //! background = "/var/lib/ceiling-pose/background.bin"   # optional; learned if absent
 //! learn_frames = 30
+//! adapt_after_s = 120     # optional: lasting room changes become background (0: never)
 //! ```
 //!
 //! The other sources (`docs/edge-sources.md`):
@@ -233,6 +234,10 @@ pub struct PeopleConfig {
     /// Frames to learn the background from.
     #[serde(default)]
     pub learn_frames: Option<usize>,
+    /// A lasting change of the room (furniture moved) becomes background after this long,
+    /// seconds; 0: never adapt. People never become background (`edge::people::background`).
+    #[serde(default)]
+    pub adapt_after_s: Option<f64>,
 }
 
 /// The whole file.
@@ -346,6 +351,14 @@ impl UnitConfig {
         }
         if self.model.iterations.is_some_and(|n| n == 0 || n > 64) {
             return Err(invalid("model.iterations", "must be 1..=64"));
+        }
+        if let Some(s) = self.people.adapt_after_s {
+            if !(s.is_finite() && (s == 0.0 || (1.0..=86_400.0).contains(&s))) {
+                return Err(invalid(
+                    "people.adapt_after_s",
+                    format!("{s}: seconds, 1..=86400 (0: never adapt)"),
+                ));
+            }
         }
         Ok((host, bind))
     }
@@ -498,6 +511,21 @@ path = "weights/edge-top"
         .unwrap();
         c.check().unwrap();
         assert_eq!(c.sensor.view, "top");
+        assert_eq!(c.people.adapt_after_s, Some(120.0));
+    }
+
+    #[test]
+    fn the_background_adaptation_time_is_checked() {
+        let with = |v: &str| {
+            let text = format!("{GOOD}\n[people]\nadapt_after_s = {v}\n");
+            UnitConfig::parse(&text, "unit.toml").unwrap().check()
+        };
+        with("0").unwrap();
+        with("600").unwrap();
+        for bad in ["-1", "0.5", "1e9", "nan"] {
+            let e = with(bad).unwrap_err().to_string();
+            assert!(e.starts_with("people.adapt_after_s"), "{bad}: {e}");
+        }
     }
 
     #[test]

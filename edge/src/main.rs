@@ -268,6 +268,16 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
     if let Some(n) = cfg.people.learn_frames {
         pc.learn_frames = n;
     }
+    match cfg.people.adapt_after_s {
+        Some(0.0) => pc.adapt = None,
+        Some(s) => {
+            pc.adapt = Some(edge::people::background::AdaptConfig {
+                after_us: (s * 1e6) as u64,
+                ..Default::default()
+            })
+        }
+        None => {}
+    }
     let report = run(
         source,
         estimator.as_ref(),

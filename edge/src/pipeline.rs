@@ -23,7 +23,7 @@ use std::path::PathBuf;
 use protocol::{Hello, ModelVersion, SemVer, SensorState, UnitId, UnitKey};
 
 use crate::epoch::{EpochError, EpochFile};
-use crate::people::background::Background;
+use crate::people::background::{AdaptConfig, Background};
 use crate::people::FinderConfig;
 use crate::pose_model::PoseModel;
 use crate::queue::{DropOldest, Pop};
@@ -57,6 +57,8 @@ pub struct PipelineConfig {
     pub background_file: Option<PathBuf>,
     /// Frames to learn the background from.
     pub learn_frames: usize,
+    /// How the background adapts to the room changing; `None`: never.
+    pub adapt: Option<AdaptConfig>,
     /// Most people per frame sent (largest first; beyond 4, further `Skeletons` frames with
     /// the same capture time carry them).
     pub max_people: usize,
@@ -88,6 +90,7 @@ impl PipelineConfig {
             background: None,
             background_file: None,
             learn_frames: 30,
+            adapt: Some(AdaptConfig::default()),
             max_people: MAX_PEOPLE_PER_FRAME,
             queue: 2,
             status_every: Duration::from_secs(1),
@@ -202,6 +205,16 @@ fn capture<S: DepthSource>(
     queue.close();
 }
 
+/// Saves a background the processor learned or adapted, if a file is configured.
+fn save_background(processor: &mut FrameProcessor, path: Option<&std::path::Path>) {
+    if let (Some(bg), Some(path)) = (processor.take_learned(), path) {
+        match bg.save(path) {
+            Ok(()) => tracing::info!(path = %path.display(), "background saved"),
+            Err(e) => tracing::error!("saving the background: {e}"),
+        }
+    }
+}
+
 fn board_temperature() -> Option<i16> {
     let s = std::fs::read_to_string("/sys/class/thermal/thermal_zone0/temp").ok()?;
     let milli: i32 = s.trim().parse().ok()?;
@@ -244,6 +257,7 @@ pub fn run<S: DepthSource + Send + 'static>(
         background: cfg.background.clone(),
         learn_frames: cfg.learn_frames,
         max_people: cfg.max_people,
+        adapt: cfg.adapt,
     });
     let mut out = Vec::new();
     let mut session = UnitSession::start(
@@ -324,14 +338,7 @@ pub fn run<S: DepthSource + Send + 'static>(
             ) {
                 Processed::Learning => {
                     report.learning += 1;
-                    if let (Some(bg), Some(path)) =
-                        (processor.take_learned(), cfg.background_file.as_ref())
-                    {
-                        match bg.save(path) {
-                            Ok(()) => tracing::info!(path = %path.display(), "background saved"),
-                            Err(e) => tracing::error!("saving the background: {e}"),
-                        }
-                    }
+                    save_background(&mut processor, cfg.background_file.as_deref());
                 }
                 Processed::Skipped => {}
                 Processed::People { capture_us, people } => {
@@ -341,6 +348,7 @@ pub fn run<S: DepthSource + Send + 'static>(
                     session.skeletons(capture_us, latency_us, &people, &mut out);
                     report.people_sent += people.len() as u64;
                     report.processed += 1;
+                    save_background(&mut processor, cfg.background_file.as_deref());
                 }
             },
         }

@@ -12,7 +12,7 @@
 use protocol::{Intrinsics as WireIntrinsics, Joints, Person, VisibilityMask, JOINT_COUNT};
 
 use crate::model::glimpse::Camera;
-use crate::people::background::{Background, BackgroundLearner};
+use crate::people::background::{AdaptConfig, Background, BackgroundAdapter, BackgroundLearner};
 use crate::people::{FinderConfig, PeopleFinder};
 use crate::pose_model::PoseModel;
 use crate::source::DepthFrame;
@@ -29,7 +29,13 @@ pub struct FrameConfig {
     /// Most people per frame (largest first); beyond the 4 one `Skeletons` message holds,
     /// the session sends further messages with the same capture time.
     pub max_people: usize,
+    /// How the background adapts to the room changing; `None`: never.
+    pub adapt: Option<AdaptConfig>,
 }
+
+/// An adapted background is handed out for saving at most this often, unit us (a save
+/// writes the whole file: spare the board's flash).
+const SAVE_ADAPTED_EVERY_US: u64 = 600_000_000;
 
 /// What became of one frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,11 +64,16 @@ pub struct FrameProcessor {
     intrinsics: WireIntrinsics,
     /// A background learned since the last [`FrameProcessor::take_learned`], to save.
     learned: Option<Background>,
+    adapter: Option<BackgroundAdapter>,
+    /// Pixels adapted since the background was last handed out for saving, and when that was.
+    adapted: usize,
+    handed_out_us: Option<u64>,
 }
 
 impl FrameProcessor {
     /// A processor that starts with `cfg.background` or learns one.
     pub fn new(cfg: FrameConfig) -> Self {
+        let adapt = cfg.adapt;
         FrameProcessor {
             finder: cfg
                 .background
@@ -73,6 +84,9 @@ impl FrameProcessor {
             indexer: Indexer::default(),
             intrinsics: WireIntrinsics::UNKNOWN,
             learned: None,
+            adapter: adapt.map(BackgroundAdapter::new),
+            adapted: 0,
+            handed_out_us: None,
         }
     }
 
@@ -82,7 +96,8 @@ impl FrameProcessor {
         self.intrinsics
     }
 
-    /// The background learned since the last call, once (for the unit to save it).
+    /// The background learned since the last call, once (for the unit to save it); also
+    /// the adapted background, at most every ten minutes while it keeps adapting.
     pub fn take_learned(&mut self) -> Option<Background> {
         self.learned.take()
     }
@@ -116,7 +131,7 @@ impl FrameProcessor {
             tracing::warn!("frame size changed to {w}x{h}: re-learning the background");
             self.finder = None;
         }
-        let Some(finder) = self.finder.as_ref() else {
+        let Some(finder) = self.finder.as_mut() else {
             let l = self
                 .learner
                 .get_or_insert_with(|| BackgroundLearner::new(w, h));
@@ -128,6 +143,7 @@ impl FrameProcessor {
                 if let Ok(bg) = l.finish() {
                     tracing::info!("background learned from {} frames", l.frames());
                     self.learned = Some(bg.clone());
+                    self.handed_out_us = Some(capture_us);
                     self.finder = Some(PeopleFinder::new(self.cfg.finder, bg));
                 }
                 self.learner = None;
@@ -141,6 +157,26 @@ impl FrameProcessor {
                 return Processed::Skipped;
             }
         };
+        if let Some(a) = self.adapter.as_mut() {
+            let boxes: Vec<_> = people.iter().map(|p| p.bbox).collect();
+            let n = a.observe(&mut finder.background, &depth, &boxes, capture_us);
+            if n > 0 {
+                tracing::debug!(pixels = n, "background adapted to a lasting change");
+                self.adapted += n;
+            }
+            let due = self
+                .handed_out_us
+                .is_none_or(|t| capture_us.saturating_sub(t) >= SAVE_ADAPTED_EVERY_US);
+            if self.adapted > 0 && due {
+                tracing::info!(
+                    pixels = self.adapted,
+                    "background adapted to the room's lasting changes"
+                );
+                self.learned = Some(finder.background.clone());
+                self.handed_out_us = Some(capture_us);
+                self.adapted = 0;
+            }
+        }
         let people: Vec<_> = people.into_iter().take(self.cfg.max_people).collect();
         let centroids: Vec<[f32; 3]> = people.iter().map(|p| p.centroid).collect();
         let estimates = match model.estimate_people(&depth, w, h, camera, &people) {

@@ -596,6 +596,7 @@ fn a_person_already_there_when_the_unit_boots_is_found_at_once_with_the_saved_ba
             background,
             learn_frames: 3,
             max_people: 16,
+            adapt: None,
         })
     };
     let mut with_saved = start(Some(Background::load(&saved).unwrap()));
@@ -620,4 +621,104 @@ fn a_person_already_there_when_the_unit_boots_is_found_at_once_with_the_saved_ba
         }
     }
     assert_eq!(found, 0);
+}
+
+/// A 320 x 240 frame of a floor 2.9 m below the camera with boxes on it: `(u0..u1, v0..v1,
+/// depth from the camera in mm)`.
+fn scene(n: u64, boxes: &[(std::ops::Range<usize>, std::ops::Range<usize>, u16)]) -> DepthFrame {
+    let depth_mm = (0..320 * 240)
+        .map(|i| {
+            let (u, v) = (i % 320, i / 320);
+            boxes
+                .iter()
+                .find(|(us, vs, _)| us.contains(&u) && vs.contains(&v))
+                .map_or(2900, |b| b.2)
+        })
+        .collect();
+    DepthFrame {
+        width: 320,
+        height: 240,
+        depth_mm,
+        intrinsics: common::WARD_K,
+        device_time_us: n * 100_000,
+        received: Instant::now(),
+        frame_number: n,
+    }
+}
+
+#[test]
+fn the_background_adapts_to_moved_furniture_but_never_to_a_person_lying_still() {
+    use edge::people::background::AdaptConfig;
+    use edge::people::FinderConfig;
+    use edge::skeletons::{FrameConfig, FrameProcessor, Processed};
+    // A cabinet (0.9 m tall) stands where a patient will later lie on the floor; another
+    // patient lies still in bed (0.55 m above the floor) from just after the unit learned the
+    // room, for the whole test.
+    let cabinet = (60..110, 40..200, 2000);
+    let patient = (200..250, 60..180, 2350);
+    let fallen = (60..110, 40..200, 2650);
+    let start = |adapt| {
+        FrameProcessor::new(FrameConfig {
+            finder: FinderConfig::ceiling(),
+            background: None,
+            learn_frames: 3,
+            max_people: 16,
+            adapt,
+        })
+    };
+    let adapt = AdaptConfig {
+        after_us: 10_000_000,
+        ..AdaptConfig::default()
+    };
+    for adapting in [true, false] {
+        let mut p = start(adapting.then_some(adapt));
+        let mut t = 0u64;
+        let mut step = |p: &mut FrameProcessor, boxes: &[_]| {
+            let r = p.process(&AtCentroid, &scene(t, boxes), t * 100_000);
+            t += 1;
+            match r {
+                Processed::People { people, .. } => people.len(),
+                Processed::Learning => usize::MAX,
+                Processed::Skipped => panic!("skipped"),
+            }
+        };
+        for _ in 0..3 {
+            assert_eq!(step(&mut p, std::slice::from_ref(&cabinet)), usize::MAX);
+        }
+        // The cabinet is carried out; the floor shows where it stood, for 20 s.
+        for k in 0..200 {
+            let n = step(&mut p, std::slice::from_ref(&patient));
+            assert_eq!(
+                n, 1,
+                "frame {k}: the patient in bed is found, never absorbed"
+            );
+        }
+        // Someone falls there and lies still: found only if the room was relearned there.
+        let mut found = 0;
+        for _ in 0..50 {
+            found += step(&mut p, &[patient.clone(), fallen.clone()]);
+        }
+        if adapting {
+            assert_eq!(found, 100, "both people in every frame");
+        } else {
+            assert_eq!(
+                found, 50,
+                "without adaptation the fallen person is hidden by the cabinet's old depth"
+            );
+        }
+        // An hour more of both lying still (a frame every 10 s): neither fades.
+        for k in 0..360 {
+            let n = p.process(
+                &AtCentroid,
+                &scene(t, &[patient.clone(), fallen.clone()]),
+                t * 100_000 + k * 10_000_000,
+            );
+            match n {
+                Processed::People { people, .. } => {
+                    assert_eq!(people.len(), if adapting { 2 } else { 1 }, "{k}")
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+    }
 }

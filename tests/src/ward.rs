@@ -569,6 +569,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                 background: None,
                 learn_frames: 30,
                 max_people: edge::pipeline::MAX_PEOPLE_PER_FRAME,
+                adapt: Some(Default::default()),
             }),
             session,
             epoch,

@@ -5,6 +5,14 @@
 //! them), or loaded from a file saved on an earlier run. A pixel that almost never reads
 //! (black or shiny surfaces, out of range) has an unknown background: any reading there later is
 //! something new.
+//!
+//! Furniture moves, so the model adapts slowly ([`BackgroundAdapter`]): a pixel whose reading
+//! has differed from its background, steadily, for [`AdaptConfig::after_us`] takes that reading
+//! as its background. Pixels in or near anything the finder reports as a person never adapt,
+//! however long it stays still: a patient asleep in bed or lying on the floor after a fall must
+//! never fade into the room. So a removed chair or a bag put down (too small to be a person)
+//! is learned within minutes, while an armchair moved into view stays a person-sized region
+//! until the background is relearned (`edge relearn-background`).
 
 use std::io::{Read, Write};
 use std::path::Path;
@@ -224,6 +232,99 @@ impl Background {
     }
 }
 
+/// How the background adapts to the room changing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdaptConfig {
+    /// A pixel's new reading must hold this long to become its background, us.
+    pub after_us: u64,
+    /// Readings within this of the background are the background, m.
+    pub min_change_m: f32,
+    /// Readings within this of each other are the same new surface, m.
+    pub steady_m: f32,
+    /// Pixels this close to a person's bounding box do not adapt, pixels.
+    pub person_margin: usize,
+}
+
+impl Default for AdaptConfig {
+    fn default() -> Self {
+        AdaptConfig {
+            after_us: 120_000_000,
+            min_change_m: 0.06,
+            steady_m: 0.03,
+            person_margin: 4,
+        }
+    }
+}
+
+/// Adapts a [`Background`] to lasting changes of the room, frame by frame (module docs).
+#[derive(Debug, Clone)]
+pub struct BackgroundAdapter {
+    cfg: AdaptConfig,
+    /// Per pixel: the new surface's running depth (0: none), and since when it holds.
+    candidate: Vec<(f32, u64)>,
+    blocked: Vec<bool>,
+}
+
+impl BackgroundAdapter {
+    /// An adapter with `cfg`.
+    pub fn new(cfg: AdaptConfig) -> Self {
+        BackgroundAdapter {
+            cfg,
+            candidate: Vec::new(),
+            blocked: Vec::new(),
+        }
+    }
+
+    /// Takes one frame at unit time `now_us` (the frame's size is the background's) with the
+    /// bounding boxes of the people found in it; returns how many pixels took a new
+    /// background.
+    pub fn observe(
+        &mut self,
+        bg: &mut Background,
+        depth: &[f32],
+        people: &[(usize, usize, usize, usize)],
+        now_us: u64,
+    ) -> usize {
+        let (w, h) = (bg.width, bg.height);
+        if depth.len() != w * h || bg.depth.len() != w * h {
+            return 0;
+        }
+        if self.candidate.len() != w * h {
+            self.candidate = vec![(0.0, 0); w * h];
+            self.blocked = vec![false; w * h];
+        }
+        self.blocked.fill(false);
+        let m = self.cfg.person_margin;
+        for &(u0, v0, u1, v1) in people {
+            let (u0, v0) = (u0.saturating_sub(m), v0.saturating_sub(m));
+            let (u1, v1) = ((u1 + m).min(w - 1), (v1 + m).min(h - 1));
+            for v in v0..=v1 {
+                self.blocked[v * w + u0..=v * w + u1].fill(true);
+            }
+        }
+        let mut changed = 0;
+        for (i, (&z, b)) in depth.iter().zip(bg.depth.iter_mut()).enumerate() {
+            let c = &mut self.candidate[i];
+            let reading = z > 0.0 && z.is_finite();
+            if self.blocked[i] || !reading || (*b > 0.0 && (z - *b).abs() < self.cfg.min_change_m) {
+                *c = (0.0, 0);
+                continue;
+            }
+            if c.0 > 0.0 && (z - c.0).abs() < self.cfg.steady_m {
+                c.0 += 0.05 * (z - c.0);
+                if now_us.saturating_sub(c.1) >= self.cfg.after_us {
+                    *b = c.0;
+                    *c = (0.0, 0);
+                    changed += 1;
+                }
+            } else {
+                *c = (z, now_us);
+            }
+        }
+        changed
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -272,5 +373,83 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("missing"), "{e}");
+    }
+
+    fn room(w: usize, h: usize) -> Background {
+        Background {
+            width: w,
+            height: h,
+            depth: vec![2.8; w * h],
+        }
+    }
+
+    #[test]
+    fn a_lasting_change_is_learned_after_its_time_and_a_passing_one_never() {
+        let (w, h) = (40, 30);
+        let mut bg = room(w, h);
+        let mut a = BackgroundAdapter::new(AdaptConfig {
+            after_us: 10_000_000,
+            ..AdaptConfig::default()
+        });
+        // A chair taken away: the floor under it (2.8 m) now reads where the seat (2.35 m)
+        // was, at pixels 0..4 of row 0; a bag (2.6 m) put down at pixel 10.
+        for z in &mut bg.depth[..4] {
+            *z = 2.35;
+        }
+        let mut frame = vec![2.8; w * h];
+        frame[10] = 2.6;
+        let mut t = 0;
+        let mut changed = 0;
+        while t < 9_900_000 {
+            changed += a.observe(&mut bg, &frame, &[], t);
+            t += 100_000;
+        }
+        assert_eq!(changed, 0, "not before its time");
+        for t in [10_000_000, 10_100_000] {
+            changed += a.observe(&mut bg, &frame, &[], t);
+        }
+        assert_eq!(changed, 5);
+        assert!(
+            bg.depth[..4].iter().all(|z| (z - 2.8).abs() < 0.01),
+            "{:?}",
+            &bg.depth[..4]
+        );
+        assert!((bg.depth[10] - 2.6).abs() < 0.01);
+        // Someone walking through (a reading that keeps changing) changes nothing.
+        let before = bg.clone();
+        for k in 0..300u64 {
+            let mut f = vec![2.8; w * h];
+            f[100 + (k as usize % 50)] = 1.2;
+            f[10] = 2.6;
+            a.observe(&mut bg, &f, &[], 11_000_000 + k * 100_000);
+        }
+        assert_eq!(bg, before);
+    }
+
+    #[test]
+    fn a_person_lying_still_never_becomes_background() {
+        let (w, h) = (40, 30);
+        let mut bg = room(w, h);
+        let a_cfg = AdaptConfig {
+            after_us: 1_000_000,
+            ..AdaptConfig::default()
+        };
+        let mut a = BackgroundAdapter::new(a_cfg);
+        // A patient on a bed, pixels (10..20, 10..15), perfectly still for an hour, found as a
+        // person every frame; a reading next to the box's edge (within the margin) too.
+        let mut frame = vec![2.8; w * h];
+        for v in 10..=15 {
+            for u in 10..=20 {
+                frame[v * w + u] = 2.1;
+            }
+        }
+        frame[9 * w + 8] = 2.2;
+        for k in 0..3600u64 {
+            assert_eq!(
+                a.observe(&mut bg, &frame, &[(10, 10, 20, 15)], k * 1_000_000),
+                0
+            );
+        }
+        assert_eq!(bg, room(w, h));
     }
 }
