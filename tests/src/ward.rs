@@ -129,6 +129,9 @@ pub struct WardConfig {
     /// Tracks are scored from this many seconds after the people appear (a track needs a few
     /// frames to be confirmed).
     pub warmup_s: f64,
+    /// `Some(n)`: the shop floor of `n` people under one unit ([`Ward::crowd`]) instead of
+    /// the ward (`actors` then picks among its people).
+    pub crowd: Option<usize>,
 }
 
 impl WardConfig {
@@ -154,6 +157,7 @@ impl WardConfig {
             net: NetFaults::CLEAN,
             processing_us: 40_000,
             warmup_s: 2.0,
+            crowd: None,
         }
     }
 
@@ -184,6 +188,8 @@ pub struct UnitReport {
     pub skeletons_sent: u64,
     /// People sent.
     pub people_sent: u64,
+    /// `Skeletons` datagrams sent (more than one per frame with more than 4 people).
+    pub skeleton_datagrams: u64,
     /// Ticks with the sensor disconnected (including the one that found it gone).
     pub disconnected_ticks: u64,
     /// Successful re-opens.
@@ -480,7 +486,11 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
     if let Some(n) = cfg.iterations {
         estimator.set_iterations(n);
     }
-    let mut ward = Ward::standard().context("building the ward")?;
+    let mut ward = match cfg.crowd {
+        Some(n) => Ward::crowd(n),
+        None => Ward::standard(),
+    }
+    .context("building the ward")?;
     let keep: Vec<_> = ward
         .actors
         .iter()
@@ -676,8 +686,10 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                 u.session
                     .set_intrinsics(intrinsics, capture, &mut datagrams);
                 let latency_us = cfg.processing_us as u32;
+                let before = datagrams.len();
                 u.session
                     .skeletons(capture_us, latency_us, &people, &mut datagrams);
+                u.report.skeleton_datagrams += (datagrams.len() - before) as u64;
                 if attacker_copy.is_none() {
                     attacker_copy = datagrams.last().cloned();
                 }

@@ -244,3 +244,36 @@ fn faults_usb_unplug_host_restart_loss_duplicates_corruption_forgery_clock() {
     assert!(r.record_files.len() >= 2, "{info}");
     assert_eq!(r.recorded_frames, r.accepted_frames, "{info}");
 }
+
+/// Six people under one unit, through the whole chain (the sensor at the USB level, the
+/// unit's people finding and model, more than one `Skeletons` message per frame, the host):
+/// nobody is dropped, each becomes one confirmed track.
+#[test]
+fn six_people_under_one_unit_all_reach_the_host_as_six_tracks() {
+    let mut cfg = WardConfig::scripted(model(), record_dir("ward-crowd"));
+    cfg.crowd = Some(6);
+    cfg.units = 1;
+    cfg.actors = (0..6).collect();
+    cfg.timeline_from_s = 0.0;
+    cfg.duration_s = 5.0;
+    cfg.clock_offsets_us = vec![41_000_000];
+    let r = run(&cfg).unwrap();
+    let u = &r.units[0];
+    assert!(
+        u.skeleton_datagrams > u.skeletons_sent,
+        "frames of more than 4 people go out as several messages: {u:?}"
+    );
+    assert_eq!(
+        r.ids_of_actor.keys().copied().collect::<Vec<_>>(),
+        (0..6).collect::<Vec<_>>(),
+        "{}",
+        summary(&r)
+    );
+    for (actor, ids) in &r.ids_of_actor {
+        assert_eq!(ids.len(), 1, "actor {actor}: {}", summary(&r));
+    }
+    for (id, actors) in &r.actors_of_id {
+        assert_eq!(actors.len(), 1, "track {id}: {}", summary(&r));
+    }
+    assert_eq!(r.max_confirmed_tracks, 6, "{}", summary(&r));
+}

@@ -457,6 +457,71 @@ impl Ward {
         })
     }
 
+    /// A shop floor under one high ceiling unit (4 m) with `n` people (at most 9) standing
+    /// on a 0.9 m by 1.0 m grid below it, all in view at once: more people than one
+    /// `Skeletons` message holds. No bed; the room is empty for [`Ward::EMPTY_S`] first.
+    ///
+    /// # Errors
+    /// Only if the world's geometry refuses a placement (a bug, not an input).
+    pub fn crowd(n: usize) -> Result<Ward, WorldError> {
+        let room = Room {
+            min: Point3::new(0.0, 0.0, 0.0),
+            max: Point3::new(8.0, 4.2, 6.0),
+            floor_reflectance: 0.4,
+            wall_reflectance: 0.75,
+        };
+        let below = fp(4.0, 3.0);
+        let units = vec![top_rig(below, 4.0, 0.0, 0.0, 0.0)?];
+        let spots = [
+            (-0.9, -0.5),
+            (0.0, -0.5),
+            (0.9, -0.5),
+            (-0.9, 0.5),
+            (0.0, 0.5),
+            (0.9, 0.5),
+            (-0.45, 0.0),
+            (0.45, 0.0),
+            (0.0, 1.3),
+        ];
+        let mut actors = Vec::new();
+        for (i, &(dx, dz)) in spots.iter().enumerate().take(n) {
+            let f = i as f32;
+            let body = Body {
+                look: Look {
+                    hair: 0.1 + 0.05 * f,
+                    skin: 0.5,
+                    top: 0.35 + 0.06 * f,
+                    bottom: 0.3 + 0.04 * f,
+                    shoes: 0.3,
+                    short_sleeves: i % 2 == 0,
+                },
+                ..Body::new(BodyShape {
+                    stature: 1.58 + 0.04 * f,
+                    ..BodyShape::default()
+                })?
+            };
+            let action = if i % 3 == 1 {
+                Action::ArmsCrossed
+            } else {
+                Action::Standing
+            };
+            let at = fp(below.x + dx, below.z + dz);
+            actors.push(ScriptedActor {
+                name: "shopper",
+                body,
+                bed_height: 0.55,
+                stretches: vec![stretch(0.0, Self::PERIOD_S, hold(action, at, 0.7 * f))],
+            });
+        }
+        Ok(Ward {
+            room,
+            furniture: Vec::new(),
+            bed_outline: [[0.2, 0.2], [0.4, 0.2], [0.4, 0.4], [0.2, 0.4]],
+            units,
+            actors,
+        })
+    }
+
     /// Timeline time at scene time `t` (seconds since the start), or `None` while the room is
     /// still empty.
     pub fn timeline(t: f32) -> Option<f32> {
