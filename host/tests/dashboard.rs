@@ -3,7 +3,7 @@
 //! real headless Chromium against a host fed a recorded scene with a fall, checked through
 //! the DOM the page built.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeSet;
 use std::net::SocketAddr;

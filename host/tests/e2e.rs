@@ -2,7 +2,7 @@
 //! broadcast) receives protocol-sealed frames from three simulated units whose clocks are
 //! ±200 ms off, answers their clock requests, and refuses an attacker's datagrams.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;

@@ -3,7 +3,7 @@
 //! and event engine (the [`Pipeline`]), and the events are checked against what the script
 //! did and when.
 
-mod common;
+use crate::common;
 
 use common::{run, site, T0_US};
 use host::events::{BedStage, Direction, Event, EventKind, ExitReason};

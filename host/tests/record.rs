@@ -3,7 +3,7 @@
 //! readable MCAP file holding the frames up to about a second before the kill, which
 //! `host replay` reruns to the same tracks, after streaming its tracks and events as JSON.
 
-mod common;
+use crate::common;
 
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};

@@ -4,7 +4,7 @@
 //! without it. And the event engine's part: a patient in bed when the host restarts is still
 //! the bed's occupant after it, so getting up raises the bed exit.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeSet;
 use std::path::Path;

@@ -4,7 +4,7 @@
 //! there all along keeps its id; the rotation retires the old key file once the unit speaks
 //! under the new key; the recording replays to the same result.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeSet;
 use std::path::Path;

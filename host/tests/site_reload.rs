@@ -2,7 +2,7 @@
 //! that stays is not reported entering it again, a new zone and new thresholds work from the
 //! reload on, and a recording with the reload replays to the same tracks and events.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::sync::Arc;

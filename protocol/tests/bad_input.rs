@@ -1,7 +1,7 @@
 //! Bad input: arbitrary bytes, every single-byte mutation and every truncation of valid frames
 //! give an error, never a panic and never a wrong message.
 
-mod common;
+use crate::common;
 
 use common::*;
 use proptest::prelude::*;

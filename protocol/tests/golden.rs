@@ -4,7 +4,7 @@
 //! Regenerate (only when changing the format on purpose, with a version bump):
 //! `UPDATE_GOLDEN=1 cargo test -p protocol --test golden`
 
-mod common;
+use crate::common;
 
 use common::*;
 use protocol::*;

@@ -1,7 +1,7 @@
 //! Property tests: whatever is sealed opens to the same message, in both directions and through
 //! COBS stream framing.
 
-mod common;
+use crate::common;
 
 use common::*;
 use proptest::prelude::*;

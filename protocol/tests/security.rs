@@ -1,6 +1,6 @@
 //! Security properties: tags, replays, keys, directions.
 
-mod common;
+use crate::common;
 
 use common::*;
 use protocol::*;

@@ -1,6 +1,6 @@
 //! Frame sizes: the figures the format promises.
 
-mod common;
+use crate::common;
 
 use common::*;
 use postcard::experimental::max_size::MaxSize;

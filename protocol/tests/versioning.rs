@@ -4,7 +4,7 @@
 //! top-level message decodes, the appended bytes ignored; an unknown message kind and another
 //! major version are refused with errors naming what was seen.
 
-mod common;
+use crate::common;
 
 use common::*;
 use protocol::*;

@@ -1,0 +1,29 @@
+//! The integration tests of `tools`, one test binary: each module is one
+//! file of this directory (one binary builds and links once, not once per file).
+
+#[path = "benchmark_frozen.rs"]
+mod benchmark_frozen;
+#[path = "dataset_coverage.rs"]
+mod dataset_coverage;
+#[path = "dataset_generate.rs"]
+mod dataset_generate;
+#[path = "dataset_itop.rs"]
+mod dataset_itop;
+#[path = "dataset_sensor.rs"]
+mod dataset_sensor;
+#[path = "edge_pipeline.rs"]
+mod edge_pipeline;
+#[path = "model_overfit.rs"]
+mod model_overfit;
+#[path = "people_world.rs"]
+mod people_world;
+#[path = "train_eval_files.rs"]
+mod train_eval_files;
+#[path = "world_bones.rs"]
+mod world_bones;
+#[path = "world_labels.rs"]
+mod world_labels;
+#[path = "world_sensor.rs"]
+mod world_sensor;
+#[path = "xtion_sim.rs"]
+mod xtion_sim;
