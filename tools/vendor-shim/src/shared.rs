@@ -4,7 +4,7 @@
 //! simulator rendered from its index alone.
 //!
 //! The tests include this file with `#[path]` instead of linking the shim: the shim is a
-//! `cdylib` whose `libusb_*` exports would clash with the vendored libusb in `rusb`.
+//! `cdylib` whose `libusb_*` exports would take the place of the libusb `rusb` calls.
 
 use tools::xtion_sim::{FaultConfig, SimConfig};
 
