@@ -300,13 +300,13 @@ fn chromium(exe: &std::path::Path, profile: &std::path::Path, args: &[&str], url
     reader.join().unwrap()
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_reloaded_site_file_redraws_the_floor_plan() {
-    let dir = scratch("dashboard-site-reload");
-    let (site, text, _) = recorded_fall_scene(&dir.join("rec"), 1.0);
-    let outputs = Outputs::new(64);
-    let hub = Hub::new(16, 10);
-    let feeder = tokio::spawn(feed(
+/// The dashboard's feed of `site` from the service's channels, at 10 Hz.
+fn spawn_feed(
+    hub: &Hub,
+    site: &host::site::Site,
+    outputs: &Outputs,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(feed(
         hub.clone(),
         site.clone(),
         outputs.site.subscribe(),
@@ -315,7 +315,16 @@ async fn a_reloaded_site_file_redraws_the_floor_plan() {
         outputs.health.subscribe(),
         HostClock::start(),
         10.0,
-    ));
+    ))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reloaded_site_file_redraws_the_floor_plan() {
+    let dir = scratch("dashboard-site-reload");
+    let (site, text, _) = recorded_fall_scene(&dir.join("rec"), 1.0);
+    let outputs = Outputs::new(64);
+    let hub = Hub::new(16, 10);
+    let feeder = spawn_feed(&hub, &site, &outputs);
     let zones = |hub: &Hub| -> Option<Vec<String>> {
         let first = hub.snapshot().into_iter().next()?;
         let v: serde_json::Value = serde_json::from_str(&first).ok()?;
@@ -360,16 +369,7 @@ async fn a_real_browser_shows_the_people_the_fall_and_the_units() {
     let (site, _, steps) = recorded_fall_scene(&dir.join("rec"), 7.0);
     let outputs = Outputs::new(1 << 16);
     let hub = Hub::new(256, 100);
-    let feeder = tokio::spawn(feed(
-        hub.clone(),
-        site.clone(),
-        outputs.site.subscribe(),
-        outputs.updates.subscribe(),
-        outputs.events.subscribe(),
-        outputs.health.subscribe(),
-        HostClock::start(),
-        10.0,
-    ));
+    let feeder = spawn_feed(&hub, &site, &outputs);
     outputs.health.send_replace(health(8_000_000));
     play(&outputs, &steps).await;
     let fall = steps

@@ -244,19 +244,6 @@ fn count_line_crossings_have_a_direction() {
     assert_eq!(crossings[0].track, crossings[1].track);
 }
 
-/// A patient lying in bed-1, then sitting up at its edge, standing and walking off.
-fn bed_exit_script() -> Script {
-    use std::f64::consts::FRAC_PI_2;
-    Script::new(lying([1.2, 0.7], 0.0, 0.55))
-        .hold(4.0)
-        .move_to(sitting([1.2, 1.05], FRAC_PI_2, 0.55), 1.5, Ease::Smooth)
-        .hold(2.0)
-        .move_to(standing([1.2, 1.45], FRAC_PI_2), 1.0, Ease::Smooth)
-        .hold(1.0)
-        .walk_to([3.0, 2.5], 1.0)
-        .hold(1.0)
-}
-
 #[test]
 fn getting_out_of_bed_raises_a_bed_exit_at_the_zone_level() {
     // A visitor stands beside the bed all along: never in it, never a bed exit.
@@ -266,7 +253,12 @@ fn getting_out_of_bed_raises_a_bed_exit_at_the_zone_level() {
         ("out-of-bed", BedStage::OutOfBed, 6.5),
     ] {
         let site = site(level, "");
-        let events = run(&site, &[bed_exit_script(), visitor.clone()], 12.0, 7);
+        let events = run(
+            &site,
+            &[common::bed_exit_script(), visitor.clone()],
+            12.0,
+            7,
+        );
         let exits = of_kind(&events, "bed_exit");
         assert_eq!(exits.len(), 1, "{level}: {events:#?}");
         let e = exits[0];

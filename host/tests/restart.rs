@@ -190,25 +190,11 @@ async fn a_restarted_host_continues_the_tracks_with_their_ids_and_ignores_a_stal
     unit.await.unwrap();
 }
 
-/// A patient lying in bed-1 of the test ward, then sitting up, standing and walking off.
-fn bed_exit_script() -> host::script::Script {
-    use host::script::{lying, sitting, standing, Ease, Script};
-    use std::f64::consts::FRAC_PI_2;
-    Script::new(lying([1.2, 0.7], 0.0, 0.55))
-        .hold(4.0)
-        .move_to(sitting([1.2, 1.05], FRAC_PI_2, 0.55), 1.5, Ease::Smooth)
-        .hold(2.0)
-        .move_to(standing([1.2, 1.45], FRAC_PI_2), 1.0, Ease::Smooth)
-        .hold(1.0)
-        .walk_to([3.0, 2.5], 1.0)
-        .hold(1.0)
-}
-
 #[test]
 fn a_pipeline_continued_from_its_saved_state_raises_the_same_events_as_one_never_stopped() {
     use host::pipeline::{Pipeline, PipelineState};
     let site = common::site("rising", "");
-    let inputs = common::inputs(&site, &[bed_exit_script()], 12.0, 7);
+    let inputs = common::inputs(&site, &[common::bed_exit_script()], 12.0, 7);
     // The host stops while the patient lies in bed (3.5 s), and starts again.
     let stop_us = common::T0_US + 3_500_000;
     let split = inputs

@@ -164,6 +164,20 @@ pub fn inputs(site: &Site, people: &[Script], seconds: f64, seed: u64) -> Vec<In
     inputs
 }
 
+/// A patient lying in bed-1, then sitting up at its edge, standing and walking off.
+pub fn bed_exit_script() -> Script {
+    use host::script::{lying, sitting, standing, Ease};
+    use std::f64::consts::FRAC_PI_2;
+    Script::new(lying([1.2, 0.7], 0.0, 0.55))
+        .hold(4.0)
+        .move_to(sitting([1.2, 1.05], FRAC_PI_2, 0.55), 1.5, Ease::Smooth)
+        .hold(2.0)
+        .move_to(standing([1.2, 1.45], FRAC_PI_2), 1.0, Ease::Smooth)
+        .hold(1.0)
+        .walk_to([3.0, 2.5], 1.0)
+        .hold(1.0)
+}
+
 /// Runs [`inputs`] through a fresh pipeline; returns every event.
 pub fn run(site: &Site, people: &[Script], seconds: f64, seed: u64) -> Vec<Event> {
     let mut p = Pipeline::new(site, Default::default());
