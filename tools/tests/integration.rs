@@ -1,10 +1,12 @@
 //! The integration tests of `tools`, one test binary: each module is one
 //! file of this directory (one binary builds and links once, not once per file).
+//!
+//! `dataset_coverage.rs` is a binary of its own: it runs `tools` as a child process, and a child
+//! forked while another test has an HDF5 file open inherits that file's descriptor and its lock
+//! (libhdf5 opens files without close-on-exec), so the other test's next open of the file fails.
 
 #[path = "benchmark_frozen.rs"]
 mod benchmark_frozen;
-#[path = "dataset_coverage.rs"]
-mod dataset_coverage;
 #[path = "dataset_generate.rs"]
 mod dataset_generate;
 #[path = "dataset_itop.rs"]
