@@ -4,7 +4,7 @@
 //! the MCAP recording; calibration from deliberately wrong or missing poses must recover
 //! every pose within 2 cm and 1 degree and the floor within 2 cm. Then bad inputs.
 //!
-//! `cargo test -p host --test calibrate -- --nocapture` prints the measured errors.
+//! `cargo test -p host --test integration calibrate:: -- --nocapture` prints the measured errors.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -2,7 +2,7 @@
 //! with their decoded meaning, so that any change of the wire format is deliberate.
 //!
 //! Regenerate (only when changing the format on purpose, with a version bump):
-//! `UPDATE_GOLDEN=1 cargo test -p protocol --test golden`
+//! `UPDATE_GOLDEN=1 cargo test -p protocol --test integration golden::`
 
 use crate::common;
 
@@ -98,7 +98,7 @@ fn render(cases: &[(&str, Header, Msg)]) -> String {
     let mut out = format!(
         "# Golden frames of the ceiling-pose wire protocol {}.{} (see protocol/src/lib.rs).\n\
          # Each record: name, direction, the unit key, the sealed frame in hex, its decoded meaning.\n\
-         # Regenerate only for a deliberate format change: UPDATE_GOLDEN=1 cargo test -p protocol --test golden\n",
+         # Regenerate only for a deliberate format change: UPDATE_GOLDEN=1 cargo test -p protocol --test integration golden::\n",
         VERSION.major, VERSION.minor
     );
     for (name, h, m) in cases {

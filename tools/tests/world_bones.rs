@@ -121,7 +121,7 @@ fn bone_fix_keeps_the_variety_of_statures() {
 }
 
 /// The measurement behind the fixture above on rendered frames, valid ones only (as real
-/// ITOP's medians are): `cargo test --release -p tools --test world_bones -- --ignored
+/// ITOP's medians are): `cargo test --release -p tools --test integration world_bones:: -- --ignored
 /// --nocapture`.
 #[test]
 #[ignore = "renders a few thousand frames; a measurement, not a check"]
