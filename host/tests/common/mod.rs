@@ -28,6 +28,10 @@ pub async fn unit_task(
     people: Vec<[[f64; 3]; JOINT_COUNT]>,
     stop: Arc<tokio::sync::Notify>,
 ) {
+    // Registered now, so a `notify_waiters` while the loop is busy sending is not missed.
+    let stopped = stop.notified();
+    tokio::pin!(stopped);
+    stopped.as_mut().enable();
     let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let hello = unit.hello();
     sock.send_to(&unit.seal(&hello), host).await.unwrap();
@@ -35,7 +39,7 @@ pub async fn unit_task(
     let mut buf = [0u8; 1024];
     loop {
         tokio::select! {
-            () = stop.notified() => break,
+            () = &mut stopped => break,
             _ = frame.tick() => {
                 if let Some(sk) = unit.capture(clock.now_us(), &people) {
                     let bytes = unit.seal(&Uplink::Skeletons(sk));
