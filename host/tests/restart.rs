@@ -15,9 +15,8 @@ use host::output::json::ChangeJson;
 use host::pipeline::Input;
 use host::record::read::{read, Record};
 use host::service::HostClock;
-use host::sim::{SimUnit, SimUnitConfig, Walker};
+use host::sim::Walker;
 use host::site::Site;
-use protocol::UnitKey;
 
 const KEY: &str = "4444444444444444444444444444444444444444444444444444444444444444";
 
@@ -32,16 +31,6 @@ id = 1
 position_m = [2.5, 2.0, 2.8]
 rpy_deg = [180.0, 0.0, 0.0]
 "#;
-
-fn sim_unit(site: &Site) -> SimUnit {
-    let mut c = SimUnitConfig::new(1, [0.0, 0.0, 0.0]);
-    c.pose = site.units[0].camera_to_world;
-    c.key = UnitKey::from_hex(KEY).unwrap();
-    c.drop_frame = 0.0;
-    c.miss_person = 0.0;
-    c.view_radius_m = 3.0;
-    SimUnit::new(c, 5)
-}
 
 /// What the recording `dir` shows: the ids of every track updated, of every track created,
 /// and those of the saved state it continued from, if it did.
@@ -123,7 +112,7 @@ async fn a_restarted_host_continues_the_tracks_with_their_ids_and_ignores_a_stal
     let (first, rec1) = run("rec1");
     let addr = first.addr;
     let unit = tokio::spawn(common::unit_task(
-        sim_unit(&site),
+        common::placed_unit(1, KEY, 1001, &site, 5),
         addr,
         clock,
         people.to_vec(),

@@ -14,9 +14,8 @@ use std::time::Duration;
 use host::pipeline::Input;
 use host::record::read::{read, Record};
 use host::service::HostClock;
-use host::sim::{SimUnit, SimUnitConfig, Walker};
+use host::sim::Walker;
 use host::site::Site;
-use protocol::UnitKey;
 
 const OLD: &str = "1111111111111111111111111111111111111111111111111111111111111111";
 const NEW: &str = "2222222222222222222222222222222222222222222222222222222222222222";
@@ -45,17 +44,6 @@ name = "nurse-station"
 kind = "area"
 polygon = [[2.0, 1.5], [3.0, 1.5], [3.0, 2.5], [2.0, 2.5]]
 "#;
-
-fn sim_unit(id: u16, key: &str, epoch: u32, site: &Site) -> SimUnit {
-    let mut c = SimUnitConfig::new(id, [0.0, 0.0, 0.0]);
-    c.pose = site.unit(protocol::UnitId(id)).unwrap().camera_to_world;
-    c.key = UnitKey::from_hex(key).unwrap();
-    c.epoch = epoch;
-    c.drop_frame = 0.0;
-    c.miss_person = 0.0;
-    c.view_radius_m = 3.0;
-    SimUnit::new(c, u64::from(id))
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_track() {
@@ -89,7 +77,7 @@ async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_t
     // Unit 1 under its enrolled key: a confirmed track.
     let stop_old = Arc::new(tokio::sync::Notify::new());
     let old_unit = tokio::spawn(common::unit_task(
-        sim_unit(1, OLD, 5, &site1),
+        common::placed_unit(1, OLD, 5, &site1, 1),
         addr,
         clock,
         vec![person],
@@ -118,14 +106,14 @@ async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_t
     let stop = Arc::new(tokio::sync::Notify::new());
     let units = [
         tokio::spawn(common::unit_task(
-            sim_unit(1, NEW, 6, &site2),
+            common::placed_unit(1, NEW, 6, &site2, 1),
             addr,
             clock,
             vec![person],
             stop.clone(),
         )),
         tokio::spawn(common::unit_task(
-            sim_unit(2, TWO, 1, &site2),
+            common::placed_unit(2, TWO, 1, &site2, 2),
             addr,
             clock,
             vec![person],

@@ -445,11 +445,6 @@ impl Fusion {
             .collect();
     }
 
-    /// Number of live tracks.
-    pub fn track_count(&self) -> usize {
-        self.tracks.len()
-    }
-
     /// Takes the unit placements of `site` (a reloaded site file); every track stays. Frames
     /// of a unit the site no longer places are dropped from now on.
     pub fn reload(&mut self, site: &Site) {

@@ -58,6 +58,19 @@ pub async fn unit_task(
     }
 }
 
+/// Simulated unit `id` where `site` places it, sealing under the key `key_hex` in `epoch`,
+/// losing no frame and no person, seeing 3 m around; `seed` drives its noise.
+pub fn placed_unit(id: u16, key_hex: &str, epoch: u32, site: &Site, seed: u64) -> SimUnit {
+    let mut c = SimUnitConfig::new(id, [0.0, 0.0, 0.0]);
+    c.pose = site.unit(protocol::UnitId(id)).unwrap().camera_to_world;
+    c.key = protocol::UnitKey::from_hex(key_hex).unwrap();
+    c.epoch = epoch;
+    c.drop_frame = 0.0;
+    c.miss_person = 0.0;
+    c.view_radius_m = 3.0;
+    SimUnit::new(c, seed)
+}
+
 /// Host time of script time 0, us.
 pub const T0_US: i64 = 1_000_000;
 
