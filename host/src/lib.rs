@@ -28,17 +28,13 @@
 //! - [`output`]: the JSON message types, the UDP JSON stream and the MQTT publisher;
 //! - [`dashboard`]: the live page (HTTP + WebSocket) and the floor plan it draws;
 //! - [`service`]: the tokio tasks and channels that run it all;
-//! - [`sim`]: synthetic units and people for the tests and the benchmark;
-//! - [`script`]: scripted people (standing, sitting, lying, falling, getting out of bed) for
-//!   the event tests;
 //! - [`calibrate`]: `host calibrate`, unit poses from recordings of a person walking through
-//!   the views (rigid alignment of joint tracks, floor from the feet);
-//! - [`bench`]: the throughput and latency measurement behind `host bench`;
-//! - [`load`]: many units over loopback UDP into the real service (`host bench --loopback`).
+//!   the views (rigid alignment of joint tracks, floor from the feet).
 //!
-//! The host depends only on `protocol` for the wire format.
+//! The host depends only on `protocol` for the wire format. Simulated units and people, and
+//! the host's benchmarks (`tools bench host`), live in the `tools` crate (`tools::sim`): the
+//! host library ships only the product.
 
-pub mod bench;
 pub mod calibrate;
 pub mod clock;
 pub mod dashboard;
@@ -48,14 +44,11 @@ pub mod fusion;
 pub mod ingest;
 pub mod keys;
 pub mod liveness;
-pub mod load;
 pub mod output;
 pub mod pipeline;
 pub mod record;
 pub mod replay;
-pub mod script;
 pub mod service;
-pub mod sim;
 pub mod site;
 pub mod snapshot;
 pub mod state;

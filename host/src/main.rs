@@ -1,12 +1,10 @@
-//! `host`: run the site host, replay a recording, or measure it.
+//! `host`: run the site host, enrol units, replay a recording, calibrate the units' poses.
 //!
 //! ```sh
 //! host run --site site.toml --keys keys/ --listen 0.0.0.0:7700 --record rec/ --json-udp 127.0.0.1:21234
 //! host run --site site.toml --keys keys/ --dashboard            # http://127.0.0.1:8080/
 //! host run --site site.toml --keys keys/ --dashboard 0.0.0.0:8080 --dashboard-token-file dash.token
 //! host replay rec/ward-3-east-1700000000-0000.mcap     # or a directory of them
-//! host bench --units 64 --fps 30 --seconds 10
-//! host bench --loopback --units 64 --fps 30 --seconds 10
 //! host calibrate rec/ --site site.toml --out site-calibrated.toml
 //! ```
 
@@ -201,25 +199,6 @@ enum Cmd {
         #[arg(long, default_value_t = 30)]
         min_overlap_frames: usize,
     },
-    /// Measure fused frames per second on one core and the latency the host adds.
-    Bench {
-        /// Units in the simulated site (a square grid, 3 m apart).
-        #[arg(long, default_value_t = 64)]
-        units: usize,
-        /// People walking through it.
-        #[arg(long, default_value_t = 64)]
-        people: usize,
-        /// Frame rate of each unit.
-        #[arg(long, default_value_t = 30.0)]
-        fps: f64,
-        /// Simulated seconds (with --loopback: seconds of streaming).
-        #[arg(long, default_value_t = 10.0)]
-        seconds: f64,
-        /// Run the units as tasks sending over loopback UDP to the real service, in real
-        /// time, and report socket drops and the latency from arrival to fused update.
-        #[arg(long)]
-        loopback: bool,
-    },
 }
 
 fn main() -> anyhow::Result<()> {
@@ -337,73 +316,6 @@ fn main() -> anyhow::Result<()> {
                 "--inlier-threshold-m must be > 0, got {inlier_threshold_m}"
             );
             calibrate(expand(files)?, site, out, &cfg)
-        }
-        Cmd::Bench {
-            units,
-            people,
-            fps,
-            seconds,
-            loopback: true,
-        } => {
-            let rt = tokio::runtime::Runtime::new()?;
-            let r = rt.block_on(host::load::run(host::load::LoadConfig {
-                units,
-                people,
-                fps,
-                seconds,
-                seed: 1,
-            }))?;
-            println!(
-                "host bench --loopback: {units} units at {fps} Hz over loopback UDP, {people} people, {seconds} s"
-            );
-            println!(
-                "  datagrams sent: {}, handled by the host: {}, lost in the socket: {}",
-                r.sent,
-                r.handled,
-                r.socket_drops()
-            );
-            println!(
-                "  skeleton frames sent: {}, fused: {}, fusion backlog drops: {}, ingest drops: {:?}",
-                r.frames_sent, r.frames_fused, r.fusion_backlog_drops, r.drops
-            );
-            println!(
-                "  latency added (arrival to fused update), {} updates: p50 {:.0} us, p99 {:.0} us, max {:.0} us",
-                r.updates_timed, r.p50_us, r.p99_us, r.max_us
-            );
-            Ok(())
-        }
-        Cmd::Bench {
-            units,
-            people,
-            fps,
-            seconds,
-            loopback: false,
-        } => {
-            let r = host::bench::run(host::bench::BenchConfig {
-                units,
-                people,
-                fps,
-                seconds,
-                seed: 1,
-            });
-            println!(
-                "host bench: {units} units at {fps} Hz, {people} people, {seconds} s simulated"
-            );
-            println!(
-                "  fused frames: {} ({} people in them), datagrams handled: {}",
-                r.frames, r.people_seen, r.datagrams
-            );
-            println!(
-                "  host time: {:.3} s on one core -> {:.0} fused frames/s",
-                r.host_time.as_secs_f64(),
-                r.frames_per_s
-            );
-            println!(
-                "  latency added per frame: p50 {:.1} us, p99 {:.1} us, max {:.1} us",
-                r.p50_us, r.p99_us, r.max_us
-            );
-            println!("  confirmed tracks at the end: {}", r.confirmed_tracks);
-            Ok(())
         }
     }
 }

@@ -3,6 +3,7 @@
 
 #[path = "epochs.rs"]
 mod epochs;
+mod host_sim;
 #[path = "load.rs"]
 mod load;
 #[path = "ward_scene.rs"]

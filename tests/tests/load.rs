@@ -1,10 +1,10 @@
 //! Load: 64 simulated units at 30 Hz for a few seconds over loopback UDP into the real host
 //! service. The host must keep up: every datagram a unit sent is handled (none lost in the
 //! socket buffer), every skeleton frame reaches fusion and none is dropped for lack of time.
-//! Latency is reported, not asserted (`host bench --loopback` measures it; see
+//! Latency is reported, not asserted (`tools bench host --loopback` measures it; see
 //! docs/results.md).
 
-use host::load::{run, LoadConfig};
+use tools::sim::load::{run, LoadConfig};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sixty_four_units_at_30_hz_on_loopback() {

@@ -1,7 +1,7 @@
 //! Fusion against the synthetic world's ground truth: two of the world's articulated people
 //! (their ITOP joints, gait and bodies) walk past each other under the ward's three
 //! overlapping ceiling units; each unit reports them with its own noise, occlusions, losses
-//! and a clock up to 200 ms off (host::sim::SimUnit), through the real ingest and fusion.
+//! and a clock up to 200 ms off (tools::sim::SimUnit), through the real ingest and fusion.
 //!
 //! Checked: the fused joints are more accurate than the best single unit's, no track is ever
 //! on both people, each person keeps one id through the overlaps and the crossing.
@@ -11,10 +11,10 @@ use std::collections::{BTreeMap, BTreeSet, BinaryHeap};
 
 use host::fusion::{Fusion, FusionConfig, TrackState};
 use host::ingest::{Ingest, IngestConfig, Outcome};
-use host::sim::{addr_for, site_for, SimUnit, SimUnitConfig};
 use nalgebra::Point3;
-use protocol::{Uplink, JOINT_COUNT};
+use protocol::JOINT_COUNT;
 use tests::ward::mpjpe;
+use tools::sim::{addr_for, site_for, SimUnit, SimUnitConfig};
 use tools::world::pose::Action;
 use tools::world::ward::{Doing, ScriptedActor, Stretch, Ward};
 
@@ -108,9 +108,10 @@ fn world_people_crossing_under_three_units_fuse_better_than_any_single_view() {
     let mut q: BinaryHeap<Reverse<Due>> = BinaryHeap::new();
     let mut order = 0u64;
     for (i, u) in units.iter_mut().enumerate() {
-        let hello = u.hello();
-        q.push(Reverse((1_000, order, i, Some(u.seal(&hello)))));
-        order += 1;
+        for hello in u.start(1_000) {
+            q.push(Reverse((1_000, order, i, Some(hello))));
+            order += 1;
+        }
         q.push(Reverse((2_000 + 11_000 * i as u64, order, i, None)));
         order += 1;
     }
@@ -135,8 +136,7 @@ fn world_people_crossing_under_three_units_fuse_better_than_any_single_view() {
         match dg {
             None => {
                 let truth = truth_at(t as i64);
-                if let Some(sk) = units[i].capture(t, &truth) {
-                    let bytes = units[i].seal(&Uplink::Skeletons(sk));
+                for bytes in units[i].frame(t, &truth) {
                     q.push(Reverse((t + 17_000, order, i, Some(bytes))));
                     order += 1;
                 }
@@ -190,7 +190,7 @@ fn world_people_crossing_under_three_units_fuse_better_than_any_single_view() {
         // The host's requests reach the unit after 2 ms; its answers come back 2 ms later.
         for o in out.drain(..) {
             if let Some(k) = units.iter().position(|u| addr_for(u.cfg.id) == o.to) {
-                if let Some(reply) = units[k].answer(&o.bytes, t + 2_000, t + 2_080) {
+                for reply in units[k].answer(&o.bytes, t + 2_000, t + 2_080) {
                     q.push(Reverse((t + 4_080, order, k, Some(reply))));
                     order += 1;
                 }

@@ -6,6 +6,8 @@
 //! - training, evaluation, quantisation and benchmarks of the pose models in `edge`;
 //! - the paper's tree baselines, RTW and the Shotton forest (`baseline`);
 //! - the paper's comparison tables on the synthetic benchmark (`report`, `tools report`);
+//! - simulated people, units and networks at the skeleton level for the host's checks and
+//!   benchmarks (`sim`);
 //! - the demo that runs a simulated site (`tools demo`).
 //!
 //! The `tools` binary (`src/main.rs`) is the command-line front end to all of it.
@@ -15,6 +17,7 @@ pub mod dataset;
 pub mod demo;
 pub mod eval;
 pub mod report;
+pub mod sim;
 pub mod train;
 pub mod wire_demo;
 pub mod world;

@@ -60,8 +60,9 @@ enum Command {
     Baseline(tools::baseline::cli::BaselineCommand),
     /// Benchmarks (figures, not tests).
     Bench {
-        /// What to measure: `model` (the pose model), `edge` (the unit's path per stage) or
-        /// `baselines` (RTW and forest training and inference).
+        /// What to measure: `model` (the pose model), `edge` (the unit's path per stage),
+        /// `baselines` (RTW and forest training and inference) or `host` (fused frames per
+        /// second on one core and the latency the host adds, on simulated units).
         what: String,
         /// Inference repetitions.
         #[arg(long, default_value_t = 10)]
@@ -75,6 +76,22 @@ enum Command {
         /// `baselines`: training frames.
         #[arg(long, default_value_t = 100)]
         train_frames: usize,
+        /// `host`: units in the simulated site (a square grid, 3 m apart).
+        #[arg(long, default_value_t = 64)]
+        units: usize,
+        /// `host`: people walking through it.
+        #[arg(long, default_value_t = 64)]
+        people: usize,
+        /// `host`: frame rate of each unit.
+        #[arg(long, default_value_t = 30.0)]
+        fps: f64,
+        /// `host`: simulated seconds (with --loopback: seconds of streaming).
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// `host`: run the units as tasks sending over loopback UDP to the real service, in
+        /// real time, and report socket drops and the latency from arrival to fused update.
+        #[arg(long)]
+        loopback: bool,
     },
     /// Generate a synthetic ITOP set: ITOP_{view}_{split}_{depth_map,labels}.h5 in --out.
     GenDataset {
@@ -319,12 +336,26 @@ fn main() -> Result<()> {
             train_steps,
             paper,
             train_frames,
+            units,
+            people,
+            fps,
+            seconds,
+            loopback,
         } => match what.as_str() {
             "model" => tools::bench::model::run(reps, train_steps, paper),
             "edge" => tools::bench::edge::run(reps),
             "baselines" => tools::bench::baselines::run(train_frames, reps),
+            "host" => tools::bench::host::run(tools::bench::host::HostBench {
+                units,
+                people,
+                fps,
+                seconds,
+                loopback,
+            }),
             other => {
-                anyhow::bail!("unknown benchmark {other:?} (expected: model, edge or baselines)")
+                anyhow::bail!(
+                    "unknown benchmark {other:?} (expected: model, edge, baselines or host)"
+                )
             }
         },
         Command::GenDataset {

@@ -3,7 +3,9 @@
 //! - [`model`]: the pose model's inference and training cost.
 //! - [`edge`]: the unit's path per frame, stage by stage.
 //! - [`baselines`]: training and inference time of the tree baselines (RTW, forest).
+//! - [`host`]: the host's throughput and added latency on simulated units.
 
 pub mod baselines;
 pub mod edge;
+pub mod host;
 pub mod model;

@@ -8,8 +8,8 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 
 use host::ingest::{DropReason, EpochJournal, Ingest, IngestConfig, Outcome, Outgoing};
-use host::sim::{SimUnit, SimUnitConfig};
 use protocol::{open, Downlink, UnitId, UnitKey};
+use tools::sim::{SimUnit, SimUnitConfig};
 
 #[derive(Clone, Default)]
 struct Journal(Arc<Mutex<Vec<String>>>);
@@ -38,7 +38,7 @@ fn unit(id: u16, key: &UnitKey, epoch: u32) -> SimUnit {
 const FROM: &str = "127.0.0.1:9000";
 
 fn hello(ingest: &mut Ingest, u: &mut SimUnit, now: u64, out: &mut Vec<Outgoing>) -> Outcome {
-    let bytes = u.seal(&u.hello());
+    let bytes = u.start(now).remove(0);
     ingest.handle(&bytes, FROM.parse::<SocketAddr>().unwrap(), now, out)
 }
 

@@ -3,7 +3,7 @@
 //! readable MCAP file holding the frames up to about a second before the kill, which
 //! `host replay` reruns to the same tracks, after streaming its tracks and events as JSON.
 
-use crate::common;
+use super::common;
 
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
@@ -17,9 +17,9 @@ use host::pipeline::{Input, Pipeline};
 use host::record::read::{read, Record};
 use host::record::{Item, RecordConfig, Recorder};
 use host::replay::replay;
-use host::script::{lying, standing, Ease, Script};
-use host::sim::{SimUnit, SimUnitConfig};
-use protocol::{UnitKey, Uplink};
+use protocol::UnitKey;
+use tools::sim::script::{lying, standing, Ease, Script};
+use tools::sim::{SimUnit, SimUnitConfig};
 
 /// A fresh, empty directory for one test.
 fn scratch(name: &str) -> PathBuf {
@@ -165,7 +165,7 @@ fn a_killed_host_leaves_a_readable_recording() {
     let state = dir.join("state");
     std::fs::create_dir_all(&state).unwrap();
     host::state::HostState::create(&state).unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_host"))
+    let mut child = Command::new(tests::programs::host())
         .args(["run", "--site"])
         .arg(&site)
         .arg("--keys")
@@ -200,12 +200,15 @@ fn a_killed_host_leaves_a_readable_recording() {
     let start = Instant::now();
     let now_us = || start.elapsed().as_micros() as u64;
     let mut sent: Vec<(u32, Instant)> = Vec::new();
-    let mut seq = 0u32;
     let mut next_frame = Instant::now();
     let mut buf = [0u8; 1024];
-    let hello = unit.hello();
-    let _ = sock.send_to(&unit.seal(&hello), host_addr);
-    seq += 1;
+    let send = |datagrams: Vec<Vec<u8>>| {
+        for d in &datagrams {
+            let _ = sock.send_to(d, host_addr);
+        }
+        !datagrams.is_empty()
+    };
+    send(unit.start(now_us()));
     // Run until the host has recorded for a while, then 3 s more.
     let mut kill_at: Option<Instant> = None;
     loop {
@@ -229,24 +232,16 @@ fn a_killed_host_leaves_a_readable_recording() {
             next_frame += Duration::from_millis(33);
             let t = now_us();
             let truth = [person.joints_at(t as f64 / 1e6)];
-            if let Some(sk) = unit.capture(t, &truth) {
-                let bytes = unit.seal(&Uplink::Skeletons(sk));
-                let _ = sock.send_to(&bytes, host_addr);
+            // One person fits one frame: the frame's sequence number is the next one.
+            let seq = unit.session().and_then(|s| s.next_seq()).unwrap();
+            if send(unit.frame(t, &truth)) {
                 sent.push((seq, Instant::now()));
-                seq += 1;
             }
-            if seq % 30 == 0 {
-                let s = unit.status(t);
-                let _ = sock.send_to(&unit.seal(&s), host_addr);
-                seq += 1;
-            }
+            send(unit.tick(t));
         }
         if let Ok((n, _)) = sock.recv_from(&mut buf) {
             let received = now_us();
-            if let Some(reply) = unit.answer(&buf[..n], received, now_us()) {
-                let _ = sock.send_to(&reply, host_addr);
-                seq += 1;
-            }
+            send(unit.answer(&buf[..n], received, now_us()));
         }
     }
     // SIGKILL: no shutdown, no footer, nothing flushed on the way out.
@@ -311,7 +306,7 @@ fn a_killed_host_leaves_a_readable_recording() {
     );
 
     // `host replay` reads the cut-short file and gets the tracks the host had.
-    let out = Command::new(env!("CARGO_BIN_EXE_host"))
+    let out = Command::new(tests::programs::host())
         .arg("replay")
         .arg(&files[0])
         .arg("--expect-same")

@@ -2,7 +2,7 @@
 //! broadcast) receives protocol-sealed frames from three simulated units whose clocks are
 //! ±200 ms off, answers their clock requests, and refuses an attacker's datagrams.
 
-use crate::common;
+use super::common;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -11,9 +11,9 @@ use std::time::Duration;
 use host::fusion::{Fusion, FusionConfig, TrackState};
 use host::ingest::{DropReason, Ingest, IngestConfig};
 use host::service::{self, HostClock, Outputs, ServiceConfig};
-use host::sim::{site_for, SimUnit, SimUnitConfig, Walker};
 use protocol::{Sealer, UnitId, UnitKey, Uplink};
 use tokio::net::UdpSocket;
+use tools::sim::{site_for, SimUnit, SimUnitConfig, Walker};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_units_and_an_attacker_over_loopback() {
@@ -75,7 +75,7 @@ async fn three_units_and_an_attacker_over_loopback() {
         .await
         .unwrap();
     let mut forger = Sealer::<Uplink>::new(UnitKey::from_bytes([7; 32]), UnitId(1), 9_999);
-    let hello = SimUnit::new(cfgs[0].clone(), 1).hello();
+    let hello = Uplink::Hello(cfgs[0].hello());
     evil.send_to(&forger.seal_to_vec(&hello).unwrap(), host_addr)
         .await
         .unwrap();
@@ -91,7 +91,7 @@ async fn three_units_and_an_attacker_over_loopback() {
         },
         2,
     );
-    let frame = real.seal(&hello);
+    let frame = real.start(0).remove(0);
     evil.send_to(&frame, host_addr).await.unwrap();
     evil.send_to(&frame, host_addr).await.unwrap();
 

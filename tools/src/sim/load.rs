@@ -1,26 +1,25 @@
 //! Load on loopback: many simulated units streaming sealed skeleton frames over real UDP
 //! sockets to the real service (socket, ingest task, fusion task, broadcast), in real time.
 //!
-//! Unlike [`crate::bench`], which times the host's work in simulated time on one core, this
+//! Unlike [`super::bench`], which times the host's work in simulated time on one core, this
 //! measures what a site sees: whether the service keeps up with every unit at its frame rate
 //! (a datagram the socket buffer had to drop is one the host never counts), and the latency it
 //! adds, from a frame's arrival on the socket to its fused update on the broadcast channel.
 
-use std::collections::HashMap;
-use std::net::SocketAddr;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
 use std::time::Duration;
 
-use protocol::{Uplink, JOINT_COUNT};
 use tokio::net::UdpSocket;
 
-use crate::bench::{grid_site, grid_walkers};
-use crate::fusion::{Fusion, FusionConfig, TrackState};
-use crate::ingest::{DropReason, Ingest, IngestConfig};
-use crate::pipeline::Input;
-use crate::service::{self, HostClock, Outputs, ServiceConfig};
-use crate::sim::{SimUnit, Walker};
+use host::fusion::{Fusion, FusionConfig, TrackState};
+use host::ingest::{DropReason, Ingest, IngestConfig};
+use host::pipeline::Input;
+use host::service::{self, HostClock, Outputs, ServiceConfig};
+
+use super::live::{run_unit, LiveStats};
+use super::site::{grid_site, grid_walkers};
+use super::unit::SimUnit;
 
 /// What to run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -89,62 +88,6 @@ impl LoadReport {
     }
 }
 
-#[allow(clippy::too_many_arguments)] // one unit's whole world, passed once
-async fn unit_task(
-    mut unit: SimUnit,
-    host: SocketAddr,
-    clock: HostClock,
-    walkers: Arc<Vec<Walker>>,
-    seconds: f64,
-    sent: Arc<AtomicU64>,
-    frames: Arc<AtomicU64>,
-) -> std::io::Result<()> {
-    let sock = UdpSocket::bind("127.0.0.1:0").await?;
-    let hello = unit.hello();
-    sock.send_to(&unit.seal(&hello), host).await?;
-    sent.fetch_add(1, Ordering::Relaxed);
-    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / unit.cfg.fps.max(1.0)));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut status = tokio::time::interval(Duration::from_secs(1));
-    let end = tokio::time::Instant::now() + Duration::from_secs_f64(seconds);
-    let mut buf = [0u8; 1500];
-    loop {
-        tokio::select! {
-            () = tokio::time::sleep_until(end) => break,
-            _ = tick.tick() => {
-                let now = clock.now_us();
-                let t = now as f64 * 1e-6;
-                let truth: Vec<[[f64; 3]; JOINT_COUNT]> =
-                    walkers.iter().map(|w| w.joints_at(t)).collect();
-                if let Some(sk) = unit.capture(now, &truth) {
-                    let bytes = unit.seal(&Uplink::Skeletons(sk));
-                    if sock.send_to(&bytes, host).await.is_ok() {
-                        sent.fetch_add(1, Ordering::Relaxed);
-                        frames.fetch_add(1, Ordering::Relaxed);
-                    }
-                }
-            }
-            _ = status.tick() => {
-                let s = unit.status(clock.now_us());
-                if sock.send_to(&unit.seal(&s), host).await.is_ok() {
-                    sent.fetch_add(1, Ordering::Relaxed);
-                }
-            }
-            r = sock.recv_from(&mut buf) => {
-                if let Ok((n, _)) = r {
-                    let received = clock.now_us();
-                    if let Some(reply) = unit.answer(&buf[..n], received, clock.now_us()) {
-                        if sock.send_to(&reply, host).await.is_ok() {
-                            sent.fetch_add(1, Ordering::Relaxed);
-                        }
-                    }
-                }
-            }
-        }
-    }
-    Ok(())
-}
-
 fn percentile(sorted: &[u64], p: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
@@ -181,9 +124,10 @@ pub async fn run(cfg: LoadConfig) -> anyhow::Result<LoadReport> {
         },
     ));
 
-    // Arrival of every fused frame, by (unit, capture time), then the update's delay after it.
+    // Arrival of every fused frame, by (unit, capture time), then the update's delay after it
+    // (a capture of more people than one frame holds arrives as several frames).
     let timer = tokio::spawn(async move {
-        let mut arrival: HashMap<(u16, i64), i64> = HashMap::new();
+        let mut arrival: HashMap<(u16, i64), VecDeque<i64>> = HashMap::new();
         let mut lat = Vec::new();
         loop {
             tokio::select! {
@@ -191,7 +135,10 @@ pub async fn run(cfg: LoadConfig) -> anyhow::Result<LoadReport> {
                 i = inputs.recv() => match i {
                     Ok(i) => {
                         if let Input::Frame(v) = &*i {
-                            arrival.insert((v.unit.0, v.capture_us), v.arrival_us);
+                            arrival
+                                .entry((v.unit.0, v.capture_us))
+                                .or_default()
+                                .push_back(v.arrival_us);
                         }
                     }
                     Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {}
@@ -201,8 +148,12 @@ pub async fn run(cfg: LoadConfig) -> anyhow::Result<LoadReport> {
                     Ok(u) => {
                         let now = clock.now_us() as i64;
                         if let Some(unit) = u.unit {
-                            if let Some(a) = arrival.remove(&(unit.0, u.time_us)) {
+                            let key = (unit.0, u.time_us);
+                            if let Some(a) = arrival.get_mut(&key).and_then(VecDeque::pop_front) {
                                 lat.push(u64::try_from(now - a).unwrap_or(0));
+                            }
+                            if arrival.get(&key).is_some_and(VecDeque::is_empty) {
+                                arrival.remove(&key);
                             }
                         }
                     }
@@ -214,23 +165,27 @@ pub async fn run(cfg: LoadConfig) -> anyhow::Result<LoadReport> {
         lat
     });
 
-    let sent = Arc::new(AtomicU64::new(0));
-    let frames = Arc::new(AtomicU64::new(0));
     let mut tasks = Vec::new();
     for mut u in unit_cfgs {
         u.fps = cfg.fps;
-        tasks.push(tokio::spawn(unit_task(
-            SimUnit::new(u, cfg.seed),
-            host_addr,
-            clock,
-            walkers.clone(),
-            cfg.seconds,
-            sent.clone(),
-            frames.clone(),
-        )));
+        let walkers = walkers.clone();
+        let people = move |now: u64| {
+            let t = now as f64 * 1e-6;
+            walkers.iter().map(|w| w.joints_at(t)).collect()
+        };
+        let seconds = Duration::from_secs_f64(cfg.seconds);
+        let mut unit = SimUnit::new(u, cfg.seed);
+        let sock = UdpSocket::bind("127.0.0.1:0").await?;
+        tasks.push(tokio::spawn(async move {
+            let stop = tokio::time::sleep(seconds);
+            run_unit(&mut unit, &sock, host_addr, clock, people, stop).await
+        }));
     }
+    let mut sent = LiveStats::default();
     for t in tasks {
-        t.await??;
+        let s = t.await?;
+        sent.sent += s.sent;
+        sent.frames += s.frames;
     }
     // Let the host finish what is in its socket and queues, and publish a last report.
     tokio::time::sleep(Duration::from_millis(1_200)).await;
@@ -242,7 +197,7 @@ pub async fn run(cfg: LoadConfig) -> anyhow::Result<LoadReport> {
     let drops = summary.ingest.drops;
     Ok(LoadReport {
         config: cfg,
-        sent: sent.load(Ordering::Relaxed),
+        sent: sent.sent,
         // Frames refused after they authenticated were counted as accepted too.
         handled: summary.ingest.accepted
             + drops
@@ -259,7 +214,7 @@ pub async fn run(cfg: LoadConfig) -> anyhow::Result<LoadReport> {
                 })
                 .map(|(_, n)| n)
                 .sum::<u64>(),
-        frames_sent: frames.load(Ordering::Relaxed),
+        frames_sent: sent.frames,
         frames_fused: summary.fusion.frames,
         drops: drops
             .nonzero()

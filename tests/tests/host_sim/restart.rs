@@ -4,7 +4,7 @@
 //! without it. And the event engine's part: a patient in bed when the host restarts is still
 //! the bed's occupant after it, so getting up raises the bed exit.
 
-use crate::common;
+use super::common;
 
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -15,8 +15,8 @@ use host::output::json::ChangeJson;
 use host::pipeline::Input;
 use host::record::read::{read, Record};
 use host::service::HostClock;
-use host::sim::Walker;
 use host::site::Site;
+use tools::sim::Walker;
 
 const KEY: &str = "4444444444444444444444444444444444444444444444444444444444444444";
 

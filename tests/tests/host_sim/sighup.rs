@@ -4,7 +4,7 @@
 //! there all along keeps its id; the rotation retires the old key file once the unit speaks
 //! under the new key; the recording replays to the same result.
 
-use crate::common;
+use super::common;
 
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -14,8 +14,8 @@ use std::time::Duration;
 use host::pipeline::Input;
 use host::record::read::{read, Record};
 use host::service::HostClock;
-use host::sim::Walker;
 use host::site::Site;
+use tools::sim::Walker;
 
 const OLD: &str = "1111111111111111111111111111111111111111111111111111111111111111";
 const NEW: &str = "2222222222222222222222222222222222222222222222222222222222222222";

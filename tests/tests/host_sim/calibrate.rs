@@ -4,7 +4,7 @@
 //! the MCAP recording; calibration from deliberately wrong or missing poses must recover
 //! every pose within 2 cm and 1 degree and the floor within 2 cm. Then bad inputs.
 //!
-//! `cargo test -p host --test integration calibrate:: -- --nocapture` prints the measured errors.
+//! `cargo test -p tests --test integration host_sim::calibrate:: -- --nocapture` prints the measured errors.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -14,10 +14,10 @@ use host::calibrate::{self, CalibrateConfig, CalibrateError};
 use host::ingest::{Ingest, IngestConfig, Outcome, Outgoing};
 use host::pipeline::Input;
 use host::record::{Item, RecordConfig, Recorder};
-use host::sim::{key_for, SimHost, SimUnit, SimUnitConfig, Walker, World};
 use host::site::Site;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use protocol::{UnitId, JOINT_COUNT};
+use tools::sim::{key_for, SimHost, SimUnit, SimUnitConfig, Walker, World};
 
 /// The true poses: roughly downward (roll about 180 degrees), each tilted and turned
 /// differently, at different heights. Units 1 and 3 do not overlap: unit 3 is placed
@@ -358,7 +358,7 @@ fn the_command_writes_a_loadable_site_file() {
     let (dir, _) = recording();
     let site = write(dir, "cli.toml", &wrong_site());
     let out = dir.join("cli-out.toml");
-    let run = std::process::Command::new(env!("CARGO_BIN_EXE_host"))
+    let run = std::process::Command::new(tests::programs::host())
         .args(["calibrate", "--reference", "2", "--site"])
         .arg(&site)
         .arg("--out")
@@ -386,7 +386,7 @@ fn the_command_writes_a_loadable_site_file() {
         &rel(&t[1].1, &t[2].1),
     );
     assert!(deg < 1.0 && m < 0.02, "{deg} deg, {m} m");
-    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_host"))
+    let bad = std::process::Command::new(tests::programs::host())
         .args(["calibrate", "/nonexistent/rec.mcap"])
         .output()
         .unwrap();

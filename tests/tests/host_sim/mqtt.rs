@@ -4,7 +4,7 @@
 //! the broker was down still arrives; the host's last will says offline when it dies, and a
 //! clean stop says so itself.
 
-use crate::common;
+use super::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -3,11 +3,11 @@
 //! and event engine (the [`Pipeline`]), and the events are checked against what the script
 //! did and when.
 
-use crate::common;
+use super::common;
 
 use common::{run, site, T0_US};
 use host::events::{BedStage, Direction, Event, EventKind, ExitReason};
-use host::script::{lying, sitting, standing, Ease, Script};
+use tools::sim::script::{lying, sitting, standing, Ease, Script};
 
 fn of_kind<'a>(events: &'a [Event], name: &str) -> Vec<&'a Event> {
     events.iter().filter(|e| e.kind.name() == name).collect()

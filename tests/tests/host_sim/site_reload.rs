@@ -2,7 +2,7 @@
 //! that stays is not reported entering it again, a new zone and new thresholds work from the
 //! reload on, and a recording with the reload replays to the same tracks and events.
 
-use crate::common;
+use super::common;
 
 use std::path::Path;
 use std::sync::Arc;
@@ -10,8 +10,8 @@ use std::sync::Arc;
 use common::{inputs, site_text, T0_US};
 use host::pipeline::{Input, Pipeline, SiteReload};
 use host::record::{Item, RecordConfig, Recorder};
-use host::script::{standing, Script};
 use host::site::Site;
+use tools::sim::script::{standing, Script};
 
 #[test]
 fn a_site_reload_keeps_tracks_and_zone_members_and_replays_the_same() {

@@ -7,10 +7,10 @@ use std::net::SocketAddr;
 
 use host::fusion::{Fusion, FusionConfig, Lifecycle, TrackState};
 use host::ingest::{Ingest, IngestConfig, Outcome, Outgoing, ViewFrame};
-use host::sim::{site_for, SimHost, SimUnit, SimUnitConfig, Walker, World};
 use host::site::Site;
 use nalgebra::Point3;
 use protocol::{Joint, Joints, Person, Skeletons, UnitId, VisibilityMask, JOINT_COUNT};
+use tools::sim::{site_for, SimHost, SimUnit, SimUnitConfig, Walker, World};
 
 // The world starts at host time 1 s (a unit clock 200 ms behind the host must not be
 // negative), so this is 1.5 s into the run.
@@ -464,7 +464,7 @@ fn six_people_under_one_unit_sent_as_two_frames_of_one_capture_are_six_tracks() 
         .iter()
         .enumerate()
         .map(|(i, &at)| {
-            let world = host::script::standing(at, 0.0);
+            let world = tools::sim::script::standing(at, 0.0);
             let cam = world.map(|p| {
                 let c = to_cam * Point3::from(p);
                 [c.x as f32, c.y as f32, c.z as f32]

@@ -11,10 +11,12 @@ use std::time::{Duration, Instant};
 
 use protocol::JOINT_COUNT;
 
-use crate::fusion::{Fusion, FusionConfig, TrackState};
-use crate::ingest::{Ingest, IngestConfig, Outcome, Outgoing};
-use crate::sim::{Rng, SimHost, SimUnit, SimUnitConfig, Walker, World};
-use crate::site::{Room, Site, UnitPlacement};
+use host::fusion::{Fusion, FusionConfig, TrackState};
+use host::ingest::{Ingest, IngestConfig, Outcome, Outgoing};
+
+use super::network::{SimHost, World};
+use super::site::{grid_site, grid_walkers};
+use super::unit::SimUnit;
 
 /// What to simulate.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -110,65 +112,6 @@ impl SimHost for Timed {
         self.ingest.poll(now_us, out);
         self.total += t0.elapsed();
     }
-}
-
-/// The units of a `units`-unit grid site and the site file they stand for.
-pub fn grid_site(units: usize) -> (Site, Vec<SimUnitConfig>) {
-    let side = (units as f64).sqrt().ceil().max(1.0) as usize;
-    let size = side as f64 * 3.0;
-    let mut cfgs = Vec::with_capacity(units);
-    let mut placements = Vec::with_capacity(units);
-    for i in 0..units {
-        let (r, c) = (i / side, i % side);
-        let pos = [1.5 + 3.0 * c as f64, 1.5 + 3.0 * r as f64, 2.8];
-        let cfg = SimUnitConfig::new((i + 1) as u16, pos);
-        placements.push(UnitPlacement {
-            id: cfg.id,
-            name: format!("grid-{r}-{c}"),
-            camera_to_world: cfg.pose,
-            max_range_m: 6.0,
-            noise_scale: 1.0,
-        });
-        cfgs.push(cfg);
-    }
-    let site = Site {
-        name: "bench-grid".to_string(),
-        room: Room {
-            outline: vec![
-                nalgebra::Point2::new(0.0, 0.0),
-                nalgebra::Point2::new(size, 0.0),
-                nalgebra::Point2::new(size, size),
-                nalgebra::Point2::new(0.0, size),
-            ],
-            ceiling_m: 2.8,
-        },
-        units: placements,
-        zones: Vec::new(),
-        events: Default::default(),
-        mqtt: None,
-    };
-    (site, cfgs)
-}
-
-/// `people` walkers crossing the middle of a `units`-unit grid site in random directions.
-pub fn grid_walkers(units: usize, people: usize, seed: u64) -> Vec<Walker> {
-    let size = (units as f64).sqrt().ceil().max(1.0) * 3.0;
-    let mut rng = Rng::new(seed);
-    (0..people)
-        .map(|_| {
-            let heading = rng.uniform() * std::f64::consts::TAU;
-            let speed = 0.6 + 0.8 * rng.uniform();
-            Walker {
-                start: [
-                    size * (0.2 + 0.6 * rng.uniform()),
-                    size * (0.2 + 0.6 * rng.uniform()),
-                ],
-                velocity: [speed * heading.cos(), speed * heading.sin()],
-                scale: 0.9 + 0.2 * rng.uniform(),
-                phase: rng.uniform() * std::f64::consts::TAU,
-            }
-        })
-        .collect()
 }
 
 /// Runs the benchmark.

@@ -7,20 +7,19 @@ pub mod live;
 
 use std::path::Path;
 use std::sync::Arc;
-use std::time::Duration;
 
 use host::events::Event;
 use host::ingest::ViewFrame;
 use host::pipeline::{Input, Pipeline};
-use host::script::Script;
 use host::service::HostClock;
-use host::sim::{SimUnit, SimUnitConfig};
 use host::site::Site;
-use protocol::{Uplink, JOINT_COUNT};
-use tokio::net::UdpSocket;
+use protocol::JOINT_COUNT;
+use tools::sim::live::run_unit;
+use tools::sim::script::Script;
+use tools::sim::{SimUnit, SimUnitConfig};
 
-/// One simulated unit on a real socket: hello, 30 Hz skeletons of one standing person, and
-/// answers to the host's requests on its own (offset) clock.
+/// One simulated unit on a real socket: hello, 30 Hz skeletons of `people` standing still,
+/// and answers to the host's requests on its own (offset) clock, until `stop` is notified.
 pub async fn unit_task(
     mut unit: SimUnit,
     host: std::net::SocketAddr,
@@ -28,34 +27,20 @@ pub async fn unit_task(
     people: Vec<[[f64; 3]; JOINT_COUNT]>,
     stop: Arc<tokio::sync::Notify>,
 ) {
-    // Registered now, so a `notify_waiters` while the loop is busy sending is not missed.
-    let stopped = stop.notified();
-    tokio::pin!(stopped);
+    // Registered now, so a `notify_waiters` while the unit is busy sending is not missed.
+    let stopped = stop.notified_owned();
+    let mut stopped = Box::pin(stopped);
     stopped.as_mut().enable();
-    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    let hello = unit.hello();
-    sock.send_to(&unit.seal(&hello), host).await.unwrap();
-    let mut frame = tokio::time::interval(Duration::from_millis(33));
-    let mut buf = [0u8; 1024];
-    loop {
-        tokio::select! {
-            () = &mut stopped => break,
-            _ = frame.tick() => {
-                if let Some(sk) = unit.capture(clock.now_us(), &people) {
-                    let bytes = unit.seal(&Uplink::Skeletons(sk));
-                    let _ = sock.send_to(&bytes, host).await;
-                }
-            }
-            r = sock.recv_from(&mut buf) => {
-                if let Ok((n, _)) = r {
-                    let received = clock.now_us();
-                    if let Some(reply) = unit.answer(&buf[..n], received, clock.now_us()) {
-                        let _ = sock.send_to(&reply, host).await;
-                    }
-                }
-            }
-        }
-    }
+    let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    run_unit(
+        &mut unit,
+        &sock,
+        host,
+        clock,
+        move |_| people.clone(),
+        stopped,
+    )
+    .await;
 }
 
 /// Simulated unit `id` where `site` places it, sealing under the key `key_hex` in `epoch`,
@@ -183,8 +168,8 @@ pub fn inputs(site: &Site, people: &[Script], seconds: f64, seed: u64) -> Vec<In
 
 /// A patient lying in bed-1, then sitting up at its edge, standing and walking off.
 pub fn bed_exit_script() -> Script {
-    use host::script::{lying, sitting, standing, Ease};
     use std::f64::consts::FRAC_PI_2;
+    use tools::sim::script::{lying, sitting, standing, Ease};
     Script::new(lying([1.2, 0.7], 0.0, 0.55))
         .hold(4.0)
         .move_to(sitting([1.2, 1.05], FRAC_PI_2, 0.55), 1.5, Ease::Smooth)
@@ -235,7 +220,7 @@ impl HostProcess {
         addr: std::net::SocketAddr,
         extra: &[&std::ffi::OsStr],
     ) -> Self {
-        let host = env!("CARGO_BIN_EXE_host");
+        let host = tests::programs::host();
         let state = dir.join("state");
         if !state.join("host-state.toml").exists() {
             let st = std::process::Command::new(host)

@@ -2,15 +2,15 @@
 //! timed moves between them (walking, sitting down, falling, getting out of bed), giving the
 //! 15 ITOP joints in world metres at any time.
 //!
-//! This module owns only the ground-truth motion; [`crate::sim::SimUnit::capture`] turns it
+//! This module owns only the ground-truth motion; [`super::SimUnit::capture`] turns it
 //! into what a ceiling unit would send. Postures use the body proportions of
-//! [`crate::sim::Walker`] (a 1.7 m adult); moves interpolate every joint between postures, so
+//! [`super::Walker`] (a 1.7 m adult); moves interpolate every joint between postures, so
 //! bone lengths are only approximately kept mid-move, as fusion's soft bone constraint
 //! tolerates.
 
 use protocol::JOINT_COUNT;
 
-use crate::sim::Walker;
+use super::walker::Walker;
 
 /// The 15 joints, world metres, ITOP order.
 pub type Pose = [[f64; 3]; JOINT_COUNT];

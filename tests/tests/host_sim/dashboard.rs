@@ -3,7 +3,7 @@
 //! real headless Chromium against a host fed a recorded scene with a fall, checked through
 //! the DOM the page built.
 
-use crate::common;
+use super::common;
 
 use std::collections::BTreeSet;
 use std::net::SocketAddr;
@@ -497,8 +497,8 @@ fn get_blocking(port: u16, path: &str) -> Option<(u16, String)> {
 
 #[test]
 fn host_run_refuses_an_open_dashboard_without_a_token_and_serves_on_loopback() {
-    let exe = env!("CARGO_BIN_EXE_host");
-    let site = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/site.toml");
+    let exe = tests::programs::host();
+    let site = concat!(env!("CARGO_MANIFEST_DIR"), "/../host/examples/site.toml");
     let dir = scratch("dashboard-run");
     let keys = dir.join("keys");
     std::fs::create_dir_all(&keys).unwrap();

@@ -7,10 +7,10 @@ use std::sync::Arc;
 use host::ingest::UnitHealth;
 use host::pipeline::{Pipeline, Step};
 use host::record::{Item, RecordConfig, Recorder};
-use host::script::{lying, standing, Ease, Script};
 use host::service::{IngestReport, Outputs};
 use host::site::Site;
 use protocol::SensorState;
+use tools::sim::script::{lying, standing, Ease, Script};
 
 use super::{inputs, site_text, T0_US};
 

@@ -15,12 +15,13 @@ use host::pipeline::Input;
 use host::record::read::Record;
 use host::record::{self, RecordConfig, Recorder};
 use host::service::{self, HostClock, Outputs, ServiceConfig};
-use host::sim::{site_for, SimUnit, SimUnitConfig, Walker};
-use protocol::{UnitId, UnitKey, Uplink};
+use protocol::{UnitId, UnitKey};
 use tokio::net::UdpSocket;
+use tools::sim::live::run_unit;
+use tools::sim::{site_for, SimUnit, SimUnitConfig, Walker};
 
-/// Sends a hello, then skeletons at 30 Hz until `until` (host clock, us), answering the
-/// host's requests.
+/// Runs `unit` from `sock` at 30 Hz, one person standing under it, until `until` (host
+/// clock, us), answering the host's requests.
 async fn unit_until(
     unit: &mut SimUnit,
     sock: &UdpSocket,
@@ -35,27 +36,9 @@ async fn unit_until(
         phase: 0.0,
     }
     .joints_at(0.0);
-    let hello = unit.hello();
-    sock.send_to(&unit.seal(&hello), host).await.unwrap();
-    let mut frame = tokio::time::interval(Duration::from_millis(33));
-    let mut buf = [0u8; 1024];
-    while clock.now_us() < until_us {
-        tokio::select! {
-            _ = frame.tick() => {
-                if let Some(sk) = unit.capture(clock.now_us(), &[person]) {
-                    let _ = sock.send_to(&unit.seal(&Uplink::Skeletons(sk)), host).await;
-                }
-            }
-            r = sock.recv_from(&mut buf) => {
-                if let Ok((n, _)) = r {
-                    let received = clock.now_us();
-                    if let Some(reply) = unit.answer(&buf[..n], received, clock.now_us()) {
-                        let _ = sock.send_to(&reply, host).await;
-                    }
-                }
-            }
-        }
-    }
+    let left = Duration::from_micros(until_us.saturating_sub(clock.now_us()));
+    let stop = tokio::time::sleep(left);
+    run_unit(unit, sock, host, clock, |_| vec![person], stop).await;
 }
 
 /// The next event of `kind` within `secs` seconds.
