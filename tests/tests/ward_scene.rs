@@ -11,7 +11,8 @@ use std::path::PathBuf;
 use host::events::EventKind;
 use host::ingest::DropReason;
 use nalgebra::Point3;
-use tests::ward::{run, Fault, NetFaults, WardConfig, WardReport};
+use tools::sim::ward::{run, Fault, WardConfig, WardReport};
+use tools::sim::NetFaults;
 use tools::world::body::joint;
 use tools::world::ward::Ward;
 

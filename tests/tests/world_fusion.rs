@@ -1,25 +1,23 @@
 //! Fusion against the synthetic world's ground truth: two of the world's articulated people
 //! (their ITOP joints, gait and bodies) walk past each other under the ward's three
 //! overlapping ceiling units; each unit reports them with its own noise, occlusions, losses
-//! and a clock up to 200 ms off (tools::sim::SimUnit), through the real ingest and fusion.
+//! and a clock up to 200 ms off (`tools::sim`: simulated units over the simulated network),
+//! through the real ingest and fusion.
 //!
 //! Checked: the fused joints are more accurate than the best single unit's, no track is ever
 //! on both people, each person keeps one id through the overlaps and the crossing.
 
-use std::cmp::Reverse;
-use std::collections::{BTreeMap, BTreeSet, BinaryHeap};
+use std::collections::{BTreeMap, BTreeSet};
+use std::net::SocketAddr;
 
 use host::fusion::{Fusion, FusionConfig, TrackState};
-use host::ingest::{Ingest, IngestConfig, Outcome};
+use host::ingest::{Ingest, IngestConfig, Outcome, Outgoing};
+use host::site::Site;
 use nalgebra::Point3;
-use protocol::JOINT_COUNT;
-use tests::ward::mpjpe;
-use tools::sim::{addr_for, site_for, SimUnit, SimUnitConfig};
+use tools::sim::ward::mpjpe;
+use tools::sim::{site_for, Pose, SimHost, SimUnit, SimUnitConfig, World};
 use tools::world::pose::Action;
 use tools::world::ward::{Doing, ScriptedActor, Stretch, Ward};
-
-/// (host time, order, unit, a datagram for the host or `None` for the unit's next capture).
-type Due = (u64, u64, usize, Option<Vec<u8>>);
 
 /// A walk from `from` to `to` (world floor x, z), then back, then standing.
 fn there_and_back(from: [f32; 2], to: [f32; 2]) -> Vec<Stretch> {
@@ -50,6 +48,80 @@ fn there_and_back(from: [f32; 2], to: [f32; 2]) -> Vec<Stretch> {
             },
         },
     ]
+}
+
+/// The host under test: the real ingest and fusion, scoring every view and every fused
+/// update against the truth the network hands along with each frame.
+struct Scorer {
+    ingest: Ingest,
+    fusion: Fusion,
+    site: Site,
+    scored_from: i64,
+    /// Per unit: sum of single-view errors, views.
+    raw: BTreeMap<u16, (f64, u64)>,
+    fused_sum: f64,
+    fused_n: u64,
+    ids_of: BTreeMap<usize, BTreeSet<u64>>,
+    people_of: BTreeMap<u64, BTreeSet<usize>>,
+    max_units: usize,
+}
+
+impl SimHost for Scorer {
+    fn datagram(
+        &mut self,
+        bytes: &[u8],
+        from: SocketAddr,
+        now_us: u64,
+        out: &mut Vec<Outgoing>,
+        truth: Option<(i64, &[Pose])>,
+    ) {
+        let Outcome::View(v) = self.ingest.handle(bytes, from, now_us, out) else {
+            return;
+        };
+        // Every person's true joints when the frame was captured.
+        let Some((_, truth)) = truth else {
+            return;
+        };
+        let scored = v.capture_us > self.scored_from;
+        if scored {
+            let pose = self.site.unit(v.unit).unwrap().camera_to_world;
+            for p in &v.skeletons.people {
+                let world = p.joints.to_metres().map(|c| {
+                    let w = pose * Point3::new(f64::from(c[0]), f64::from(c[1]), f64::from(c[2]));
+                    [w.x, w.y, w.z]
+                });
+                let e = self.raw.entry(v.unit.0).or_insert((0.0, 0));
+                e.0 += mpjpe(&world, &truth[usize::from(p.index)]);
+                e.1 += 1;
+            }
+        }
+        let update = self.fusion.update(&v);
+        if !scored {
+            return;
+        }
+        for tr in update
+            .tracks
+            .iter()
+            .filter(|t| t.state == TrackState::Confirmed)
+        {
+            self.max_units = self.max_units.max(tr.units.len());
+            let (who, err) = truth
+                .iter()
+                .enumerate()
+                .map(|(k, tj)| (k, mpjpe(&tr.joints, tj)))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap();
+            self.fused_sum += err;
+            self.fused_n += 1;
+            self.ids_of.entry(who).or_default().insert(tr.id);
+            self.people_of.entry(tr.id).or_default().insert(who);
+        }
+    }
+
+    fn poll(&mut self, now_us: u64, out: &mut Vec<Outgoing>) {
+        self.ingest.poll(now_us, out);
+        self.fusion.tick(now_us as i64);
+    }
 }
 
 #[test]
@@ -89,12 +161,9 @@ fn world_people_crossing_under_three_units_fuse_better_than_any_single_view() {
         .collect();
     let site = site_for("world-fusion", 5.8, 6.8, 3.0, &cfgs);
     let keys = cfgs.iter().map(|c| (c.id, c.key.clone())).collect();
-    let mut ingest = Ingest::new(&keys, 3, IngestConfig::default());
-    let mut fusion = Fusion::new(&site, FusionConfig::default());
-    let mut units: Vec<SimUnit> = cfgs.into_iter().map(|c| SimUnit::new(c, 5)).collect();
-
+    let units: Vec<SimUnit> = cfgs.into_iter().map(|c| SimUnit::new(c, 5)).collect();
     // Host time 0 is scene time 0; the people appear after the ward's empty seconds.
-    let truth_at = |host_us: i64| -> Vec<[[f64; 3]; JOINT_COUNT]> {
+    let people = move |host_us: u64| -> Vec<Pose> {
         ward.truth_at(host_us as f32 * 1e-6)
             .iter()
             .map(|g| {
@@ -105,100 +174,31 @@ fn world_people_crossing_under_three_units_fuse_better_than_any_single_view() {
             })
             .collect()
     };
-    let mut q: BinaryHeap<Reverse<Due>> = BinaryHeap::new();
-    let mut order = 0u64;
-    for (i, u) in units.iter_mut().enumerate() {
-        for hello in u.start(1_000) {
-            q.push(Reverse((1_000, order, i, Some(hello))));
-            order += 1;
-        }
-        q.push(Reverse((2_000 + 11_000 * i as u64, order, i, None)));
-        order += 1;
-    }
-    let end_us = ((Ward::EMPTY_S + 17.0) * 1e6) as u64;
-    let scored_from = ((Ward::EMPTY_S + 1.5) * 1e6) as i64;
-    let mut raw: BTreeMap<usize, (f64, u64)> = BTreeMap::new();
-    let (mut fused_sum, mut fused_n) = (0.0, 0u64);
-    let mut ids_of: BTreeMap<usize, BTreeSet<u64>> = BTreeMap::new();
-    let mut people_of: BTreeMap<u64, BTreeSet<usize>> = BTreeMap::new();
-    let mut max_units = 0;
-    let mut out = Vec::new();
-    let mut last_tick = 0u64;
-    while let Some(Reverse((t, _, i, dg))) = q.pop() {
-        if t > end_us {
-            break;
-        }
-        if t >= last_tick + 20_000 {
-            last_tick = t;
-            ingest.poll(t, &mut out);
-            fusion.tick(t as i64);
-        }
-        match dg {
-            None => {
-                let truth = truth_at(t as i64);
-                for bytes in units[i].frame(t, &truth) {
-                    q.push(Reverse((t + 17_000, order, i, Some(bytes))));
-                    order += 1;
-                }
-                q.push(Reverse((t + 33_333, order, i, None)));
-                order += 1;
-            }
-            Some(bytes) => {
-                let Outcome::View(v) =
-                    ingest.handle(&bytes, addr_for(units[i].cfg.id), t, &mut out)
-                else {
-                    continue;
-                };
-                let truth = truth_at(v.capture_us);
-                let scored = v.capture_us > scored_from;
-                if scored {
-                    let pose = site.unit(v.unit).unwrap().camera_to_world;
-                    for p in &v.skeletons.people {
-                        let world = p.joints.to_metres().map(|c| {
-                            let w = pose
-                                * Point3::new(f64::from(c[0]), f64::from(c[1]), f64::from(c[2]));
-                            [w.x, w.y, w.z]
-                        });
-                        let e = raw.entry(i).or_insert((0.0, 0));
-                        e.0 += mpjpe(&world, &truth[usize::from(p.index)]);
-                        e.1 += 1;
-                    }
-                }
-                let update = fusion.update(&v);
-                if !scored {
-                    continue;
-                }
-                for tr in update
-                    .tracks
-                    .iter()
-                    .filter(|t| t.state == TrackState::Confirmed)
-                {
-                    max_units = max_units.max(tr.units.len());
-                    let (who, err) = truth
-                        .iter()
-                        .enumerate()
-                        .map(|(k, tj)| (k, mpjpe(&tr.joints, tj)))
-                        .min_by(|a, b| a.1.total_cmp(&b.1))
-                        .unwrap();
-                    fused_sum += err;
-                    fused_n += 1;
-                    ids_of.entry(who).or_default().insert(tr.id);
-                    people_of.entry(tr.id).or_default().insert(who);
-                }
-            }
-        }
-        // The host's requests reach the unit after 2 ms; its answers come back 2 ms later.
-        for o in out.drain(..) {
-            if let Some(k) = units.iter().position(|u| addr_for(u.cfg.id) == o.to) {
-                for reply in units[k].answer(&o.bytes, t + 2_000, t + 2_080) {
-                    q.push(Reverse((t + 4_080, order, k, Some(reply))));
-                    order += 1;
-                }
-            }
-        }
-    }
+    let mut world = World::with_people(units, people, 5);
+    let mut host = Scorer {
+        ingest: Ingest::new(&keys, 3, IngestConfig::default()),
+        fusion: Fusion::new(&site, FusionConfig::default()),
+        site,
+        scored_from: ((Ward::EMPTY_S + 1.5) * 1e6) as i64,
+        raw: BTreeMap::new(),
+        fused_sum: 0.0,
+        fused_n: 0,
+        ids_of: BTreeMap::new(),
+        people_of: BTreeMap::new(),
+        max_units: 0,
+    };
+    world.run(&mut host, 1_000, ((Ward::EMPTY_S + 17.0) * 1e6) as u64);
+    let Scorer {
+        raw,
+        fused_sum,
+        fused_n,
+        ids_of,
+        people_of,
+        max_units,
+        ..
+    } = host;
 
-    let single: BTreeMap<usize, f64> = raw
+    let single: BTreeMap<u16, f64> = raw
         .iter()
         .map(|(u, (s, n))| (*u, s / (*n).max(1) as f64))
         .collect();

@@ -17,6 +17,7 @@ use host::record::{Item, RecordConfig, Recorder};
 use host::site::Site;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use protocol::{UnitId, JOINT_COUNT};
+use tools::sim::network::walking;
 use tools::sim::{key_for, SimHost, SimUnit, SimUnitConfig, Walker, World};
 
 /// The true poses: roughly downward (roll about 180 degrees), each tilted and turned
@@ -172,12 +173,12 @@ fn record(dir: &Path, site_text: &str) -> Vec<PathBuf> {
         let dur = len / speed;
         let t0 = t_us as f64 / 1e6;
         let v = [(b[0] - a[0]) / dur, (b[1] - a[1]) / dur];
-        world.walkers = vec![Walker {
+        world.people = walking(vec![Walker {
             start: [a[0] - v[0] * t0, a[1] - v[1] * t0],
             velocity: v,
             scale: 1.0,
             phase: 0.0,
-        }];
+        }]);
         let end = t_us + (dur * 1e6) as u64;
         world.run(&mut host, t_us, end);
         t_us = end;

@@ -210,7 +210,7 @@ fn run_crossing(seed: u64) -> Harness {
     let mut h = Harness::new(&cfgs);
     let units = cfgs.into_iter().map(|c| SimUnit::new(c, seed)).collect();
     let mut world = World::new(units, crossing(), seed);
-    world.jitter_us = 3_000;
+    world.link.jitter_us = 3_000;
     world.run(&mut h, 1_000_000, 9_000_000);
     h
 }

@@ -11,8 +11,6 @@
 //! torso out of every unit's image) and each confirmed track's torso, units and hits (stderr):
 //! the way to see where a false track or a miss comes from.
 
-pub mod score;
-pub mod site;
 pub mod unit;
 
 use std::collections::BTreeMap;
@@ -28,9 +26,10 @@ use edge::pipeline::PipelineReport;
 use protocol::{UnitId, JOINT_COUNT};
 use serde_json::Value;
 
+use crate::sim::score::{score, truth_in_host, Score};
+use crate::sim::ward_site as site;
 use crate::world::body::joint::TORSO;
 use crate::world::ward::Ward;
-use score::{score, truth_in_host, Score};
 use unit::{SceneClock, Unit, UnitSetup};
 
 /// The model the demo loads unless told otherwise (relative to the workspace root).

@@ -11,6 +11,8 @@ use protocol::JOINT_COUNT;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use super::link::{transmit, NetFaults};
+use super::script::Pose;
 use super::unit::{addr_for, SimUnit, LATENCY_US};
 use super::walker::Walker;
 
@@ -45,42 +47,59 @@ enum Event {
     },
 }
 
+/// Who is in the room: the true joints of everyone at a host time (us), world metres.
+pub type People = Box<dyn Fn(u64) -> Vec<Pose>>;
+
+/// People who walk as `walkers` do.
+pub fn walking(walkers: Vec<Walker>) -> People {
+    Box::new(move |host_us| {
+        let t = host_us as f64 / 1e6;
+        walkers.iter().map(|w| w.joints_at(t)).collect()
+    })
+}
+
 /// Units, people and a network, run in simulated time.
 pub struct World {
     /// The units.
     pub units: Vec<SimUnit>,
     /// The people.
-    pub walkers: Vec<Walker>,
-    /// One-way network delay, us.
-    pub net_delay_us: u64,
-    /// Extra one-way delay, uniform in 0..jitter, us.
-    pub jitter_us: u64,
+    pub people: People,
+    /// Every link, both ways (by default clean: 2 ms delay, 1 ms jitter).
+    pub link: NetFaults,
     /// Host poll interval, us.
     pub poll_us: u64,
     rng: ChaCha8Rng,
 }
 
 impl World {
-    /// A world with 2 ms network delay and 1 ms jitter.
+    /// A world of `walkers` with clean links (2 ms delay, 1 ms jitter).
     pub fn new(units: Vec<SimUnit>, walkers: Vec<Walker>, seed: u64) -> Self {
+        Self::with_people(units, walking(walkers), seed)
+    }
+
+    /// A world of any `people` with clean links.
+    pub fn with_people(
+        units: Vec<SimUnit>,
+        people: impl Fn(u64) -> Vec<Pose> + 'static,
+        seed: u64,
+    ) -> Self {
         World {
             units,
-            walkers,
-            net_delay_us: 2_000,
-            jitter_us: 1_000,
+            people: Box::new(people),
+            link: NetFaults::CLEAN,
             poll_us: 20_000,
             rng: ChaCha8Rng::seed_from_u64(seed),
         }
     }
 
     /// True joints of every person at host time `host_us`.
-    pub fn truth_at(&self, host_us: u64) -> Vec<[[f64; 3]; JOINT_COUNT]> {
-        let t = host_us as f64 / 1e6;
-        self.walkers.iter().map(|w| w.joints_at(t)).collect()
+    pub fn truth_at(&self, host_us: u64) -> Vec<Pose> {
+        (self.people)(host_us)
     }
 
-    fn delay(&mut self) -> u64 {
-        self.net_delay_us + (self.rng.random::<f64>() * self.jitter_us as f64) as u64
+    /// The copies of `bytes` that arrive, with their one-way delays.
+    fn transmit(&mut self, bytes: Vec<u8>) -> Vec<(u64, Vec<u8>)> {
+        transmit(&self.link, &mut self.rng, bytes, None)
     }
 
     /// Runs from host time `start_us` to `end_us`: every unit says hello, captures at its
@@ -93,18 +112,18 @@ impl World {
             order += 1;
             q.push(Reverse((t, order, e)));
         };
+        let to_host = |unit: usize, truth_us: Option<u64>| {
+            move |bytes| Event::ToHost {
+                unit,
+                bytes,
+                truth_us,
+            }
+        };
         for i in 0..self.units.len() {
-            for bytes in self.units[i].start(start_us) {
-                let at = start_us + self.delay();
-                push(
-                    &mut q,
-                    at,
-                    Event::ToHost {
-                        unit: i,
-                        bytes,
-                        truth_us: None,
-                    },
-                );
+            for sent in self.units[i].start(start_us) {
+                for (d, bytes) in self.transmit(sent) {
+                    push(&mut q, start_us + d, to_host(i, None)(bytes));
+                }
             }
             // Units are not in phase with each other.
             let phase = (self.rng.random::<f64>() * 1e6 / self.units[i].cfg.fps) as u64;
@@ -120,29 +139,15 @@ impl World {
                 Event::Capture(i) => {
                     let truth = self.truth_at(t);
                     let ready = t + u64::from(LATENCY_US);
-                    for bytes in self.units[i].frame(t, &truth) {
-                        let at = ready + self.delay();
-                        push(
-                            &mut q,
-                            at,
-                            Event::ToHost {
-                                unit: i,
-                                bytes,
-                                truth_us: Some(t),
-                            },
-                        );
+                    for sent in self.units[i].frame(t, &truth) {
+                        for (d, bytes) in self.transmit(sent) {
+                            push(&mut q, ready + d, to_host(i, Some(t))(bytes));
+                        }
                     }
-                    for bytes in self.units[i].tick(t) {
-                        let at = t + self.delay();
-                        push(
-                            &mut q,
-                            at,
-                            Event::ToHost {
-                                unit: i,
-                                bytes,
-                                truth_us: None,
-                            },
-                        );
+                    for sent in self.units[i].tick(t) {
+                        for (d, bytes) in self.transmit(sent) {
+                            push(&mut q, t + d, to_host(i, None)(bytes));
+                        }
                     }
                     let next = t + (1e6 / self.units[i].cfg.fps) as u64;
                     push(&mut q, next, Event::Capture(i));
@@ -167,30 +172,17 @@ impl World {
                 }
                 Event::ToUnit { unit, bytes } => {
                     for reply in self.units[unit].answer(&bytes, t, t + 80) {
-                        let at = t + 80 + self.delay();
-                        push(
-                            &mut q,
-                            at,
-                            Event::ToHost {
-                                unit,
-                                bytes: reply,
-                                truth_us: None,
-                            },
-                        );
+                        for (d, bytes) in self.transmit(reply) {
+                            push(&mut q, t + 80 + d, to_host(unit, None)(bytes));
+                        }
                     }
                 }
             }
             for o in out.drain(..) {
                 if let Some(u) = self.units.iter().position(|u| addr_for(u.cfg.id) == o.to) {
-                    let at = t + self.delay();
-                    push(
-                        &mut q,
-                        at,
-                        Event::ToUnit {
-                            unit: u,
-                            bytes: o.bytes,
-                        },
-                    );
+                    for (d, bytes) in self.transmit(o.bytes) {
+                        push(&mut q, t + d, Event::ToUnit { unit: u, bytes });
+                    }
                 }
             }
         }

@@ -26,6 +26,13 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
+use super::link::{transmit, NetFaults, NetStats};
+use super::score::{score, truth_in_host, Score};
+use super::ward_site::{demo_key, site_toml};
+use crate::world::render::render;
+use crate::world::sensor::SensorParams;
+use crate::world::ward::Ward;
+use crate::xtion_sim::{device_intrinsics, device_sensor, SimConfig, XtionSim};
 use anyhow::{Context, Result};
 use edge::epoch::EpochFile;
 use edge::model::estimator::Estimator;
@@ -46,37 +53,8 @@ use protocol::{
     Hello, ModelFamily, ModelVersion, Sealer, SemVer, SensorState, UnitId, UnitKey, Uplink,
     JOINT_COUNT,
 };
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tools::demo::score::{score, truth_in_host, Score};
-use tools::demo::site::{demo_key, site_toml};
-use tools::world::render::render;
-use tools::world::sensor::SensorParams;
-use tools::world::ward::Ward;
-use tools::xtion_sim::{device_intrinsics, device_sensor, SimConfig, XtionSim};
-
-/// What the network does to one unit's datagrams (both ways).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct NetFaults {
-    /// Probability a datagram is lost.
-    pub loss: f64,
-    /// Probability a datagram arrives twice.
-    pub duplicate: f64,
-    /// Probability one byte of a datagram is flipped.
-    pub corrupt: f64,
-    /// Extra one-way delay, uniform in `0..jitter_us` (reorders datagrams), us.
-    pub jitter_us: u64,
-}
-
-impl NetFaults {
-    /// A clean link (1 ms of jitter).
-    pub const CLEAN: NetFaults = NetFaults {
-        loss: 0.0,
-        duplicate: 0.0,
-        corrupt: 0.0,
-        jitter_us: 1_000,
-    };
-}
 
 /// Something scripted to happen at a simulated time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -263,7 +241,7 @@ fn addr_of(unit: usize) -> SocketAddr {
 struct Unit {
     id: UnitId,
     sim: XtionSim,
-    xtion: Xtion<tools::xtion_sim::SimConnector>,
+    xtion: Xtion<crate::xtion_sim::SimConnector>,
     connected: bool,
     scene_time: Arc<Mutex<f32>>,
     processor: FrameProcessor,
@@ -338,21 +316,6 @@ struct Queue {
     net: NetStats,
 }
 
-/// What the simulated network did to the datagrams for the host.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct NetStats {
-    /// Datagrams sent.
-    pub sent: u64,
-    /// Lost.
-    pub lost: u64,
-    /// Delivered twice.
-    pub duplicated: u64,
-    /// Copies delivered with a flipped bit.
-    pub corrupted: u64,
-    /// In flight when the host was restarted (lost with it).
-    pub lost_in_restart: u64,
-}
-
 impl Queue {
     fn push(&mut self, t: u64, e: Ev) {
         self.order += 1;
@@ -406,14 +369,6 @@ impl Host {
     }
 }
 
-fn flip_byte(bytes: &mut [u8], rng: &mut ChaCha8Rng) {
-    if !bytes.is_empty() {
-        let i = rng.random_range(0..bytes.len());
-        bytes[i] ^= 1 << rng.random_range(0..8);
-    }
-}
-
-/// Sends `bytes` over a link with `net`'s faults.
 /// Where a datagram goes.
 #[derive(Clone, Copy)]
 enum Dest {
@@ -432,34 +387,10 @@ impl Dest {
     }
 }
 
+/// Sends `bytes` over a link with `net`'s faults; what the host is sent is counted.
 fn send(q: &mut Queue, rng: &mut ChaCha8Rng, net: &NetFaults, t: u64, dest: Dest, bytes: Vec<u8>) {
-    // The network statistics count what the host is sent.
-    let to_host = matches!(dest, Dest::Host { .. });
-    let mut count = |f: fn(&mut NetStats) -> &mut u64| {
-        if to_host {
-            *f(&mut q.net) += 1;
-        }
-    };
-    count(|n| &mut n.sent);
-    if rng.random_bool(net.loss.clamp(0.0, 1.0)) {
-        count(|n| &mut n.lost);
-        return;
-    }
-    let copies = if rng.random_bool(net.duplicate.clamp(0.0, 1.0)) {
-        count(|n| &mut n.duplicated);
-        2
-    } else {
-        1
-    };
-    for _ in 0..copies {
-        let mut b = bytes.clone();
-        if rng.random_bool(net.corrupt.clamp(0.0, 1.0)) {
-            flip_byte(&mut b, rng);
-            if to_host {
-                q.net.corrupted += 1;
-            }
-        }
-        let delay = 2_000 + rng.random_range(0..net.jitter_us.max(1));
+    let stats = matches!(dest, Dest::Host { .. }).then_some(&mut q.net);
+    for (delay, b) in transmit(net, rng, bytes, stats) {
         q.push(t + delay, dest.event(b));
     }
 }
@@ -602,7 +533,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
         .iter()
         .map(|u| (u.id, u.camera_to_world))
         .collect();
-    let intr = tools::world::camera::Intrinsics::itop();
+    let intr = crate::world::camera::Intrinsics::itop();
 
     let mut q = Queue {
         heap: BinaryHeap::new(),
@@ -760,7 +691,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                 let in_view: Vec<_> = truth
                     .iter()
                     .filter(|g| {
-                        ward.in_view(&g.joints[tools::world::body::joint::TORSO], units_n, intr)
+                        ward.in_view(&g.joints[crate::world::body::joint::TORSO], units_n, intr)
                     })
                     .cloned()
                     .collect();
