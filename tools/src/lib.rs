@@ -8,7 +8,8 @@
 //! - the paper's comparison tables on the synthetic benchmark (`report`, `tools report`);
 //! - simulated people, units and networks at the skeleton level for the host's checks and
 //!   benchmarks (`sim`);
-//! - the demo that runs a simulated site (`tools demo`).
+//! - the demo that runs a simulated site (`tools demo`);
+//! - the ward scenario suite that measures tracking and alarms (`tools ward-eval`).
 //!
 //! The `tools` binary (`src/main.rs`) is the command-line front end to all of it.
 pub mod baseline;
@@ -19,6 +20,7 @@ pub mod eval;
 pub mod report;
 pub mod sim;
 pub mod train;
+pub mod ward_eval;
 pub mod wire_demo;
 pub mod world;
 pub mod xtion_sim;

@@ -21,6 +21,8 @@ mod model_overfit;
 mod people_world;
 #[path = "train_eval_files.rs"]
 mod train_eval_files;
+#[path = "ward_eval_mot.rs"]
+mod ward_eval_mot;
 #[path = "world_bones.rs"]
 mod world_bones;
 #[path = "world_labels.rs"]
