@@ -26,6 +26,8 @@ enum Command {
     /// The simulated ward: three ceiling units (loopback Xtion, driver, people, model, UDP)
     /// and the host with its dashboard, with live accuracy against the ground truth.
     Demo(tools::demo::DemoArgs),
+    /// The ward scenario suite: tracking, fused accuracy and alarms, measured end to end.
+    WardEval(tools::ward_eval::cli::WardEvalArgs),
     /// The wire-protocol demo: one simulated unit's sealed frames, an attacker's replays and
     /// forgeries, and the host's receiver on UDP loopback.
     WireDemo {
@@ -318,6 +320,7 @@ fn main() -> Result<()> {
             );
             Ok(())
         }
+        Command::WardEval(args) => tools::ward_eval::cli::run(&args),
         Command::Eval(args) => {
             let r = tools::eval::run::evaluate(&args)?;
             println!(

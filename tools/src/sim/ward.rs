@@ -29,6 +29,9 @@ use std::time::Duration;
 use super::link::{transmit, NetFaults, NetStats};
 use super::score::{score, truth_in_host, Score};
 use super::ward_site::{demo_key, site_toml};
+use crate::world::body::joint::TORSO;
+use crate::world::camera::Intrinsics;
+use crate::world::pose::Action;
 use crate::world::render::render;
 use crate::world::sensor::SensorParams;
 use crate::world::ward::Ward;
@@ -42,7 +45,7 @@ use edge::session::{SessionConfig, UnitCounters, UnitSession};
 use edge::skeletons::{FrameConfig, FrameProcessor, Processed};
 use edge::source::{DepthSource, SourceError};
 use host::events::{Event, EventKind};
-use host::fusion::{FusionConfig, TrackState};
+use host::fusion::{FusionConfig, TrackSnapshot, TrackState};
 use host::ingest::{DropCounts, DropReason, Ingest, IngestConfig, Outcome, Outgoing, UnitHealth};
 use host::pipeline::{Input, Pipeline};
 use host::record::{self, Item, RecordConfig, Recorder};
@@ -110,6 +113,11 @@ pub struct WardConfig {
     /// `Some(n)`: the shop floor of `n` people under one unit ([`Ward::crowd`]) instead of
     /// the ward (`actors` then picks among its people).
     pub crowd: Option<usize>,
+    /// A world of one's own (a scenario's room, units and people) instead of the ward or the
+    /// shop floor; `actors` then picks among its people.
+    pub world: Option<Arc<Ward>>,
+    /// The bed zone's alarm level in the site file (`any-movement`, `rising`, `out-of-bed`).
+    pub bed_exit: String,
 }
 
 impl WardConfig {
@@ -136,6 +144,8 @@ impl WardConfig {
             processing_us: 40_000,
             warmup_s: 2.0,
             crowd: None,
+            world: None,
+            bed_exit: "rising".into(),
         }
     }
 
@@ -412,16 +422,113 @@ pub fn mpjpe(a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]) -> f64 {
 /// The model or the site failing to load, a unit's simulated device failing to open, the
 /// recorder failing: set-up problems, not the faults under test.
 pub fn run(cfg: &WardConfig) -> Result<WardReport> {
+    run_observed(cfg, &mut ())
+}
+
+/// One person's truth as an observer sees it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TruthPerson {
+    /// Index of the actor in the run's world.
+    pub actor: usize,
+    /// What they are doing.
+    pub action: Action,
+    /// The 15 joints, host frame (metres, z up).
+    pub joints: [[f64; 3]; JOINT_COUNT],
+    /// Units whose image holds at least [`SEEN_JOINTS`] of the joints.
+    pub seen_by: Vec<UnitId>,
+    /// Whether the torso is in some unit's image.
+    pub torso_seen: bool,
+}
+
+/// A unit sees a person whose image holds at least this many of their 15 joints.
+pub const SEEN_JOINTS: usize = 8;
+
+/// The truth and the host's tracks at one moment.
+#[derive(Clone, Copy)]
+pub struct Sample<'a> {
+    /// Host time, us.
+    pub host_us: i64,
+    /// Everyone in the room.
+    pub truth: &'a [TruthPerson],
+    /// Every track of the host, whatever its state.
+    pub tracks: &'a [TrackSnapshot],
+    /// Everyone in the room at another host time, us (a track's state is as of its own
+    /// time).
+    pub truth_at: &'a dyn Fn(i64) -> Vec<TruthPerson>,
+}
+
+/// One unit's frame, as the host accepted it.
+#[derive(Debug, Clone, Copy)]
+pub struct ViewSample<'a> {
+    /// The unit.
+    pub unit: UnitId,
+    /// Its true capture time on the host clock, us.
+    pub capture_us: i64,
+    /// Everyone in the room at that time.
+    pub truth: &'a [TruthPerson],
+    /// The people the unit reported, host frame.
+    pub seen: &'a [[[f64; 3]; JOINT_COUNT]],
+}
+
+/// Watches a run as it happens, for scoring beyond what [`WardReport`] keeps. Only what
+/// comes after the warm-up is shown, except events, which are all shown.
+pub trait WardObserver {
+    /// Host time between samples, us (`None`: no samples).
+    fn sample_every_us(&self) -> Option<u64> {
+        None
+    }
+    /// The truth and the tracks, every [`WardObserver::sample_every_us`].
+    fn sample(&mut self, _s: &Sample<'_>) {}
+    /// Every frame the host accepted.
+    fn view(&mut self, _v: &ViewSample<'_>) {}
+    /// Every event raised, at host time `host_us`.
+    fn event(&mut self, _e: &Event, _host_us: i64) {}
+}
+
+/// No observer.
+impl WardObserver for () {}
+
+/// Everyone in `ward` at scene time `t`, in the host frame, with the units that see them.
+fn truth_people(ward: &Ward, t: f32, units: usize, k: Intrinsics) -> Vec<TruthPerson> {
+    let truth = ward.truth_at(t);
+    let joints = truth_in_host(&truth);
+    truth
+        .iter()
+        .zip(joints)
+        .map(|(g, joints)| TruthPerson {
+            actor: g.actor,
+            action: g.action,
+            joints,
+            seen_by: (0..units)
+                .filter(|&i| {
+                    g.joints
+                        .iter()
+                        .filter(|j| ward.in_unit_view(j, i, k))
+                        .count()
+                        >= SEEN_JOINTS
+                })
+                .map(|i| UnitId(i as u16 + 1))
+                .collect(),
+            torso_seen: ward.in_view(&g.joints[TORSO], units, k),
+        })
+        .collect()
+}
+
+/// Runs the ward, showing `obs` what happens.
+///
+/// # Errors
+/// As [`run`].
+pub fn run_observed(cfg: &WardConfig, obs: &mut dyn WardObserver) -> Result<WardReport> {
     let mut estimator = Estimator::load(&cfg.model)
         .with_context(|| format!("loading the model {}", cfg.model.display()))?;
     if let Some(n) = cfg.iterations {
         estimator.set_iterations(n);
     }
-    let mut ward = match cfg.crowd {
-        Some(n) => Ward::crowd(n),
-        None => Ward::standard(),
-    }
-    .context("building the ward")?;
+    let mut ward = match (&cfg.world, cfg.crowd) {
+        (Some(w), _) => Ward::clone(w),
+        (None, Some(n)) => Ward::crowd(n).context("building the shop floor")?,
+        (None, None) => Ward::standard().context("building the ward")?,
+    };
     let keep: Vec<_> = ward
         .actors
         .iter()
@@ -432,7 +539,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
     ward.actors = keep;
     let ward = Arc::new(ward);
     let units_n = cfg.units.min(ward.units.len());
-    let site_text = site_toml(&ward, units_n);
+    let site_text = site_toml(&ward, units_n, &cfg.bed_exit);
     let site = Site::parse(&site_text, std::path::Path::new("ward-site.toml"))
         .context("the ward's site file")?;
     let keys: BTreeMap<UnitId, UnitKey> = (0..units_n)
@@ -533,7 +640,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
         .iter()
         .map(|u| (u.id, u.camera_to_world))
         .collect();
-    let intr = crate::world::camera::Intrinsics::itop();
+    let intr = Intrinsics::itop();
 
     let mut q = Queue {
         heap: BinaryHeap::new(),
@@ -566,6 +673,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
     let warmup_us = ((cfg.empty_s + cfg.warmup_s) * 1e6) as i64;
     let mut out: Vec<Outgoing> = Vec::new();
     let mut attacker_copy: Option<Vec<u8>> = None;
+    let mut next_sample_us = 0u64;
 
     while let Some(Reverse((t, _, ev))) = q.heap.pop() {
         if t > end_us {
@@ -662,7 +770,24 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                 host.recorder.write(&Item::Input(Arc::new(input)));
                 for e in step.events {
                     host.recorder.write(&Item::Event(Arc::new(e.clone())));
+                    obs.event(&e, t as i64);
                     report.events.push(e);
+                }
+                if let Some(every) = obs.sample_every_us() {
+                    if t as i64 > warmup_us && t >= next_sample_us {
+                        next_sample_us = t + every.max(1);
+                        let truth_at = |us: i64| {
+                            truth_people(&ward, cfg.scene_time(us as f64 * 1e-6), units_n, intr)
+                        };
+                        let truth = truth_at(t as i64);
+                        let tracks = host.pipeline.tracks();
+                        obs.sample(&Sample {
+                            host_us: t as i64,
+                            truth: &truth,
+                            tracks: &tracks,
+                            truth_at: &truth_at,
+                        });
+                    }
                 }
             }
             Ev::ToHost { from, bytes } => {
@@ -690,9 +815,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                 let truth = ward.truth_at(truth_time);
                 let in_view: Vec<_> = truth
                     .iter()
-                    .filter(|g| {
-                        ward.in_view(&g.joints[crate::world::body::joint::TORSO], units_n, intr)
-                    })
+                    .filter(|g| ward.in_view(&g.joints[TORSO], units_n, intr))
                     .cloned()
                     .collect();
                 let people = truth_in_host(&in_view);
@@ -716,6 +839,12 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                         })
                         .collect();
                     report.single_view.add(&score(&people, &[], &seen));
+                    obs.view(&ViewSample {
+                        unit: v.unit,
+                        capture_us: true_capture,
+                        truth: &truth_people(&ward, truth_time, units_n, intr),
+                        seen: &seen,
+                    });
                     if debug {
                         for sk in &seen {
                             for (g, p) in in_view.iter().zip(&people) {
@@ -741,6 +870,7 @@ pub fn run(cfg: &WardConfig) -> Result<WardReport> {
                 host.recorder.write(&Item::Input(Arc::new(input)));
                 for e in step.events {
                     host.recorder.write(&Item::Event(Arc::new(e.clone())));
+                    obs.event(&e, t as i64);
                     report.events.push(e);
                 }
                 if !scored {

@@ -34,7 +34,7 @@ pub fn host_pose(ward: &Ward, camera: usize) -> Option<Isometry3<f32>> {
 }
 
 /// The site file of the ward with units `1..=units` on the ward's first cameras.
-pub fn site_toml(ward: &Ward, units: usize) -> String {
+pub fn site_toml(ward: &Ward, units: usize, bed_exit: &str) -> String {
     let r = &ward.room;
     let mut s = String::new();
     let _ = writeln!(
@@ -79,7 +79,7 @@ pub fn site_toml(ward: &Ward, units: usize) -> String {
     let _ = writeln!(
         s,
         "[[zone]]\nname = \"bed\"\nkind = \"bed\"\npolygon = {}\n[zone.rules]\n\
-         bed_exit = \"rising\"\n# Lying in bed is no fall; a head below the mattress is.\n\
+         bed_exit = \"{bed_exit}\"\n# Lying in bed is no fall; a head below the mattress is.\n\
          fall_head_below_m = 0.35\nfall_still_s = 2.0\n",
         polygon(&bed)
     );
@@ -130,7 +130,7 @@ pub fn write(dir: &Path, ward: &Ward, units: usize) -> Result<DemoFiles> {
     std::fs::create_dir_all(&keys_dir)
         .with_context(|| format!("creating {}", keys_dir.display()))?;
     let site = dir.join("site.toml");
-    std::fs::write(&site, site_toml(ward, units))
+    std::fs::write(&site, site_toml(ward, units, "rising"))
         .with_context(|| format!("writing {}", site.display()))?;
     let host_state = dir.join("state").join("host");
     std::fs::create_dir_all(&host_state)

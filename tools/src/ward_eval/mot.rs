@@ -128,6 +128,8 @@ pub struct MotAccumulator {
     hypothesis_frames: BTreeMap<u64, u64>,
     /// Frames where (object, hypothesis) were within the threshold.
     together: BTreeMap<(u64, u64), u64>,
+    /// The last frame's pairs (object, hypothesis).
+    pairs: Vec<(u64, u64)>,
 }
 
 /// Leaving an object unpaired costs more than any set of valid pairs, so the assignment
@@ -170,6 +172,7 @@ impl MotAccumulator {
         }
 
         let mut counts = FrameCounts::default();
+        self.pairs.clear();
         let mut object_paired = vec![false; no];
         let mut hypothesis_paired = vec![false; nh];
         // 1. Last correspondences that are still valid are kept.
@@ -227,6 +230,12 @@ impl MotAccumulator {
         c.switches += u64::from(switch);
         self.distance_sum += f.distance(i, j);
         self.last.insert(f.objects[i], f.hypotheses[j]);
+        self.pairs.push((f.objects[i], f.hypotheses[j]));
+    }
+
+    /// The pairs (object, hypothesis) of the last frame.
+    pub fn last_pairs(&self) -> &[(u64, u64)] {
+        &self.pairs
     }
 
     /// The metrics of the frames so far.

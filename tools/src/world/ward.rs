@@ -86,7 +86,7 @@ fn flatten_offset(mut p: Person) -> Person {
 
 /// Walking speed of the world's gait at default motion parameters: two steps of 0.65 m per
 /// 1.1 s cycle.
-const WALK_SPEED: f32 = 1.3 / 1.1;
+pub const WALK_SPEED: f32 = 1.3 / 1.1;
 
 fn walking() -> Motion {
     Motion {
@@ -582,13 +582,16 @@ impl Ward {
     /// Whether world point `p` is in the image of any of the first `units` cameras (geometry
     /// `k`): people outside every view cannot be tracked, so the demo does not score them.
     pub fn in_view(&self, p: &Point3<f32>, units: usize, k: Intrinsics) -> bool {
-        (0..units.min(self.units.len())).any(|i| {
-            self.camera(i, k).is_some_and(|cam| {
-                k.project(&(cam.world_to_camera() * p))
-                    .is_some_and(|(u, v)| {
-                        u >= 0.0 && v >= 0.0 && u < k.width as f32 && v < k.height as f32
-                    })
-            })
+        (0..units.min(self.units.len())).any(|i| self.in_unit_view(p, i, k))
+    }
+
+    /// Whether world point `p` is in the image of camera `i` (geometry `k`).
+    pub fn in_unit_view(&self, p: &Point3<f32>, i: usize, k: Intrinsics) -> bool {
+        self.camera(i, k).is_some_and(|cam| {
+            k.project(&(cam.world_to_camera() * p))
+                .is_some_and(|(u, v)| {
+                    u >= 0.0 && v >= 0.0 && u < k.width as f32 && v < k.height as f32
+                })
         })
     }
 

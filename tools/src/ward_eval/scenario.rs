@@ -1,0 +1,664 @@
+//! The scenario families of the suite, each randomized by its seed and deterministic for it:
+//! a world (the ward's room, bed and chair; 1-4 ceiling units, overlapping or not; people
+//! with their timelines) and the events that truly happen in it (falls, bed exits) with their
+//! times, so the alarms can be scored.
+//!
+//! Every family is built from the synthetic world's actions (`world::pose::Action`) and its
+//! blending between them: a fall while walking is the world's `Falling` motion; a slow
+//! collapse is standing, crouching, then lying on the floor; a slide off a chair is sitting,
+//! then lying beside it. Look-alikes (sitting down, lying on the bed, crouching, bending, a
+//! patient sitting on the bed's edge and staying) have no true event: any alarm in them is
+//! false.
+
+use std::f32::consts::PI;
+
+use anyhow::{Context, Result};
+use nalgebra::Point3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::world::body::{Body, BodyShape, ShapeRanges};
+use crate::world::camera::top_rig;
+use crate::world::look::Look;
+use crate::world::pose::Action;
+use crate::world::ward::{Doing, ScriptedActor, Stretch, Ward, BLEND_S, WALK_SPEED};
+
+/// A family of scenarios.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Family {
+    /// The patient lies in bed, sits up, gets out, walks, comes back and lies down; a member
+    /// of staff may visit. The bed alarms at `rising`.
+    BedExit,
+    /// The patient sits up on the bed's edge and stays there; the bed alarms only at
+    /// `out-of-bed`.
+    BedEdgeStays,
+    /// Someone walks in and falls while walking (the world's fall, any heading).
+    FallWalking,
+    /// Someone stands, crouches and collapses slowly to the floor.
+    FallSlowCollapse,
+    /// Someone sits on the chair and slides off it to the floor.
+    FallFromChair,
+    /// Look-alikes: sitting down fast on the chair, crouching, bending over, lying down on
+    /// the bed; nobody falls.
+    LookAlikes,
+    /// 5-10 people crossing the room like a corridor or a shop aisle.
+    Crossing,
+    /// A group of 3-4 standing close together, then leaving.
+    Group,
+    /// One person directly under a unit, then at the edges of the views (partly out of view).
+    UnderAndEdges,
+}
+
+impl Family {
+    /// All families, in suite order.
+    pub const ALL: [Family; 9] = [
+        Family::BedExit,
+        Family::BedEdgeStays,
+        Family::FallWalking,
+        Family::FallSlowCollapse,
+        Family::FallFromChair,
+        Family::LookAlikes,
+        Family::Crossing,
+        Family::Group,
+        Family::UnderAndEdges,
+    ];
+
+    /// Its name in tables and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Family::BedExit => "bed-exit",
+            Family::BedEdgeStays => "bed-edge-stays",
+            Family::FallWalking => "fall-walking",
+            Family::FallSlowCollapse => "fall-slow-collapse",
+            Family::FallFromChair => "fall-from-chair",
+            Family::LookAlikes => "look-alikes",
+            Family::Crossing => "crossing",
+            Family::Group => "group",
+            Family::UnderAndEdges => "under-and-edges",
+        }
+    }
+}
+
+/// What truly happens, for the alarms.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TruthKind {
+    /// A fall.
+    Fall,
+    /// Getting out of bed.
+    BedExit,
+}
+
+/// A true event, on the scenario's timeline (seconds since the people appear).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TruthEvent {
+    /// What.
+    pub kind: TruthKind,
+    /// Who (actor index).
+    pub actor: usize,
+    /// When it begins: a fall's first movement, a patient's sitting up.
+    pub begins_s: f64,
+    /// The moment it is measured from: a fall's landing on the floor, a patient standing up.
+    pub at_s: f64,
+}
+
+/// One scenario.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// `family-seed`.
+    pub name: String,
+    /// Its family.
+    pub family: Family,
+    /// Its seed.
+    pub seed: u64,
+    /// Room, furniture, units and people.
+    pub world: Ward,
+    /// Seconds of timeline with people.
+    pub duration_s: f64,
+    /// What truly happens.
+    pub truth: Vec<TruthEvent>,
+    /// The bed zone's alarm level (`rising`, `out-of-bed`).
+    pub bed_exit_level: &'static str,
+}
+
+/// Floor point (world x, z).
+fn fp(x: f32, z: f32) -> Point3<f32> {
+    Point3::new(x, 0.0, z)
+}
+
+fn hold(action: Action, anchor: Point3<f32>, heading: f32) -> Doing {
+    Doing::Hold {
+        action,
+        anchor,
+        heading,
+    }
+}
+
+/// A timeline under construction: stretches appended one after the other.
+struct Timeline {
+    stretches: Vec<Stretch>,
+    t: f32,
+}
+
+impl Timeline {
+    /// Absent until `t`.
+    fn absent_until(t: f32) -> Self {
+        let mut tl = Timeline {
+            stretches: Vec::new(),
+            t: 0.0,
+        };
+        if t > 0.0 {
+            tl.push(t, Doing::Absent);
+        }
+        tl
+    }
+
+    fn push(&mut self, len: f32, doing: Doing) -> &mut Self {
+        let start = self.t;
+        self.t += len.max(0.05);
+        self.stretches.push(Stretch {
+            start,
+            end: self.t,
+            doing,
+        });
+        self
+    }
+
+    fn walk(&mut self, from: Point3<f32>, to: Point3<f32>) -> &mut Self {
+        let len = (to - from).norm() / WALK_SPEED;
+        self.push(len, Doing::Walk { from, to })
+    }
+
+    /// Absent from now to the end of the ward's period.
+    fn gone(&mut self) -> Vec<Stretch> {
+        self.finish(Doing::Absent)
+    }
+
+    /// `last` from now to the end of the ward's period.
+    fn finish(&mut self, last: Doing) -> Vec<Stretch> {
+        if self.t < Ward::PERIOD_S {
+            let len = Ward::PERIOD_S - self.t;
+            self.push(len, last);
+        }
+        std::mem::take(&mut self.stretches)
+    }
+}
+
+/// Heading that faces from `a` to `b` (0 faces world +z).
+fn facing(a: Point3<f32>, b: Point3<f32>) -> f32 {
+    (b.x - a.x).atan2(b.z - a.z)
+}
+
+/// The bed's places in the standard ward: lying (anchor, heading), sitting on its edge.
+struct BedPlaces {
+    lie: (Point3<f32>, f32),
+    edge: (Point3<f32>, f32),
+    mattress: f32,
+    body: Body,
+}
+
+fn bed_places(base: &Ward) -> Result<BedPlaces> {
+    let patient = base.actors.first().context("the ward has a patient")?;
+    let find = |want: Action| {
+        patient.stretches.iter().find_map(|s| match s.doing {
+            Doing::Hold {
+                action,
+                anchor,
+                heading,
+            } if action == want => Some((anchor, heading)),
+            _ => None,
+        })
+    };
+    Ok(BedPlaces {
+        lie: find(Action::LieBed).context("the patient lies in bed")?,
+        edge: find(Action::SitBedEdge).context("the patient sits on the bed's edge")?,
+        mattress: patient.bed_height,
+        body: patient.body,
+    })
+}
+
+/// A random adult.
+fn random_body(rng: &mut ChaCha8Rng) -> Result<Body> {
+    let shape = BodyShape::random(rng, &ShapeRanges::adults());
+    Ok(Body {
+        look: Look::random(rng),
+        ..Body::new(shape)?
+    })
+}
+
+fn actor(
+    name: &'static str,
+    body: Body,
+    bed_height: f32,
+    stretches: Vec<Stretch>,
+) -> ScriptedActor {
+    ScriptedActor {
+        name,
+        body,
+        bed_height,
+        stretches,
+    }
+}
+
+/// Where people come in: the ward's door.
+const DOOR: [f32; 2] = [0.5, 0.6];
+
+/// A floor point inside the room, `margin` from the walls.
+fn in_room(rng: &mut ChaCha8Rng, w: &Ward, margin: f32) -> Point3<f32> {
+    let (a, b) = (w.room.min, w.room.max);
+    fp(
+        rng.random_range(a.x + margin..b.x - margin),
+        rng.random_range(a.z + margin..b.z - margin),
+    )
+}
+
+/// A floor point in the open part of the ward, clear of the bed and the chair.
+fn open_floor(rng: &mut ChaCha8Rng, w: &Ward) -> Point3<f32> {
+    for _ in 0..100 {
+        let p = in_room(rng, w, 0.7);
+        let bed = w
+            .bed_outline
+            .iter()
+            .fold([f32::MAX, f32::MIN, f32::MAX, f32::MIN], |b, c| {
+                [
+                    b[0].min(c[0]),
+                    b[1].max(c[0]),
+                    b[2].min(c[1]),
+                    b[3].max(c[1]),
+                ]
+            });
+        let in_bed =
+            p.x > bed[0] - 0.6 && p.x < bed[1] + 0.6 && p.z > bed[2] - 0.6 && p.z < bed[3] + 0.6;
+        let by_chair = (p.x - 1.2).hypot(p.z - 1.5) < 0.9;
+        if !in_bed && !by_chair {
+            return p;
+        }
+    }
+    fp(4.6, 1.8)
+}
+
+/// The units of a scenario: a subset of the ward's three, or four on a grid, with a small
+/// random tilt and turn each.
+fn units(rng: &mut ChaCha8Rng, count: usize) -> Result<Vec<nalgebra::Isometry3<f32>>> {
+    // A unit 2.9 m up sees about 2.0 m x 1.5 m at a standing person's waist: units 1.4 m
+    // apart see one person together, 2.7 m apart hand them over.
+    let overlap = rng.random_bool(0.5);
+    let spots: &[(f32, f32)] = match (count, overlap) {
+        (1, _) => &[(3.3, 2.6)],
+        (2, true) => &[(2.6, 2.4), (4.0, 2.4)],
+        (2, false) => &[(1.9, 2.0), (4.6, 2.0)],
+        (3, true) => &[(2.6, 2.1), (4.0, 2.1), (3.3, 3.3)],
+        (3, false) => &[(1.9, 2.0), (4.6, 2.0), (3.3, 4.1)],
+        (_, true) => &[(2.5, 1.8), (3.9, 1.8), (2.5, 3.2), (3.9, 3.2)],
+        (_, false) => &[(1.8, 1.6), (5.0, 1.6), (1.8, 4.2), (5.0, 4.2)],
+    };
+    spots
+        .iter()
+        .map(|&(x, z)| {
+            let tilt = rng.random_range(0.0..0.08f32);
+            let dir = rng.random_range(0.0..2.0 * PI);
+            let up = rng.random_range(-0.3..0.3f32);
+            Ok(top_rig(fp(x, z), Ward::UNIT_HEIGHT, tilt, dir, up)?)
+        })
+        .collect()
+}
+
+impl Scenario {
+    /// The scenario of `family` for `seed`.
+    ///
+    /// # Errors
+    /// Only if the world refuses a body or a placement (a bug, not an input).
+    pub fn generate(family: Family, seed: u64) -> Result<Scenario> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (family as u64) << 48);
+        let base = Ward::standard().context("building the ward")?;
+        let bed = bed_places(&base)?;
+        let unit_count = match family {
+            Family::UnderAndEdges => rng.random_range(1..=2),
+            Family::Crossing | Family::Group => rng.random_range(2..=4),
+            _ => rng.random_range(1..=4),
+        };
+        let mut world = Ward {
+            units: units(&mut rng, unit_count)?,
+            actors: Vec::new(),
+            ..base
+        };
+        let mut truth = Vec::new();
+        let door = fp(DOOR[0], DOOR[1]);
+        let mut bed_exit_level = "rising";
+        let duration_s;
+        match family {
+            Family::BedExit => {
+                let sit = rng.random_range(6.0..10.0f32);
+                let stand = sit + rng.random_range(2.5..6.0f32);
+                let (edge, heading) = bed.edge;
+                let beside = edge
+                    + nalgebra::Vector3::new(heading.sin(), 0.0, heading.cos())
+                        * rng.random_range(1.0..1.6f32);
+                let mut p = Timeline::absent_until(0.0);
+                p.push(sit, hold(Action::LieBed, bed.lie.0, bed.lie.1))
+                    .push(stand - sit, hold(Action::SitBedEdge, edge, heading))
+                    .push(2.0, hold(Action::Standing, edge, heading))
+                    .walk(edge, beside)
+                    .push(
+                        rng.random_range(2.0..5.0),
+                        hold(Action::Standing, beside, facing(beside, edge)),
+                    )
+                    .walk(beside, edge)
+                    .push(3.0, hold(Action::SitBedEdge, edge, heading));
+                let back = p.t;
+                let stretches = p.finish(hold(Action::LieBed, bed.lie.0, bed.lie.1));
+                world
+                    .actors
+                    .push(actor("patient", bed.body, bed.mattress, stretches));
+                truth.push(TruthEvent {
+                    kind: TruthKind::BedExit,
+                    actor: 0,
+                    begins_s: f64::from(sit),
+                    at_s: f64::from(stand),
+                });
+                if rng.random_bool(0.5) {
+                    // A member of staff visits while the patient is in bed.
+                    let at = edge + nalgebra::Vector3::new(-0.9, 0.0, -0.7);
+                    let mut s = Timeline::absent_until(rng.random_range(0.0..2.0));
+                    s.walk(door, at)
+                        .push(3.0, hold(Action::ReachForward, at, facing(at, bed.lie.0)))
+                        .walk(at, door);
+                    world
+                        .actors
+                        .push(actor("staff", random_body(&mut rng)?, 0.55, s.gone()));
+                }
+                duration_s = f64::from(back) + 4.0;
+            }
+            Family::BedEdgeStays => {
+                bed_exit_level = "out-of-bed";
+                let sit = rng.random_range(6.0..10.0f32);
+                let mut p = Timeline::absent_until(0.0);
+                p.push(sit, hold(Action::LieBed, bed.lie.0, bed.lie.1));
+                let stretches = p.finish(hold(Action::SitBedEdge, bed.edge.0, bed.edge.1));
+                world
+                    .actors
+                    .push(actor("patient", bed.body, bed.mattress, stretches));
+                duration_s = f64::from(sit) + rng.random_range(10.0..16.0);
+            }
+            Family::FallWalking | Family::FallSlowCollapse => {
+                let spot = open_floor(&mut rng, &world);
+                let heading = rng.random_range(0.0..2.0 * PI);
+                let mut p = Timeline::absent_until(rng.random_range(0.0..1.5));
+                p.walk(door, spot).push(
+                    rng.random_range(1.0..3.0),
+                    hold(Action::Standing, spot, heading),
+                );
+                let begins = p.t;
+                let landed = if family == Family::FallWalking {
+                    // The world's fall: standing to lying in 1.2 s.
+                    begins + 1.2
+                } else {
+                    p.push(
+                        rng.random_range(1.0..2.5),
+                        hold(Action::Crouching, spot, heading),
+                    );
+                    p.t + BLEND_S
+                };
+                let stretches = if family == Family::FallWalking {
+                    p.finish(hold(Action::Falling, spot, heading))
+                } else {
+                    p.finish(hold(Action::LieFloor, spot, heading))
+                };
+                world
+                    .actors
+                    .push(actor("faller", random_body(&mut rng)?, 0.55, stretches));
+                truth.push(TruthEvent {
+                    kind: TruthKind::Fall,
+                    actor: 0,
+                    begins_s: f64::from(begins),
+                    at_s: f64::from(landed),
+                });
+                duration_s = f64::from(landed) + 8.0;
+            }
+            Family::FallFromChair => {
+                let (chair, heading) = (fp(1.2, 1.5), PI * 0.5);
+                let by = fp(1.6, 1.5);
+                let floor = fp(1.9, 1.5 + rng.random_range(-0.3..0.3f32));
+                let mut p = Timeline::absent_until(rng.random_range(0.0..1.0));
+                p.walk(door, by).push(
+                    rng.random_range(3.0..6.0),
+                    hold(Action::SitChair, chair, heading),
+                );
+                let begins = p.t;
+                let stretches = p.finish(hold(
+                    Action::LieFloor,
+                    floor,
+                    heading + rng.random_range(-0.6..0.6f32),
+                ));
+                world
+                    .actors
+                    .push(actor("faller", random_body(&mut rng)?, 0.55, stretches));
+                truth.push(TruthEvent {
+                    kind: TruthKind::Fall,
+                    actor: 0,
+                    begins_s: f64::from(begins),
+                    at_s: f64::from(begins + BLEND_S),
+                });
+                duration_s = f64::from(begins + BLEND_S) + 8.0;
+            }
+            Family::LookAlikes => {
+                // One person: sits down fast on the chair, gets up, crouches, bends over.
+                let (chair, heading) = (fp(1.2, 1.5), PI * 0.5);
+                let by = fp(1.6, 1.5);
+                let spot = open_floor(&mut rng, &world);
+                let h = rng.random_range(0.0..2.0 * PI);
+                let mut p = Timeline::absent_until(0.0);
+                p.walk(door, by)
+                    .push(
+                        rng.random_range(3.0..5.0),
+                        hold(Action::SitChair, chair, heading),
+                    )
+                    .push(1.0, hold(Action::Standing, by, heading))
+                    .walk(by, spot)
+                    .push(rng.random_range(3.0..5.0), hold(Action::Crouching, spot, h))
+                    .push(1.5, hold(Action::Standing, spot, h))
+                    .push(rng.random_range(3.0..5.0), hold(Action::Bending, spot, h))
+                    .push(1.0, hold(Action::Standing, spot, h))
+                    .walk(spot, door);
+                let end = p.t;
+                world
+                    .actors
+                    .push(actor("sitter", random_body(&mut rng)?, 0.55, p.gone()));
+                // Another lies down on the bed (the patient getting into bed).
+                let (edge, eh) = bed.edge;
+                let near = edge + nalgebra::Vector3::new(eh.sin(), 0.0, eh.cos()) * 1.2;
+                let mut q = Timeline::absent_until(rng.random_range(1.0..4.0));
+                q.walk(door, near)
+                    .walk(near, edge)
+                    .push(3.0, hold(Action::SitBedEdge, edge, eh));
+                let lay = q.t;
+                let stretches = q.finish(hold(Action::LieBed, bed.lie.0, bed.lie.1));
+                world
+                    .actors
+                    .push(actor("patient", bed.body, bed.mattress, stretches));
+                duration_s = f64::from(end.max(lay + 6.0)) + 1.0;
+            }
+            Family::Crossing => {
+                let n = rng.random_range(5..=10);
+                let (a, b) = (world.room.min, world.room.max);
+                let mut last = 0.0f32;
+                for k in 0..n {
+                    // From one wall to the opposite one, at staggered times.
+                    let along_x = rng.random_bool(0.5);
+                    let u = rng.random_range(0.15..0.85f32);
+                    let (from, to) = if along_x {
+                        let z = a.z + (b.z - a.z) * u;
+                        (
+                            fp(a.x + 0.3, z),
+                            fp(b.x - 0.3, z + rng.random_range(-1.0..1.0f32)),
+                        )
+                    } else {
+                        let x = a.x + (b.x - a.x) * u;
+                        (
+                            fp(x, a.z + 0.3),
+                            fp(x + rng.random_range(-1.0..1.0f32), b.z - 0.3),
+                        )
+                    };
+                    let (from, to) = if rng.random_bool(0.5) {
+                        (to, from)
+                    } else {
+                        (from, to)
+                    };
+                    let mut p = Timeline::absent_until(k as f32 * rng.random_range(0.8..2.0));
+                    p.walk(from, to);
+                    last = last.max(p.t);
+                    let name = ["p1", "p2", "p3", "p4", "p5", "p6", "p7", "p8", "p9", "p10"][k];
+                    world
+                        .actors
+                        .push(actor(name, random_body(&mut rng)?, 0.55, p.gone()));
+                }
+                duration_s = f64::from(last) + 1.0;
+            }
+            Family::Group => {
+                let n = rng.random_range(3..=4);
+                let centre = open_floor(&mut rng, &world);
+                let mut last = 0.0f32;
+                for k in 0..n {
+                    let angle = k as f32 / n as f32 * 2.0 * PI + rng.random_range(-0.3..0.3f32);
+                    let r = rng.random_range(0.3..0.45f32);
+                    let spot =
+                        centre + nalgebra::Vector3::new(angle.sin() * r, 0.0, angle.cos() * r);
+                    let act = [
+                        Action::Standing,
+                        Action::ArmsCrossed,
+                        Action::PhoneAtEar,
+                        Action::HandsOnHips,
+                    ][k % 4];
+                    let mut p = Timeline::absent_until(k as f32 * 0.7);
+                    p.walk(door, spot)
+                        .push(
+                            rng.random_range(8.0..12.0),
+                            hold(act, spot, facing(spot, centre)),
+                        )
+                        .walk(spot, door);
+                    last = last.max(p.t);
+                    let name = ["g1", "g2", "g3", "g4"][k];
+                    world
+                        .actors
+                        .push(actor(name, random_body(&mut rng)?, 0.55, p.gone()));
+                }
+                duration_s = f64::from(last) + 1.0;
+            }
+            Family::UnderAndEdges => {
+                let below = world.units[0].translation.vector;
+                let under = fp(below.x, below.z);
+                let mut p = Timeline::absent_until(0.0);
+                p.walk(door, under)
+                    .push(
+                        4.0,
+                        hold(Action::Waving, under, rng.random_range(0.0..2.0 * PI)),
+                    )
+                    .push(3.0, hold(Action::ReachUp, under, 0.0));
+                // Then along the walls, where the views end.
+                let (a, b) = (world.room.min, world.room.max);
+                let corners = [
+                    fp(b.x - 0.4, a.z + 0.4),
+                    fp(b.x - 0.4, b.z - 0.4),
+                    fp(a.x + 0.4, b.z - 0.4),
+                ];
+                let mut at = under;
+                for c in corners {
+                    p.walk(at, c)
+                        .push(2.0, hold(Action::Standing, c, facing(c, under)));
+                    at = c;
+                }
+                let end = p.t;
+                world.actors.push(actor(
+                    "walker",
+                    random_body(&mut rng)?,
+                    0.55,
+                    p.finish(hold(Action::Standing, at, 0.0)),
+                ));
+                duration_s = f64::from(end) + 1.0;
+            }
+        }
+        Ok(Scenario {
+            name: format!("{}-{seed}", family.name()),
+            family,
+            seed,
+            world,
+            duration_s: duration_s.min(f64::from(Ward::PERIOD_S) - 1.0),
+            truth,
+            bed_exit_level,
+        })
+    }
+}
+
+/// The suite: `per_family` scenarios of every family, seeds from `seed` on.
+///
+/// # Errors
+/// As [`Scenario::generate`].
+pub fn suite(per_family: usize, seed: u64) -> Result<Vec<Scenario>> {
+    let mut v = Vec::new();
+    for k in 0..per_family as u64 {
+        for f in Family::ALL {
+            v.push(Scenario::generate(f, seed + k)?);
+        }
+    }
+    Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scenarios_are_deterministic_for_their_seed_and_vary_with_it() {
+        for f in Family::ALL {
+            let a = Scenario::generate(f, 3).unwrap();
+            let b = Scenario::generate(f, 3).unwrap();
+            let c = Scenario::generate(f, 4).unwrap();
+            assert_eq!(a.world, b.world, "{}", a.name);
+            assert_eq!(a.truth, b.truth);
+            assert_ne!(a.world, c.world, "{}", a.name);
+            assert!(!a.world.actors.is_empty() && !a.world.units.is_empty());
+            assert!(a.duration_s > 5.0 && a.duration_s < f64::from(Ward::PERIOD_S));
+            for actor in &a.world.actors {
+                // Timelines are in order and cover the ward's period.
+                let s = &actor.stretches;
+                assert!(
+                    s.windows(2).all(|w| (w[0].end - w[1].start).abs() < 1e-4),
+                    "{}",
+                    a.name
+                );
+                assert!(s.last().unwrap().end >= Ward::PERIOD_S - 1e-3, "{}", a.name);
+            }
+        }
+    }
+
+    #[test]
+    fn true_events_are_where_the_timelines_put_them() {
+        let s = Scenario::generate(Family::FallWalking, 9).unwrap();
+        let [e] = s.truth[..] else {
+            panic!("{:?}", s.truth)
+        };
+        assert_eq!(e.kind, TruthKind::Fall);
+        // Standing just before the fall begins, lying on the floor once landed.
+        let a = &s.world.actors[e.actor];
+        assert_eq!(a.action_at(e.begins_s as f32 - 0.1), Some(Action::Standing));
+        assert_eq!(a.action_at(e.at_s as f32 + 0.5), Some(Action::Falling));
+        let p = a.person_at(e.at_s as f32 + 0.5).unwrap().posed(1);
+        let head = p.joints[crate::world::body::joint::HEAD];
+        assert!(head.y < 0.5, "head {head:?} after the landing");
+
+        let s = Scenario::generate(Family::BedExit, 9).unwrap();
+        let e = s.truth[0];
+        let a = &s.world.actors[e.actor];
+        assert_eq!(
+            a.action_at(e.begins_s as f32 + 0.1),
+            Some(Action::SitBedEdge)
+        );
+        assert_eq!(a.action_at(e.at_s as f32 + 0.1), Some(Action::Standing));
+        assert!(Scenario::generate(Family::LookAlikes, 9)
+            .unwrap()
+            .truth
+            .is_empty());
+    }
+}
