@@ -34,6 +34,9 @@ pub struct WardEvalArgs {
     /// Fail unless the figures meet the floors in this JSON file (`report::Floors`).
     #[arg(long)]
     pub check: Option<PathBuf>,
+    /// Run only the scenarios whose name contains this (`fall`, `bed-exit-3`).
+    #[arg(long)]
+    pub only: Option<String>,
 }
 
 /// Runs the command.
@@ -57,7 +60,14 @@ pub fn run(args: &WardEvalArgs) -> Result<()> {
         None => None,
     };
     let per_family = if args.quick { 1 } else { args.per_family };
-    let scenarios = suite(per_family, args.seed)?;
+    let mut scenarios = suite(per_family, args.seed)?;
+    if let Some(only) = &args.only {
+        scenarios.retain(|s| s.name.contains(only.as_str()));
+        anyhow::ensure!(
+            !scenarios.is_empty(),
+            "no scenario's name contains {only:?}"
+        );
+    }
     let cfg = RunConfig {
         model: args.model.clone(),
         unit_hz: args.unit_hz,

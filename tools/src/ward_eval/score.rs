@@ -124,6 +124,8 @@ pub struct Scorer {
     single: BTreeMap<(usize, u16), ErrorSum>,
     /// Fall and bed-exit events, with their host time.
     alarms: Vec<(i64, Event)>,
+    /// `WARD_EVAL_DEBUG` set: print every fused sample's errors (stderr).
+    debug: bool,
 }
 
 impl Default for Scorer {
@@ -151,6 +153,7 @@ impl Scorer {
             fused: BTreeMap::new(),
             single: BTreeMap::new(),
             alarms: Vec::new(),
+            debug: std::env::var_os("WARD_EVAL_DEBUG").is_some(),
         }
     }
 
@@ -296,10 +299,25 @@ impl WardObserver for Scorer {
             };
             let then = (s.truth_at)(track.time_us);
             if let Some(truth) = then.iter().find(|p| p.actor == actor) {
-                self.fused
-                    .entry(actor)
-                    .or_default()
-                    .add(mpjpe(&track.joints, &truth.joints));
+                let e = mpjpe(&track.joints, &truth.joints);
+                if self.debug {
+                    let d = |j: usize| {
+                        let (a, b) = (track.joints[j], truth.joints[j]);
+                        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
+                            .sqrt()
+                    };
+                    eprintln!(
+                        "fused t={:.2} actor={actor} {:?} track={} units={:?} age={:.0}ms mpjpe={:.1}cm joints(cm)={:?}",
+                        s.host_us as f64 * 1e-6,
+                        truth.action,
+                        track.id,
+                        track.units,
+                        (s.host_us - track.time_us) as f64 * 1e-3,
+                        e * 100.0,
+                        (0..protocol::JOINT_COUNT).map(|j| (d(j) * 100.0).round() as i32).collect::<Vec<_>>()
+                    );
+                }
+                self.fused.entry(actor).or_default().add(e);
             }
         }
     }
@@ -318,10 +336,18 @@ impl WardObserver for Scorer {
                 .min_by(|a, b| a.0.total_cmp(&b.0));
             if let Some((d, sk)) = nearest {
                 if d < MATCH_M {
-                    self.single
-                        .entry((p.actor, v.unit.0))
-                        .or_default()
-                        .add(mpjpe(sk, &p.joints));
+                    let e = mpjpe(sk, &p.joints);
+                    if self.debug {
+                        eprintln!(
+                            "view  t={:.2} actor={} {:?} unit={} mpjpe={:.1}cm",
+                            v.capture_us as f64 * 1e-6,
+                            p.actor,
+                            p.action,
+                            v.unit.0,
+                            e * 100.0
+                        );
+                    }
+                    self.single.entry((p.actor, v.unit.0)).or_default().add(e);
                 }
             }
         }
