@@ -14,8 +14,8 @@ use std::collections::{BTreeMap, VecDeque};
 use std::net::SocketAddr;
 
 use protocol::{
-    open_frame, Direction, Downlink, Error as WireError, Hello, Keyring, Peer, ReplayKind, Sealer,
-    SensorState, Skeletons, TimeRequest, TimeSample, UnitId, UnitKey, Uplink,
+    open_frame, Direction, Downlink, Error as WireError, Hello, Intrinsics, Keyring, Peer,
+    ReplayKind, Sealer, SensorState, Skeletons, TimeRequest, TimeSample, UnitId, UnitKey, Uplink,
 };
 
 use crate::clock::{ClockConfig, ClockModel};
@@ -35,6 +35,9 @@ pub struct ViewFrame {
     pub arrival_us: i64,
     /// What the unit sent (joints still in its camera frame).
     pub skeletons: Skeletons,
+    /// The image the joints were estimated in, as the unit's `Hello` announced it (`None`
+    /// before its first `Hello`, and in recordings made before frames carried it).
+    pub intrinsics: Option<Intrinsics>,
 }
 
 /// Why a datagram or frame was dropped.
@@ -804,6 +807,7 @@ impl Ingest {
                                 capture_us: capture,
                                 arrival_us: now,
                                 skeletons: s,
+                                intrinsics: u.hello.map(|h| h.intrinsics),
                             });
                         }
                     }

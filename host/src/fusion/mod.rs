@@ -7,12 +7,15 @@
 //!
 //! Per frame:
 //! 1. Each person's joints go from millimetres in the camera frame to metres in the world,
-//!    each with a measurement variance from its visibility, the model's confidence and its
-//!    range from the camera (depth noise grows with the square of the range).
+//!    each with a measurement variance from its visibility, the model's confidence, its
+//!    range from the camera (depth noise grows with the square of the range) and where in
+//!    the unit's image it lies (a joint placed at or past the image's edge is the model's
+//!    guess; a person half out of the image is a poor measurement of every joint).
 //! 2. Association is global (Hungarian) on the Mahalanobis distance between each person's and
 //!    each track's ground-plane centroid, predicted to the frame's capture time, gated by a
 //!    chi-square bound and a hard distance.
-//! 3. Matched tracks run one constant-velocity Kalman update per joint. Views are not
+//! 3. Matched tracks run one constant-velocity Kalman update per joint, every variance of a
+//!    view that disagrees with the track as a whole grown (a robust weight per view). Views are not
 //!    synchronised: each frame updates the tracks at its own capture time, and a frame older
 //!    than a track's state is moved forward along the track's velocity instead of rewinding.
 //! 4. Bone lengths are learnt per track and enforced softly after each update, moving each end
@@ -130,6 +133,18 @@ pub struct FusionConfig {
     pub bone_min_samples: u32,
     /// Frames older than the newest capture time by more than this are dropped, us.
     pub max_lateness_us: i64,
+    /// A joint's variance grows by this times the square of how far past 3/4 of the way from
+    /// the image centre to its edge the unit placed it (in quarters of that way): 1x inside,
+    /// 1 + this at the edge, more beyond it (a joint outside the image is the model's guess).
+    /// Needs the frame's intrinsics (its unit's `Hello`).
+    pub edge_gain: f64,
+    /// A view's joints all grow by (1 + this x the share of its joints outside the image)²:
+    /// a person half out of the image is a poor measurement of every joint.
+    pub truncation_gain: f64,
+    /// A view whose joints' mean squared residual against the track (per axis, in units of
+    /// the predicted variance plus the measurement's) exceeds this has every variance grown
+    /// by the square of the excess (a view that disagrees as a whole counts for little).
+    pub robust_chi2: f64,
 }
 
 impl Default for FusionConfig {
@@ -156,6 +171,9 @@ impl Default for FusionConfig {
             seen_within_us: 150_000,
             bone_min_samples: 15,
             max_lateness_us: 500_000,
+            edge_gain: 20.0,
+            truncation_gain: 4.0,
+            robust_chi2: 4.0,
         }
     }
 }
@@ -600,6 +618,7 @@ impl Fusion {
                 score: p.score,
             };
             let mut usable = 0u32;
+            let mut outside = 0u32;
             for j in 0..JOINT_COUNT {
                 let mm = p.joints.0[j];
                 let cam = Point3::new(
@@ -621,9 +640,21 @@ impl Fusion {
                     cfg.sigma_occluded_m
                 };
                 let depth = cfg.range_coeff * range * range;
-                let var = (base * base / conf.max(0.05) + depth * depth) * view.noise_var_scale;
+                let edge = frame.intrinsics.map_or(0.0, |k| image_edge(&k, &cam));
+                outside += u32::from(edge > 1.0);
+                let past = ((edge - 0.75) / 0.25).clamp(0.0, 4.0);
+                let var = (base * base / conf.max(0.05) + depth * depth)
+                    * view.noise_var_scale
+                    * (1.0 + cfg.edge_gain * past * past);
                 o.var[j] = Some(var);
                 usable += 1;
+            }
+            if usable > 0 && outside > 0 {
+                let share = f64::from(outside) / f64::from(usable);
+                let f = (1.0 + cfg.truncation_gain * share).powi(2);
+                for v in o.var.iter_mut().flatten() {
+                    *v *= f;
+                }
             }
             if usable < cfg.min_joints {
                 self.stats.too_few_joints += 1;
@@ -818,6 +849,7 @@ fn update_track(
     let behind = ((tr.t_us - t) as f64 / 1e6).max(0.0);
     let dt = ((t - tr.t_us) as f64 / 1e6).max(0.0);
     let torso_vel = tr.joints[Joint::Torso.index()].vel;
+    let robust = robust_scale(cfg, tr, o, dt, behind);
     for j in 0..JOINT_COUNT {
         let f = &mut tr.joints[j];
         f.predict(dt, q_of(cfg, j));
@@ -830,7 +862,7 @@ fn update_track(
             for (a, za) in z.iter_mut().enumerate() {
                 *za += f.vel[a] * behind;
             }
-            f.update(z, var);
+            f.update(z, var * robust);
             if o.visible.bits() & (1 << j) != 0 {
                 tr.last_seen_us[j] = tr.last_seen_us[j].max(t);
             }
@@ -852,6 +884,57 @@ fn update_track(
         }
         _ => {}
     }
+}
+
+/// Where in image `k` a camera-frame point lies: 0 at the principal point, 1 on the image's
+/// border, more outside it (infinite behind the camera). 0 for unknown (all-zero) intrinsics.
+fn image_edge(k: &protocol::Intrinsics, cam: &Point3<f64>) -> f64 {
+    let (w, h) = (f64::from(k.width), f64::from(k.height));
+    let (fx, fy, cx, cy) = (
+        f64::from(k.fx),
+        f64::from(k.fy),
+        f64::from(k.cx),
+        f64::from(k.cy),
+    );
+    if !(fx > 0.0 && fy > 0.0 && w > 0.0 && h > 0.0 && cx > 0.0 && cx < w && cy > 0.0 && cy < h) {
+        return 0.0;
+    }
+    if cam.z <= 0.05 {
+        return f64::INFINITY;
+    }
+    let (u, v) = (fx * cam.x / cam.z + cx, fy * cam.y / cam.z + cy);
+    let along = |p: f64, c: f64, size: f64| {
+        if p >= c {
+            (p - c) / (size - c)
+        } else {
+            (c - p) / c
+        }
+    };
+    along(u, cx, w).max(along(v, cy, h))
+}
+
+/// How much to inflate a view's measurement variances: the square of its mean squared
+/// residual against the track's prediction (per axis, in units of the innovation variance)
+/// over `robust_chi2`, when above it (1 otherwise).
+fn robust_scale(cfg: &FusionConfig, tr: &Track, o: &Observation, dt: f64, behind: f64) -> f64 {
+    let (mut sum, mut n) = (0.0, 0.0);
+    for j in 0..JOINT_COUNT {
+        let Some(var) = o.var[j] else { continue };
+        let f = &tr.joints[j];
+        let s = f.predicted_var(dt, q_of(cfg, j)) + var;
+        let mut d2 = 0.0;
+        for a in 0..3 {
+            let pred = f.pos[a] + f.vel[a] * dt;
+            let z = o.pos[j][a] + f.vel[a] * behind;
+            d2 += (z - pred).powi(2);
+        }
+        sum += d2 / (3.0 * s);
+        n += 1.0;
+    }
+    if n == 0.0 {
+        return 1.0;
+    }
+    (sum / n / cfg.robust_chi2).max(1.0).powi(2)
 }
 
 /// Learns bone lengths from the fused joints of bones this view saw, then pulls every bone

@@ -108,6 +108,9 @@ pub struct FrameMessage {
     pub latency_us: u32,
     /// The people.
     pub people: Vec<PersonJson>,
+    /// The unit's image geometry (absent in recordings made before frames carried it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intrinsics: Option<protocol::Intrinsics>,
 }
 
 impl From<&ViewFrame> for FrameMessage {
@@ -132,6 +135,7 @@ impl From<&ViewFrame> for FrameMessage {
                     score: p.score,
                 })
                 .collect(),
+            intrinsics: v.intrinsics,
         }
     }
 }
@@ -178,6 +182,7 @@ impl FrameMessage {
                 latency_us: self.latency_us,
                 people,
             },
+            intrinsics: self.intrinsics,
         })
     }
 }
@@ -753,6 +758,7 @@ mod tests {
                 latency_us: 15_000,
                 people,
             },
+            intrinsics: None,
         })))
     }
 

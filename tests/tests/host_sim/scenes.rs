@@ -9,7 +9,7 @@ use host::fusion::{Fusion, FusionConfig, Lifecycle, TrackState};
 use host::ingest::{Ingest, IngestConfig, Outcome, Outgoing, ViewFrame};
 use host::site::Site;
 use nalgebra::Point3;
-use protocol::{Joint, Joints, Person, Skeletons, UnitId, VisibilityMask, JOINT_COUNT};
+use protocol::{Intrinsics, Joint, Joints, Person, Skeletons, UnitId, VisibilityMask, JOINT_COUNT};
 use tools::sim::{site_for, SimHost, SimUnit, SimUnitConfig, Walker, World};
 
 // The world starts at host time 1 s (a unit clock 200 ms behind the host must not be
@@ -364,6 +364,7 @@ fn unseen_joints_are_predicted_and_flagged_and_lifecycle_runs() {
                 latency_us: 0,
                 people,
             },
+            intrinsics: None,
         });
         created.extend(u.changes);
         let s = &u.tracks[0];
@@ -396,6 +397,7 @@ fn unseen_joints_are_predicted_and_flagged_and_lifecycle_runs() {
             latency_us: 0,
             people: heapless::Vec::new(),
         },
+        intrinsics: None,
     });
     assert!(u.tracks.is_empty());
     assert_eq!(f.stats().unplaced, 1);
@@ -434,6 +436,7 @@ fn two_tracks_of_one_person_are_merged_into_the_older_id() {
                     latency_us: 0,
                     people,
                 },
+                intrinsics: None,
             });
             changes.extend(u.changes);
         }
@@ -496,6 +499,7 @@ fn six_people_under_one_unit_sent_as_two_frames_of_one_capture_are_six_tracks() 
                     latency_us: 20_000,
                     people: part.iter().copied().collect(),
                 },
+                intrinsics: None,
             };
             updated.extend(fusion.update(&frame).tracks);
         }
@@ -524,4 +528,92 @@ fn six_people_under_one_unit_sent_as_two_frames_of_one_capture_are_six_tracks() 
     assert_eq!(confirmed, 6);
     assert_eq!(ids_of.len(), 6, "{ids_of:?}");
     assert!(ids_of.values().all(|ids| ids.len() == 1), "{ids_of:?}");
+}
+
+/// Three units see one person standing still; `bad` is what the third reports instead.
+fn fused_with_a_third_view(
+    bad: impl Fn(&SimUnitConfig) -> ([[f32; 3]; JOINT_COUNT], Option<Intrinsics>),
+) -> f64 {
+    let units = [
+        SimUnitConfig::new(1, [2.0, 2.0, 2.8]),
+        SimUnitConfig::new(2, [2.6, 2.0, 2.8]),
+        SimUnitConfig::new(3, [2.3, 2.6, 2.8]),
+    ];
+    let site = site_of(&units);
+    let mut f = Fusion::new(&site, FusionConfig::default());
+    let xtion = Intrinsics {
+        fx: 285.0,
+        fy: 285.0,
+        cx: 160.0,
+        cy: 120.0,
+        width: 320,
+        height: 240,
+    };
+    let at = [2.3, 2.2];
+    for k in 0..60i64 {
+        let t = 1_000_000 + k * 33_333;
+        let u = &units[(k % 3) as usize];
+        let (joints, intrinsics) = if u.id.0 == 3 {
+            bad(u)
+        } else {
+            (standing_camera_joints(u, at, 0.0), Some(xtion))
+        };
+        let mut people = heapless::Vec::new();
+        people.push(person(0, &joints, &[])).unwrap();
+        f.update(&ViewFrame {
+            unit: u.id,
+            epoch: 1,
+            seq: k as u32,
+            capture_us: t,
+            arrival_us: t + 5_000,
+            skeletons: Skeletons {
+                capture_us: 0,
+                latency_us: 0,
+                people,
+            },
+            intrinsics,
+        });
+    }
+    let tracks = f.tracks();
+    assert_eq!(tracks.len(), 1, "{tracks:?}");
+    let truth = Walker {
+        start: at,
+        velocity: [0.0, 0.0],
+        scale: 1.0,
+        phase: 0.0,
+    }
+    .joints_at(0.0);
+    mpjpe(&tracks[0].joints, &truth)
+}
+
+#[test]
+fn a_view_that_disagrees_as_a_whole_or_places_joints_outside_its_image_counts_for_little() {
+    let at = [2.3, 2.2];
+    let shifted = |u: &SimUnitConfig, intrinsics: Option<Intrinsics>| {
+        // The whole skeleton 0.45 m off along the floor.
+        (
+            standing_camera_joints(u, [at[0] + 0.45, at[1]], 0.0),
+            intrinsics,
+        )
+    };
+    // Averaged with two right views, a view 0.45 m off would pull every joint 0.15 m.
+    let robust = fused_with_a_third_view(|u| shifted(u, None));
+    assert!(
+        robust < 0.08,
+        "a view off as a whole moved the track {robust} m"
+    );
+    // The same view, its joints placed beyond the edge of a narrow image: barely counted.
+    let narrow = Intrinsics {
+        fx: 600.0,
+        fy: 600.0,
+        cx: 160.0,
+        cy: 120.0,
+        width: 320,
+        height: 240,
+    };
+    let outside = fused_with_a_third_view(|u| shifted(u, Some(narrow)));
+    assert!(outside < robust, "{outside} against {robust}");
+    // A right third view changes nothing.
+    let right = fused_with_a_third_view(|u| (standing_camera_joints(u, at, 0.0), None));
+    assert!(right < 0.02, "{right}");
 }

@@ -66,7 +66,10 @@ impl SimUnitConfig {
         }
     }
 
-    /// What the unit's `Hello` announces.
+    /// What the unit's `Hello` announces. The simulated unit is an idealised sensor that sees
+    /// the whole disc of `view_radius_m` below it; its intrinsics say so (a 320 x 240 image
+    /// about 150 degrees wide), so the host does not take its joints for guesses outside a
+    /// real Xtion's image.
     pub fn hello(&self) -> Hello {
         Hello {
             firmware: SemVer {
@@ -79,8 +82,8 @@ impl SimUnitConfig {
                 weights_digest: 0x5151_0000 | u32::from(self.id.0),
             },
             intrinsics: Intrinsics {
-                fx: 285.0,
-                fy: 285.0,
+                fx: 40.0,
+                fy: 40.0,
                 cx: 160.0,
                 cy: 120.0,
                 width: 320,

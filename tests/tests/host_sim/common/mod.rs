@@ -146,6 +146,7 @@ pub fn inputs(site: &Site, people: &[Script], seconds: f64, seed: u64) -> Vec<In
                     capture_us: t,
                     arrival_us: t + 17_000 + 1_000 * i as i64,
                     skeletons: sk,
+                    intrinsics: Some(u.cfg.hello().intrinsics),
                 });
             }
             seq += 1;
