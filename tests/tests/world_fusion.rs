@@ -14,7 +14,7 @@ use host::fusion::{Fusion, FusionConfig, TrackState};
 use host::ingest::{Ingest, IngestConfig, Outcome, Outgoing};
 use host::site::Site;
 use nalgebra::Point3;
-use tools::sim::ward::mpjpe;
+use tools::sim::score::mpjpe;
 use tools::sim::{site_for, Pose, SimHost, SimUnit, SimUnitConfig, World};
 use tools::world::pose::Action;
 use tools::world::ward::{Doing, ScriptedActor, Stretch, Ward};

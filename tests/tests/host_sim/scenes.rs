@@ -10,6 +10,7 @@ use host::ingest::{Ingest, IngestConfig, Outcome, Outgoing, ViewFrame};
 use host::site::Site;
 use nalgebra::Point3;
 use protocol::{Intrinsics, Joint, Joints, Person, Skeletons, UnitId, VisibilityMask, JOINT_COUNT};
+use tools::sim::score::mpjpe;
 use tools::sim::{site_for, SimHost, SimUnit, SimUnitConfig, Walker, World};
 
 // The world starts at host time 1 s (a unit clock 200 ms behind the host must not be
@@ -18,16 +19,6 @@ const WARMUP_US: i64 = 2_500_000;
 
 fn site_of(units: &[SimUnitConfig]) -> Site {
     site_for("test", 9.0, 4.0, 2.8, units)
-}
-
-fn mpjpe(a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(p, q)| {
-            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
-        })
-        .sum::<f64>()
-        / JOINT_COUNT as f64
 }
 
 #[derive(Default)]

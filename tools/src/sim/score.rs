@@ -71,6 +71,17 @@ pub fn truth_in_host(truth: &[GroundTruth]) -> Vec<[[f64; 3]; NUM_JOINTS]> {
         .collect()
 }
 
+/// Mean per-joint position error of two skeletons, metres.
+pub fn mpjpe(a: &[[f64; 3]; NUM_JOINTS], b: &[[f64; 3]; NUM_JOINTS]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| {
+            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+        })
+        .sum::<f64>()
+        / NUM_JOINTS as f64
+}
+
 fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }

@@ -27,7 +27,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use super::link::{transmit, NetFaults, NetStats};
-use super::score::{score, truth_in_host, Score};
+use super::score::{mpjpe, score, truth_in_host, Score};
 use super::ward_site::{demo_key, site_toml};
 use crate::world::body::joint::TORSO;
 use crate::world::camera::Intrinsics;
@@ -403,17 +403,6 @@ fn send(q: &mut Queue, rng: &mut ChaCha8Rng, net: &NetFaults, t: u64, dest: Dest
     for (delay, b) in transmit(net, rng, bytes, stats) {
         q.push(t + delay, dest.event(b));
     }
-}
-
-/// Mean per-joint position error of two skeletons, metres.
-pub fn mpjpe(a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(p, q)| {
-            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
-        })
-        .sum::<f64>()
-        / JOINT_COUNT as f64
 }
 
 /// Runs the ward.

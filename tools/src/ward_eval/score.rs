@@ -26,7 +26,8 @@ use serde::Serialize;
 
 use super::mot::{MotAccumulator, MotFrame, MotSummary};
 use super::scenario::{Scenario, TruthKind};
-use crate::sim::ward::{mpjpe, Sample, TruthPerson, ViewSample, WardObserver};
+use crate::sim::score::mpjpe;
+use crate::sim::ward::{Sample, TruthPerson, ViewSample, WardObserver};
 
 /// Host time between tracking samples, us.
 pub const SAMPLE_US: u64 = 100_000;
