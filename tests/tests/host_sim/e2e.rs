@@ -8,11 +8,12 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
 
-use host::fusion::{Fusion, FusionConfig, TrackState};
-use host::ingest::{DropReason, Ingest, IngestConfig};
-use host::service::{self, HostClock, Outputs, ServiceConfig};
+use host::fusion::TrackState;
+use host::ingest::DropReason;
+use host::service::{HostClock, Outputs};
 use protocol::{Sealer, UnitId, UnitKey, Uplink};
 use tokio::net::UdpSocket;
+use tools::sim::live::spawn_host;
 use tools::sim::{site_for, SimUnit, SimUnitConfig, Walker};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -31,23 +32,11 @@ async fn three_units_and_an_attacker_over_loopback() {
     }
     let site = site_for("e2e", 5.0, 5.0, 2.8, &cfgs);
     let keys: BTreeMap<UnitId, UnitKey> = cfgs.iter().map(|c| (c.id, c.key.clone())).collect();
-    let socket = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    let host_addr = socket.local_addr().unwrap();
     let clock = HostClock::start();
     let outputs = Outputs::new(4096);
     let mut updates = outputs.updates.subscribe();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let service = tokio::spawn(service::run(
-        socket,
-        Ingest::new(&keys, 5, IngestConfig::default()),
-        Fusion::new(&site, FusionConfig::default()),
-        outputs.clone(),
-        ServiceConfig::default(),
-        clock,
-        async move {
-            let _ = stop_rx.await;
-        },
-    ));
+    let host = spawn_host(&site, &keys, 5, &outputs, clock).await.unwrap();
+    let (host_addr, stop_tx, service) = (host.addr, host.stop, host.task);
 
     let person = Walker {
         start: [2.2, 2.2],

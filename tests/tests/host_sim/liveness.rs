@@ -8,16 +8,16 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use host::events::EventKind;
-use host::fusion::{Fusion, FusionConfig};
-use host::ingest::{Ingest, IngestConfig};
+
 use host::liveness::UnitChange;
 use host::pipeline::Input;
 use host::record::read::Record;
 use host::record::{self, RecordConfig, Recorder};
-use host::service::{self, HostClock, Outputs, ServiceConfig};
+use host::service::{HostClock, Outputs};
 use protocol::{UnitId, UnitKey};
 use tokio::net::UdpSocket;
 use tools::sim::live::run_unit;
+use tools::sim::live::spawn_host;
 use tools::sim::{site_for, SimUnit, SimUnitConfig, Walker};
 
 /// Runs `unit` from `sock` at 30 Hz, one person standing under it, until `until` (host
@@ -65,8 +65,6 @@ async fn a_silent_unit_raises_unit_offline_within_5_s_recorded_and_cleared_when_
     cfg.drop_frame = 0.0;
     let site = site_for("liveness", 4.0, 4.0, 2.8, std::slice::from_ref(&cfg));
     let keys: BTreeMap<UnitId, UnitKey> = BTreeMap::from([(cfg.id, cfg.key.clone())]);
-    let socket = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    let host_addr = socket.local_addr().unwrap();
     let clock = HostClock::start();
     let outputs = Outputs::new(4096);
     let mut events = outputs.events.subscribe();
@@ -88,18 +86,8 @@ async fn a_silent_unit_raises_unit_offline_within_5_s_recorded_and_cleared_when_
                 .unwrap()
         })
     };
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let service = tokio::spawn(service::run(
-        socket,
-        Ingest::new(&keys, 5, IngestConfig::default()),
-        Fusion::new(&site, FusionConfig::default()),
-        outputs.clone(),
-        ServiceConfig::default(),
-        clock,
-        async move {
-            let _ = stop_rx.await;
-        },
-    ));
+    let host = spawn_host(&site, &keys, 5, &outputs, clock).await.unwrap();
+    let (host_addr, stop_tx, service) = (host.addr, host.stop, host.task);
 
     let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let mut unit = SimUnit::new(cfg.clone(), 4);

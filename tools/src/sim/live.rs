@@ -1,15 +1,64 @@
 //! A simulated unit on a real UDP socket, in real time: the load benchmark's units and the
-//! tests that talk to a running host (in this process or a `host run` child) use it.
+//! tests that talk to a running host (in this process or a `host run` child) use it; and the
+//! real host service on a loopback socket in this process, for them to talk to.
 
 use std::future::Future;
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use host::service::HostClock;
+use std::collections::BTreeMap;
+
+use host::fusion::{Fusion, FusionConfig};
+use host::ingest::{Ingest, IngestConfig};
+use host::service::{self, HostClock, Outputs, ServiceConfig, Summary};
+use host::site::Site;
+use protocol::{UnitId, UnitKey};
 use tokio::net::UdpSocket;
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
 
 use super::script::Pose;
 use super::unit::SimUnit;
+
+/// The real host service, running in this process on a loopback socket.
+pub struct LiveHost {
+    /// Where it listens.
+    pub addr: SocketAddr,
+    /// Send (or drop) to stop it.
+    pub stop: oneshot::Sender<()>,
+    /// The service task; its summary once stopped.
+    pub task: JoinHandle<anyhow::Result<Summary>>,
+}
+
+/// Starts the host service for `site` and the units of `keys` (downlink epoch
+/// `downlink_epoch`, default configurations) on a free loopback port, publishing on
+/// `outputs`, on `clock`.
+///
+/// # Errors
+/// The socket cannot be bound.
+pub async fn spawn_host(
+    site: &Site,
+    keys: &BTreeMap<UnitId, UnitKey>,
+    downlink_epoch: u32,
+    outputs: &Outputs,
+    clock: HostClock,
+) -> std::io::Result<LiveHost> {
+    let socket = UdpSocket::bind("127.0.0.1:0").await?;
+    let addr = socket.local_addr()?;
+    let (stop, stopped) = oneshot::channel::<()>();
+    let task = tokio::spawn(service::run(
+        socket,
+        Ingest::new(keys, downlink_epoch, IngestConfig::default()),
+        Fusion::new(site, FusionConfig::default()),
+        outputs.clone(),
+        ServiceConfig::default(),
+        clock,
+        async move {
+            let _ = stopped.await;
+        },
+    ));
+    Ok(LiveHost { addr, stop, task })
+}
 
 /// What one live unit sent.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

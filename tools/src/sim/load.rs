@@ -12,12 +12,12 @@ use std::time::Duration;
 
 use tokio::net::UdpSocket;
 
-use host::fusion::{Fusion, FusionConfig, TrackState};
-use host::ingest::{DropReason, Ingest, IngestConfig};
+use host::fusion::TrackState;
+use host::ingest::DropReason;
 use host::pipeline::Input;
-use host::service::{self, HostClock, Outputs, ServiceConfig};
+use host::service::{HostClock, Outputs};
 
-use super::live::{run_unit, LiveStats};
+use super::live::{run_unit, spawn_host, LiveStats};
 use super::site::{grid_site, grid_walkers};
 use super::unit::SimUnit;
 
@@ -105,24 +105,12 @@ pub async fn run(cfg: LoadConfig) -> anyhow::Result<LoadReport> {
     let (site, unit_cfgs) = grid_site(cfg.units);
     let walkers = Arc::new(grid_walkers(cfg.units, cfg.people, cfg.seed));
     let keys = unit_cfgs.iter().map(|u| (u.id, u.key.clone())).collect();
-    let socket = UdpSocket::bind("127.0.0.1:0").await?;
-    let host_addr = socket.local_addr()?;
     let clock = HostClock::start();
     let outputs = Outputs::new(1 << 14);
     let mut inputs = outputs.inputs.subscribe();
     let mut updates = outputs.updates.subscribe();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let service = tokio::spawn(service::run(
-        socket,
-        Ingest::new(&keys, 3, IngestConfig::default()),
-        Fusion::new(&site, FusionConfig::default()),
-        outputs.clone(),
-        ServiceConfig::default(),
-        clock,
-        async move {
-            let _ = stop_rx.await;
-        },
-    ));
+    let host = spawn_host(&site, &keys, 3, &outputs, clock).await?;
+    let (host_addr, stop_tx, service) = (host.addr, host.stop, host.task);
 
     // Arrival of every fused frame, by (unit, capture time), then the update's delay after it
     // (a capture of more people than one frame holds arrives as several frames).

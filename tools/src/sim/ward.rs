@@ -397,11 +397,20 @@ impl Dest {
     }
 }
 
-/// Sends `bytes` over a link with `net`'s faults; what the host is sent is counted.
-fn send(q: &mut Queue, rng: &mut ChaCha8Rng, net: &NetFaults, t: u64, dest: Dest, bytes: Vec<u8>) {
-    let stats = matches!(dest, Dest::Host { .. }).then_some(&mut q.net);
-    for (delay, b) in transmit(net, rng, bytes, stats) {
-        q.push(t + delay, dest.event(b));
+/// Sends `datagrams` over a link with `net`'s faults; what the host is sent is counted.
+fn send(
+    q: &mut Queue,
+    rng: &mut ChaCha8Rng,
+    net: &NetFaults,
+    t: u64,
+    dest: Dest,
+    datagrams: impl IntoIterator<Item = Vec<u8>>,
+) {
+    for bytes in datagrams {
+        let stats = matches!(dest, Dest::Host { .. }).then_some(&mut q.net);
+        for (delay, b) in transmit(net, rng, bytes, stats) {
+            q.push(t + delay, dest.event(b));
+        }
     }
 }
 
@@ -639,16 +648,14 @@ pub fn run_observed(cfg: &WardConfig, obs: &mut dyn WardObserver) -> Result<Ward
     let end_us = (cfg.end_s() * 1e6) as u64;
     let period = (1e6 / cfg.unit_hz.max(0.1)) as u64;
     for (i, (u, first)) in units.iter_mut().zip(first_hellos).enumerate() {
-        for bytes in first {
-            send(
-                &mut q,
-                &mut rng,
-                &u.net,
-                0,
-                Dest::Host { from: addr_of(i) },
-                bytes,
-            );
-        }
+        send(
+            &mut q,
+            &mut rng,
+            &u.net,
+            0,
+            Dest::Host { from: addr_of(i) },
+            first,
+        );
         // Units are not in phase with each other.
         let phase = period * i as u64 / units_n.max(1) as u64;
         q.push(1_000 + phase, Ev::Capture(i));
@@ -722,16 +729,14 @@ pub fn run_observed(cfg: &WardConfig, obs: &mut dyn WardObserver) -> Result<Ward
                     attacker_copy = datagrams.last().cloned();
                 }
                 let net = u.net;
-                for bytes in datagrams {
-                    send(
-                        &mut q,
-                        &mut rng,
-                        &net,
-                        t + cfg.processing_us,
-                        Dest::Host { from: addr_of(i) },
-                        bytes,
-                    );
-                }
+                send(
+                    &mut q,
+                    &mut rng,
+                    &net,
+                    t + cfg.processing_us,
+                    Dest::Host { from: addr_of(i) },
+                    datagrams,
+                );
             }
             Ev::Status(i) => {
                 let u = &mut units[i];
@@ -740,16 +745,14 @@ pub fn run_observed(cfg: &WardConfig, obs: &mut dyn WardObserver) -> Result<Ward
                 let counters = u.counters();
                 u.session.tick(u.clock(t), &counters, &mut datagrams);
                 let net = u.net;
-                for bytes in datagrams {
-                    send(
-                        &mut q,
-                        &mut rng,
-                        &net,
-                        t,
-                        Dest::Host { from: addr_of(i) },
-                        bytes,
-                    );
-                }
+                send(
+                    &mut q,
+                    &mut rng,
+                    &net,
+                    t,
+                    Dest::Host { from: addr_of(i) },
+                    datagrams,
+                );
             }
             Ev::HostPoll => {
                 q.push(t + 20_000, Ev::HostPoll);
@@ -903,18 +906,16 @@ pub fn run_observed(cfg: &WardConfig, obs: &mut dyn WardObserver) -> Result<Ward
                     .downlink(&bytes, received, transmit, &mut datagrams);
                 u.renew_epoch(transmit, &mut datagrams)?;
                 let net = u.net;
-                for bytes in datagrams {
-                    send(
-                        &mut q,
-                        &mut rng,
-                        &net,
-                        t + 100,
-                        Dest::Host {
-                            from: addr_of(unit),
-                        },
-                        bytes,
-                    );
-                }
+                send(
+                    &mut q,
+                    &mut rng,
+                    &net,
+                    t + 100,
+                    Dest::Host {
+                        from: addr_of(unit),
+                    },
+                    datagrams,
+                );
             }
             Ev::Script(k) => match cfg.script[k].1 {
                 Fault::Unplug(i) => {
@@ -993,7 +994,7 @@ pub fn run_observed(cfg: &WardConfig, obs: &mut dyn WardObserver) -> Result<Ward
         for o in out.drain(..) {
             if let Some(i) = (0..units.len()).find(|&i| addr_of(i) == o.to) {
                 let net = units[i].net;
-                send(&mut q, &mut rng, &net, t, Dest::Unit(i), o.bytes);
+                send(&mut q, &mut rng, &net, t, Dest::Unit(i), [o.bytes]);
             }
         }
     }
