@@ -888,7 +888,7 @@ fn update_track(
 
 /// Where in image `k` a camera-frame point lies: 0 at the principal point, 1 on the image's
 /// border, more outside it (infinite behind the camera). 0 for unknown (all-zero) intrinsics.
-fn image_edge(k: &protocol::Intrinsics, cam: &Point3<f64>) -> f64 {
+pub fn image_edge(k: &protocol::Intrinsics, cam: &Point3<f64>) -> f64 {
     let (w, h) = (f64::from(k.width), f64::from(k.height));
     let (fx, fy, cx, cy) = (
         f64::from(k.fx),

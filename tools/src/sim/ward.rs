@@ -466,6 +466,10 @@ pub struct ViewSample<'a> {
     pub truth: &'a [TruthPerson],
     /// The people the unit reported, host frame.
     pub seen: &'a [[[f64; 3]; JOINT_COUNT]],
+    /// The same people as the unit sent them (camera frame, visibility, confidence).
+    pub reported: &'a [protocol::Person],
+    /// The unit's camera frame to the host frame (as the site file places it).
+    pub camera_to_host: nalgebra::Isometry3<f64>,
 }
 
 /// Watches a run as it happens, for scoring beyond what [`WardReport`] keeps. Only what
@@ -836,6 +840,8 @@ pub fn run_observed(cfg: &WardConfig, obs: &mut dyn WardObserver) -> Result<Ward
                         capture_us: true_capture,
                         truth: &truth_people(&ward, truth_time, units_n, intr),
                         seen: &seen,
+                        reported: &v.skeletons.people,
+                        camera_to_host: pose,
                     });
                     if debug {
                         for sk in &seen {

@@ -6,7 +6,10 @@ use anyhow::{Context, Result};
 
 use super::report::{check, figures, line, table, Floors};
 use super::run::{default_work_dir, run_all, RunConfig};
-use super::scenario::suite;
+use super::scenario::{suite, Scenario};
+use super::score::ScenarioResult;
+use super::views;
+use std::io::Write as _;
 
 /// Run the ward scenario suite through the whole system in simulated time and report
 /// tracking (MOTA, MOTP, IDF1, id switches, false tracks), fused accuracy against the best
@@ -34,9 +37,38 @@ pub struct WardEvalArgs {
     /// Fail unless the figures meet the floors in this JSON file (`report::Floors`).
     #[arg(long)]
     pub check: Option<PathBuf>,
-    /// Run only the scenarios whose name contains this (`fall`, `bed-exit-3`).
+    /// Run only the scenarios whose name contains this (`fall`, `bed-exit-3`, `quiet`).
     #[arg(long)]
     pub only: Option<String>,
+    /// Unit-hours of quiet ward life (no true event) for the false-alarm rate; 10 by default
+    /// for the full suite, 0 with `--quick`.
+    #[arg(long)]
+    pub quiet_unit_hours: Option<f64>,
+    /// Frames each unit processes per second in the quiet hours.
+    #[arg(long, default_value_t = 5.0)]
+    pub quiet_hz: f64,
+    /// Minutes of one quiet scenario.
+    #[arg(long, default_value_t = 10.0)]
+    pub quiet_minutes: f64,
+    /// Write every unit's joints against the truth here as CSV (joint, visibility,
+    /// confidence, place in the image, range, error): what the host's model of a view's
+    /// error is measured from.
+    #[arg(long)]
+    pub view_errors: Option<PathBuf>,
+}
+
+/// Quiet scenarios from `seed` on until their units have run `unit_hours`.
+fn quiet_scenarios(unit_hours: f64, minutes: f64, seed: u64) -> Result<Vec<Scenario>> {
+    let mut v = Vec::new();
+    let mut hours = 0.0;
+    let mut k = 0;
+    while hours < unit_hours {
+        let s = Scenario::quiet(seed + k, (minutes * 60.0) as f32)?;
+        hours += s.world.units.len() as f64 * s.duration_s / 3600.0;
+        v.push(s);
+        k += 1;
+    }
+    Ok(v)
 }
 
 /// Runs the command.
@@ -51,6 +83,23 @@ pub fn run(args: &WardEvalArgs) -> Result<()> {
         args.unit_hz
     );
     anyhow::ensure!(args.per_family > 0, "--per-family must be at least 1");
+    anyhow::ensure!(
+        args.quiet_hz.is_finite() && args.quiet_hz > 0.0 && args.quiet_hz <= 30.0,
+        "--quiet-hz must be above 0 and at most 30, got {}",
+        args.quiet_hz
+    );
+    anyhow::ensure!(
+        args.quiet_minutes.is_finite() && (1.0..=240.0).contains(&args.quiet_minutes),
+        "--quiet-minutes must be 1 to 240, got {}",
+        args.quiet_minutes
+    );
+    let quiet_hours = args
+        .quiet_unit_hours
+        .unwrap_or(if args.quick { 0.0 } else { 10.0 });
+    anyhow::ensure!(
+        quiet_hours.is_finite() && quiet_hours >= 0.0,
+        "--quiet-unit-hours must be 0 or more, got {quiet_hours}"
+    );
     let floors: Option<Floors> = match &args.check {
         Some(p) => {
             let text =
@@ -61,10 +110,12 @@ pub fn run(args: &WardEvalArgs) -> Result<()> {
     };
     let per_family = if args.quick { 1 } else { args.per_family };
     let mut scenarios = suite(per_family, args.seed)?;
+    let mut quiet = quiet_scenarios(quiet_hours, args.quiet_minutes, args.seed)?;
     if let Some(only) = &args.only {
         scenarios.retain(|s| s.name.contains(only.as_str()));
+        quiet.retain(|s| s.name.contains(only.as_str()));
         anyhow::ensure!(
-            !scenarios.is_empty(),
+            !scenarios.is_empty() || !quiet.is_empty(),
             "no scenario's name contains {only:?}"
         );
     }
@@ -73,24 +124,68 @@ pub fn run(args: &WardEvalArgs) -> Result<()> {
         unit_hz: args.unit_hz,
         iterations: Some(3),
         work_dir: default_work_dir(std::path::Path::new(".")),
+        view_joints: args.view_errors.is_some(),
+    };
+    let quiet_cfg = RunConfig {
+        unit_hz: args.quiet_hz,
+        ..cfg.clone()
     };
     let started = std::time::Instant::now();
-    let n = scenarios.len();
+    let n = scenarios.len() + quiet.len();
     let mut k = 0;
-    let results = run_all(&scenarios, &cfg, |r| {
+    let mut csv = match &args.view_errors {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let mut written: Result<()> = Ok(());
+    let mut progress = |r: &ScenarioResult| {
         k += 1;
         eprintln!("[{k}/{n}] {}", line(r));
-    })?;
+        if let (Some(out), Ok(())) = (&mut csv, &written) {
+            written = views::write_csv(out, &r.name, &r.view_joints, k == 1)
+                .context("writing the view errors");
+        }
+    };
+    let results = run_all(&scenarios, &cfg, &mut progress)?;
+    let quiet_results = run_all(&quiet, &quiet_cfg, &mut progress)?;
+    written?;
+    if let Some(mut out) = csv {
+        out.flush().context("writing the view errors")?;
+    }
     let f = figures(&results);
+    let q = figures(&quiet_results);
     println!(
         "tools ward-eval{}: {} ({:.0} s)\n",
         if args.quick { " --quick" } else { "" },
         args.model.display(),
         started.elapsed().as_secs_f64()
     );
-    print!("{}", table(&f));
+    if !results.is_empty() {
+        print!("{}", table(&f));
+    }
+    if !quiet_results.is_empty() {
+        println!("\nQuiet hours (ordinary ward life, no true event):\n");
+        print!("{}", table(&q));
+    }
+    let both = [results.as_slice(), quiet_results.as_slice()].concat();
+    let all = figures(&both);
+    println!(
+        "\nfalse alarms, events and quiet hours together: {} in {:.2} unit-hours, {} per 24 unit-hours",
+        all.falls.false_alarms + all.bed_exits.false_alarms,
+        all.unit_hours,
+        all.false_alarms_per_24_unit_hours
+            .map_or_else(|| "-".into(), |v| format!("{v:.2}"))
+    );
     if let Some(p) = &args.json {
-        let doc = serde_json::json!({ "figures": f, "scenarios": results });
+        let doc = serde_json::json!({
+            "figures": f,
+            "quiet": q,
+            "all": all,
+            "scenarios": results,
+            "quiet_scenarios": quiet_results,
+        });
         std::fs::write(p, serde_json::to_string_pretty(&doc)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }

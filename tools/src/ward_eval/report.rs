@@ -323,6 +323,7 @@ mod tests {
             best_single: ErrorSum::default(),
             events: Vec::new(),
             false_alarms: Vec::new(),
+            view_joints: Vec::new(),
         }
     }
 

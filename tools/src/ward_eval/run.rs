@@ -26,6 +26,8 @@ pub struct RunConfig {
     pub iterations: Option<usize>,
     /// Where the hosts record (one directory per scenario, removed after it).
     pub work_dir: PathBuf,
+    /// Keep every unit's joints against the truth ([`ScenarioResult::view_joints`]).
+    pub view_joints: bool,
 }
 
 /// Seconds of empty room before the people appear: the units learn their background.
@@ -69,7 +71,11 @@ pub fn run_scenario(s: &Scenario, cfg: &RunConfig) -> Result<ScenarioResult> {
         world: Some(Arc::new(s.world.clone())),
         bed_exit: s.bed_exit_level.to_string(),
     };
-    let mut scorer = Scorer::new();
+    let mut scorer = if cfg.view_joints {
+        Scorer::keeping_view_joints()
+    } else {
+        Scorer::new()
+    };
     let report =
         run_observed(&ward, &mut scorer).with_context(|| format!("running scenario {}", s.name))?;
     drop(report);

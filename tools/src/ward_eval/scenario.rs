@@ -13,15 +13,16 @@
 use std::f32::consts::PI;
 
 use anyhow::{Context, Result};
-use nalgebra::Point3;
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::world::body::{Body, BodyShape, ShapeRanges};
-use crate::world::camera::top_rig;
+use crate::world::body::{joint, Body, BodyShape, ShapeRanges};
+use crate::world::camera::{top_rig, Intrinsics};
 use crate::world::look::Look;
 use crate::world::pose::Action;
+use crate::world::scene::Room;
 use crate::world::ward::{Doing, ScriptedActor, Stretch, Ward, BLEND_S, WALK_SPEED};
 
 /// A family of scenarios.
@@ -49,6 +50,10 @@ pub enum Family {
     Group,
     /// One person directly under a unit, then at the edges of the views (partly out of view).
     UnderAndEdges,
+    /// Minutes of ordinary ward life with no true event, for the false-alarm rate: the
+    /// patient in bed, staff tending, visitors sitting, people passing ([`Scenario::quiet`];
+    /// not one of [`Family::ALL`]).
+    Quiet,
 }
 
 impl Family {
@@ -77,6 +82,7 @@ impl Family {
             Family::Crossing => "crossing",
             Family::Group => "group",
             Family::UnderAndEdges => "under-and-edges",
+            Family::Quiet => "quiet",
         }
     }
 }
@@ -140,14 +146,21 @@ fn hold(action: Action, anchor: Point3<f32>, heading: f32) -> Doing {
 struct Timeline {
     stretches: Vec<Stretch>,
     t: f32,
+    period: f32,
 }
 
 impl Timeline {
-    /// Absent until `t`.
+    /// Absent until `t`, on the demo ward's period.
     fn absent_until(t: f32) -> Self {
+        Self::absent_until_in(t, Ward::PERIOD_S)
+    }
+
+    /// Absent until `t`, on a timeline of `period` seconds.
+    fn absent_until_in(t: f32, period: f32) -> Self {
         let mut tl = Timeline {
             stretches: Vec::new(),
             t: 0.0,
+            period,
         };
         if t > 0.0 {
             tl.push(t, Doing::Absent);
@@ -178,8 +191,8 @@ impl Timeline {
 
     /// `last` from now to the end of the ward's period.
     fn finish(&mut self, last: Doing) -> Vec<Stretch> {
-        if self.t < Ward::PERIOD_S {
-            let len = Ward::PERIOD_S - self.t;
+        if self.t < self.period {
+            let len = self.period - self.t;
             self.push(len, last);
         }
         std::mem::take(&mut self.stretches)
@@ -281,7 +294,7 @@ fn open_floor(rng: &mut ChaCha8Rng, w: &Ward) -> Point3<f32> {
 
 /// The units of a scenario: a subset of the ward's three, or four on a grid, with a small
 /// random tilt and turn each.
-fn units(rng: &mut ChaCha8Rng, count: usize) -> Result<Vec<nalgebra::Isometry3<f32>>> {
+fn units(rng: &mut ChaCha8Rng, count: usize) -> Result<Vec<Isometry3<f32>>> {
     // A unit 2.9 m up sees about 2.0 m x 1.5 m at a standing person's waist: units 1.4 m
     // apart see one person together, 2.7 m apart hand them over.
     let overlap = rng.random_bool(0.5);
@@ -305,12 +318,165 @@ fn units(rng: &mut ChaCha8Rng, count: usize) -> Result<Vec<nalgebra::Isometry3<f
         .collect()
 }
 
+/// A watched joint keeps this far inside a unit's image, pixels: the people finder and the
+/// model's glimpses need a little of the body around it.
+const VIEW_MARGIN_PX: f32 = 6.0;
+
+/// Seconds between the moments of a watch that are checked.
+const WATCH_STEP_S: f32 = 0.25;
+
+/// Placements of the units tried before a scenario's people are placed anew.
+const PLACEMENT_TRIES: usize = 96;
+
+/// What a scenario must keep in view: actor `actor`, whole, over `[from, to]` of the timeline.
+#[derive(Debug, Clone, Copy)]
+struct Watch {
+    actor: usize,
+    from: f32,
+    to: f32,
+}
+
+/// The moments a watch is checked at.
+fn watch_times(w: &Watch) -> impl Iterator<Item = f32> + '_ {
+    let n = ((w.to - w.from) / WATCH_STEP_S).ceil().max(0.0) as usize;
+    (0..=n).map(move |k| (w.from + k as f32 * WATCH_STEP_S).min(w.to))
+}
+
+/// Whether one of `units` holds every one of `joints` inside its image, with the margin
+/// (the suite's image geometry, [`Intrinsics::itop`]).
+fn one_unit_sees_all(units: &[Isometry3<f32>], joints: &[Point3<f32>]) -> bool {
+    let k = Intrinsics::itop();
+    let (w, h, m) = (k.width as f32, k.height as f32, VIEW_MARGIN_PX);
+    units.iter().any(|u| {
+        let to_cam = u.inverse();
+        joints.iter().all(|j| {
+            k.project(&(to_cam * j))
+                .is_some_and(|(x, y)| x >= m && y >= m && x < w - m && y < h - m)
+        })
+    })
+}
+
+/// Whether at every moment of every watch some unit sees the whole person.
+fn watched(units: &[Isometry3<f32>], actors: &[ScriptedActor], watches: &[Watch]) -> bool {
+    watches.iter().all(|w| {
+        watch_times(w).all(|t| {
+            actors[w.actor]
+                .person_at(t)
+                .is_none_or(|p| one_unit_sees_all(units, &p.posed(1).joints))
+        })
+    })
+}
+
+/// The mean torso position over the watches (the floor point the units centre on).
+fn watch_centre(actors: &[ScriptedActor], watches: &[Watch]) -> Option<Point3<f32>> {
+    let (mut sum, mut n) = (Vector3::zeros(), 0.0f32);
+    for w in watches {
+        for t in watch_times(w) {
+            if let Some(p) = actors[w.actor].person_at(t) {
+                sum += p.posed(1).joints[joint::TORSO].coords;
+                n += 1.0;
+            }
+        }
+    }
+    (n > 0.0).then(|| fp(sum.x / n, sum.z / n))
+}
+
+/// `count` units that keep `watches` in view: a layout of [`units`] moved so one of its units
+/// is above the watched people (within 0.6 m) and every unit stays inside the room, drawn
+/// again until the watched people are whole in some unit's image throughout; `None` when no
+/// draw does (the caller places its people anew).
+fn units_watching(
+    rng: &mut ChaCha8Rng,
+    count: usize,
+    room: &Room,
+    actors: &[ScriptedActor],
+    watches: &[Watch],
+) -> Result<Option<Vec<Isometry3<f32>>>> {
+    let Some(centre) = watch_centre(actors, watches) else {
+        return Ok(None);
+    };
+    for _ in 0..PLACEMENT_TRIES {
+        let layout = units(rng, count)?;
+        let j = rng.random_range(0..layout.len());
+        let (r, a) = (
+            rng.random_range(0.0..0.6f32),
+            rng.random_range(0.0..2.0 * PI),
+        );
+        let at = layout[j].translation.vector;
+        let shift = Vector3::new(
+            centre.x + r * a.sin() - at.x,
+            0.0,
+            centre.z + r * a.cos() - at.z,
+        );
+        let moved: Vec<Isometry3<f32>> = layout
+            .iter()
+            .map(|u| {
+                Isometry3::from_parts(Translation3::from(u.translation.vector + shift), u.rotation)
+            })
+            .collect();
+        let inside = moved.iter().all(|u| {
+            let p = u.translation.vector;
+            p.x > room.min.x + 0.3
+                && p.x < room.max.x - 0.3
+                && p.z > room.min.z + 0.3
+                && p.z < room.max.z - 0.3
+        });
+        if inside && watched(&moved, actors, watches) {
+            return Ok(Some(moved));
+        }
+    }
+    Ok(None)
+}
+
+/// A scenario's people before its units are placed: who does what, what truly happens, what
+/// must stay in view.
+struct Cast {
+    actors: Vec<ScriptedActor>,
+    truth: Vec<TruthEvent>,
+    watches: Vec<Watch>,
+    duration_s: f64,
+    bed_exit_level: &'static str,
+}
+
+impl Cast {
+    fn new() -> Self {
+        Cast {
+            actors: Vec::new(),
+            truth: Vec::new(),
+            watches: Vec::new(),
+            duration_s: 0.0,
+            bed_exit_level: "rising",
+        }
+    }
+
+    fn watch(&mut self, actor: usize, from: f32, to: f32) {
+        self.watches.push(Watch { actor, from, to });
+    }
+}
+
+/// Times the people of an event scenario are placed anew before giving up.
+const CAST_TRIES: usize = 24;
+
 impl Scenario {
-    /// The scenario of `family` for `seed`.
+    /// The scenario of `family` for `seed`. Every true event, and every look-alike that must
+    /// not alarm, happens in full view of a unit: the units are placed over it (people out
+    /// of view are `under-and-edges`' concern).
     ///
     /// # Errors
     /// Only if the world refuses a body or a placement (a bug, not an input).
     pub fn generate(family: Family, seed: u64) -> Result<Scenario> {
+        Self::generate_in(family, seed, Ward::PERIOD_S)
+    }
+
+    /// A quiet scenario ([`Family::Quiet`]) of `period_s` seconds for `seed`.
+    ///
+    /// # Errors
+    /// As [`Scenario::generate`].
+    pub fn quiet(seed: u64, period_s: f32) -> Result<Scenario> {
+        Self::generate_in(Family::Quiet, seed, period_s)
+    }
+
+    fn generate_in(family: Family, seed: u64, period: f32) -> Result<Scenario> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (family as u64) << 48);
         let base = Ward::standard().context("building the ward")?;
         let bed = bed_places(&base)?;
@@ -319,276 +485,445 @@ impl Scenario {
             Family::Crossing | Family::Group => rng.random_range(2..=4),
             _ => rng.random_range(1..=4),
         };
-        let mut world = Ward {
-            units: units(&mut rng, unit_count)?,
-            actors: Vec::new(),
-            ..base
-        };
-        let mut truth = Vec::new();
-        let door = fp(DOOR[0], DOOR[1]);
-        let mut bed_exit_level = "rising";
-        let duration_s;
-        match family {
-            Family::BedExit => {
-                let sit = rng.random_range(6.0..10.0f32);
-                let stand = sit + rng.random_range(2.5..6.0f32);
-                let (edge, heading) = bed.edge;
-                let beside = edge
-                    + nalgebra::Vector3::new(heading.sin(), 0.0, heading.cos())
-                        * rng.random_range(1.0..1.6f32);
-                let mut p = Timeline::absent_until(0.0);
-                p.push(sit, hold(Action::LieBed, bed.lie.0, bed.lie.1))
-                    .push(stand - sit, hold(Action::SitBedEdge, edge, heading))
-                    .push(2.0, hold(Action::Standing, edge, heading))
-                    .walk(edge, beside)
-                    .push(
-                        rng.random_range(2.0..5.0),
-                        hold(Action::Standing, beside, facing(beside, edge)),
-                    )
-                    .walk(beside, edge)
-                    .push(3.0, hold(Action::SitBedEdge, edge, heading));
-                let back = p.t;
-                let stretches = p.finish(hold(Action::LieBed, bed.lie.0, bed.lie.1));
-                world
-                    .actors
-                    .push(actor("patient", bed.body, bed.mattress, stretches));
-                truth.push(TruthEvent {
-                    kind: TruthKind::BedExit,
-                    actor: 0,
-                    begins_s: f64::from(sit),
-                    at_s: f64::from(stand),
+        for _ in 0..CAST_TRIES {
+            // The people at the views' edges are placed relative to the units.
+            let first = if family == Family::UnderAndEdges {
+                Some(units(&mut rng, unit_count)?)
+            } else {
+                None
+            };
+            let cast = cast(family, &mut rng, &base, &bed, first.as_deref(), period)?;
+            let placed = match first {
+                Some(u) => Some(u),
+                None if cast.watches.is_empty() => Some(units(&mut rng, unit_count)?),
+                None => units_watching(
+                    &mut rng,
+                    unit_count,
+                    &base.room,
+                    &cast.actors,
+                    &cast.watches,
+                )?,
+            };
+            if let Some(units) = placed {
+                return Ok(Scenario {
+                    name: format!("{}-{seed}", family.name()),
+                    family,
+                    seed,
+                    world: Ward {
+                        units,
+                        actors: cast.actors,
+                        period_s: period,
+                        ..base
+                    },
+                    duration_s: cast.duration_s.min(f64::from(period) - 1.0),
+                    truth: cast.truth,
+                    bed_exit_level: cast.bed_exit_level,
                 });
-                if rng.random_bool(0.5) {
-                    // A member of staff visits while the patient is in bed.
-                    let at = edge + nalgebra::Vector3::new(-0.9, 0.0, -0.7);
-                    let mut s = Timeline::absent_until(rng.random_range(0.0..2.0));
-                    s.walk(door, at)
-                        .push(3.0, hold(Action::ReachForward, at, facing(at, bed.lie.0)))
-                        .walk(at, door);
-                    world
-                        .actors
-                        .push(actor("staff", random_body(&mut rng)?, 0.55, s.gone()));
-                }
-                duration_s = f64::from(back) + 4.0;
-            }
-            Family::BedEdgeStays => {
-                bed_exit_level = "out-of-bed";
-                let sit = rng.random_range(6.0..10.0f32);
-                let mut p = Timeline::absent_until(0.0);
-                p.push(sit, hold(Action::LieBed, bed.lie.0, bed.lie.1));
-                let stretches = p.finish(hold(Action::SitBedEdge, bed.edge.0, bed.edge.1));
-                world
-                    .actors
-                    .push(actor("patient", bed.body, bed.mattress, stretches));
-                duration_s = f64::from(sit) + rng.random_range(10.0..16.0);
-            }
-            Family::FallWalking | Family::FallSlowCollapse => {
-                let spot = open_floor(&mut rng, &world);
-                let heading = rng.random_range(0.0..2.0 * PI);
-                let mut p = Timeline::absent_until(rng.random_range(0.0..1.5));
-                p.walk(door, spot).push(
-                    rng.random_range(1.0..3.0),
-                    hold(Action::Standing, spot, heading),
-                );
-                let begins = p.t;
-                let landed = if family == Family::FallWalking {
-                    // The world's fall: standing to lying in 1.2 s.
-                    begins + 1.2
-                } else {
-                    p.push(
-                        rng.random_range(1.0..2.5),
-                        hold(Action::Crouching, spot, heading),
-                    );
-                    p.t + BLEND_S
-                };
-                let stretches = if family == Family::FallWalking {
-                    p.finish(hold(Action::Falling, spot, heading))
-                } else {
-                    p.finish(hold(Action::LieFloor, spot, heading))
-                };
-                world
-                    .actors
-                    .push(actor("faller", random_body(&mut rng)?, 0.55, stretches));
-                truth.push(TruthEvent {
-                    kind: TruthKind::Fall,
-                    actor: 0,
-                    begins_s: f64::from(begins),
-                    at_s: f64::from(landed),
-                });
-                duration_s = f64::from(landed) + 8.0;
-            }
-            Family::FallFromChair => {
-                let (chair, heading) = (fp(1.2, 1.5), PI * 0.5);
-                let by = fp(1.6, 1.5);
-                let floor = fp(1.9, 1.5 + rng.random_range(-0.3..0.3f32));
-                let mut p = Timeline::absent_until(rng.random_range(0.0..1.0));
-                p.walk(door, by).push(
-                    rng.random_range(3.0..6.0),
-                    hold(Action::SitChair, chair, heading),
-                );
-                let begins = p.t;
-                let stretches = p.finish(hold(
-                    Action::LieFloor,
-                    floor,
-                    heading + rng.random_range(-0.6..0.6f32),
-                ));
-                world
-                    .actors
-                    .push(actor("faller", random_body(&mut rng)?, 0.55, stretches));
-                truth.push(TruthEvent {
-                    kind: TruthKind::Fall,
-                    actor: 0,
-                    begins_s: f64::from(begins),
-                    at_s: f64::from(begins + BLEND_S),
-                });
-                duration_s = f64::from(begins + BLEND_S) + 8.0;
-            }
-            Family::LookAlikes => {
-                // One person: sits down fast on the chair, gets up, crouches, bends over.
-                let (chair, heading) = (fp(1.2, 1.5), PI * 0.5);
-                let by = fp(1.6, 1.5);
-                let spot = open_floor(&mut rng, &world);
-                let h = rng.random_range(0.0..2.0 * PI);
-                let mut p = Timeline::absent_until(0.0);
-                p.walk(door, by)
-                    .push(
-                        rng.random_range(3.0..5.0),
-                        hold(Action::SitChair, chair, heading),
-                    )
-                    .push(1.0, hold(Action::Standing, by, heading))
-                    .walk(by, spot)
-                    .push(rng.random_range(3.0..5.0), hold(Action::Crouching, spot, h))
-                    .push(1.5, hold(Action::Standing, spot, h))
-                    .push(rng.random_range(3.0..5.0), hold(Action::Bending, spot, h))
-                    .push(1.0, hold(Action::Standing, spot, h))
-                    .walk(spot, door);
-                let end = p.t;
-                world
-                    .actors
-                    .push(actor("sitter", random_body(&mut rng)?, 0.55, p.gone()));
-                // Another lies down on the bed (the patient getting into bed).
-                let (edge, eh) = bed.edge;
-                let near = edge + nalgebra::Vector3::new(eh.sin(), 0.0, eh.cos()) * 1.2;
-                let mut q = Timeline::absent_until(rng.random_range(1.0..4.0));
-                q.walk(door, near)
-                    .walk(near, edge)
-                    .push(3.0, hold(Action::SitBedEdge, edge, eh));
-                let lay = q.t;
-                let stretches = q.finish(hold(Action::LieBed, bed.lie.0, bed.lie.1));
-                world
-                    .actors
-                    .push(actor("patient", bed.body, bed.mattress, stretches));
-                duration_s = f64::from(end.max(lay + 6.0)) + 1.0;
-            }
-            Family::Crossing => {
-                let n = rng.random_range(5..=10);
-                let (a, b) = (world.room.min, world.room.max);
-                let mut last = 0.0f32;
-                for k in 0..n {
-                    // From one wall to the opposite one, at staggered times.
-                    let along_x = rng.random_bool(0.5);
-                    let u = rng.random_range(0.15..0.85f32);
-                    let (from, to) = if along_x {
-                        let z = a.z + (b.z - a.z) * u;
-                        (
-                            fp(a.x + 0.3, z),
-                            fp(b.x - 0.3, z + rng.random_range(-1.0..1.0f32)),
-                        )
-                    } else {
-                        let x = a.x + (b.x - a.x) * u;
-                        (
-                            fp(x, a.z + 0.3),
-                            fp(x + rng.random_range(-1.0..1.0f32), b.z - 0.3),
-                        )
-                    };
-                    let (from, to) = if rng.random_bool(0.5) {
-                        (to, from)
-                    } else {
-                        (from, to)
-                    };
-                    let mut p = Timeline::absent_until(k as f32 * rng.random_range(0.8..2.0));
-                    p.walk(from, to);
-                    last = last.max(p.t);
-                    let name = ["p1", "p2", "p3", "p4", "p5", "p6", "p7", "p8", "p9", "p10"][k];
-                    world
-                        .actors
-                        .push(actor(name, random_body(&mut rng)?, 0.55, p.gone()));
-                }
-                duration_s = f64::from(last) + 1.0;
-            }
-            Family::Group => {
-                let n = rng.random_range(3..=4);
-                let centre = open_floor(&mut rng, &world);
-                let mut last = 0.0f32;
-                for k in 0..n {
-                    let angle = k as f32 / n as f32 * 2.0 * PI + rng.random_range(-0.3..0.3f32);
-                    let r = rng.random_range(0.3..0.45f32);
-                    let spot =
-                        centre + nalgebra::Vector3::new(angle.sin() * r, 0.0, angle.cos() * r);
-                    let act = [
-                        Action::Standing,
-                        Action::ArmsCrossed,
-                        Action::PhoneAtEar,
-                        Action::HandsOnHips,
-                    ][k % 4];
-                    let mut p = Timeline::absent_until(k as f32 * 0.7);
-                    p.walk(door, spot)
-                        .push(
-                            rng.random_range(8.0..12.0),
-                            hold(act, spot, facing(spot, centre)),
-                        )
-                        .walk(spot, door);
-                    last = last.max(p.t);
-                    let name = ["g1", "g2", "g3", "g4"][k];
-                    world
-                        .actors
-                        .push(actor(name, random_body(&mut rng)?, 0.55, p.gone()));
-                }
-                duration_s = f64::from(last) + 1.0;
-            }
-            Family::UnderAndEdges => {
-                let below = world.units[0].translation.vector;
-                let under = fp(below.x, below.z);
-                let mut p = Timeline::absent_until(0.0);
-                p.walk(door, under)
-                    .push(
-                        4.0,
-                        hold(Action::Waving, under, rng.random_range(0.0..2.0 * PI)),
-                    )
-                    .push(3.0, hold(Action::ReachUp, under, 0.0));
-                // Then along the walls, where the views end.
-                let (a, b) = (world.room.min, world.room.max);
-                let corners = [
-                    fp(b.x - 0.4, a.z + 0.4),
-                    fp(b.x - 0.4, b.z - 0.4),
-                    fp(a.x + 0.4, b.z - 0.4),
-                ];
-                let mut at = under;
-                for c in corners {
-                    p.walk(at, c)
-                        .push(2.0, hold(Action::Standing, c, facing(c, under)));
-                    at = c;
-                }
-                let end = p.t;
-                world.actors.push(actor(
-                    "walker",
-                    random_body(&mut rng)?,
-                    0.55,
-                    p.finish(hold(Action::Standing, at, 0.0)),
-                ));
-                duration_s = f64::from(end) + 1.0;
             }
         }
-        Ok(Scenario {
-            name: format!("{}-{seed}", family.name()),
-            family,
-            seed,
-            world,
-            duration_s: duration_s.min(f64::from(Ward::PERIOD_S) - 1.0),
-            truth,
-            bed_exit_level,
-        })
+        anyhow::bail!(
+            "{}-{seed}: no placement of {unit_count} units keeps its events in view",
+            family.name()
+        )
     }
+}
+
+/// The people of one draw of `family` on a timeline of `period` seconds; `units` are the
+/// scenario's units where the people are placed relative to them.
+fn cast(
+    family: Family,
+    rng: &mut ChaCha8Rng,
+    base: &Ward,
+    bed: &BedPlaces,
+    units: Option<&[Isometry3<f32>]>,
+    period: f32,
+) -> Result<Cast> {
+    let mut c = Cast::new();
+    let door = fp(DOOR[0], DOOR[1]);
+    match family {
+        Family::BedExit => {
+            let sit = rng.random_range(6.0..10.0f32);
+            let stand = sit + rng.random_range(2.5..6.0f32);
+            let (edge, heading) = bed.edge;
+            let beside = edge
+                + Vector3::new(heading.sin(), 0.0, heading.cos()) * rng.random_range(1.0..1.6f32);
+            let mut p = Timeline::absent_until(0.0);
+            p.push(sit, hold(Action::LieBed, bed.lie.0, bed.lie.1))
+                .push(stand - sit, hold(Action::SitBedEdge, edge, heading))
+                .push(2.0, hold(Action::Standing, edge, heading))
+                .walk(edge, beside)
+                .push(
+                    rng.random_range(2.0..5.0),
+                    hold(Action::Standing, beside, facing(beside, edge)),
+                )
+                .walk(beside, edge)
+                .push(3.0, hold(Action::SitBedEdge, edge, heading));
+            let back = p.t;
+            let stretches = p.finish(hold(Action::LieBed, bed.lie.0, bed.lie.1));
+            c.actors
+                .push(actor("patient", bed.body, bed.mattress, stretches));
+            c.truth.push(TruthEvent {
+                kind: TruthKind::BedExit,
+                actor: 0,
+                begins_s: f64::from(sit),
+                at_s: f64::from(stand),
+            });
+            // In bed, sitting up and standing beside it.
+            c.watch(0, sit - 1.0, stand + 2.0);
+            if rng.random_bool(0.5) {
+                // A member of staff visits while the patient is in bed.
+                let at = edge + Vector3::new(-0.9, 0.0, -0.7);
+                let mut s = Timeline::absent_until(rng.random_range(0.0..2.0));
+                s.walk(door, at)
+                    .push(3.0, hold(Action::ReachForward, at, facing(at, bed.lie.0)))
+                    .walk(at, door);
+                c.actors
+                    .push(actor("staff", random_body(rng)?, 0.55, s.gone()));
+            }
+            c.duration_s = f64::from(back) + 4.0;
+        }
+        Family::BedEdgeStays => {
+            c.bed_exit_level = "out-of-bed";
+            let sit = rng.random_range(6.0..10.0f32);
+            let mut p = Timeline::absent_until(0.0);
+            p.push(sit, hold(Action::LieBed, bed.lie.0, bed.lie.1));
+            let stretches = p.finish(hold(Action::SitBedEdge, bed.edge.0, bed.edge.1));
+            c.actors
+                .push(actor("patient", bed.body, bed.mattress, stretches));
+            c.watch(0, sit - 1.0, sit + 4.0);
+            c.duration_s = f64::from(sit) + rng.random_range(10.0..16.0);
+        }
+        Family::FallWalking | Family::FallSlowCollapse => {
+            let spot = open_floor(rng, base);
+            let heading = rng.random_range(0.0..2.0 * PI);
+            let mut p = Timeline::absent_until(rng.random_range(0.0..1.5));
+            p.walk(door, spot).push(
+                rng.random_range(1.0..3.0),
+                hold(Action::Standing, spot, heading),
+            );
+            let begins = p.t;
+            let landed = if family == Family::FallWalking {
+                // The world's fall: standing to lying in 1.2 s.
+                begins + 1.2
+            } else {
+                p.push(
+                    rng.random_range(1.0..2.5),
+                    hold(Action::Crouching, spot, heading),
+                );
+                p.t + BLEND_S
+            };
+            let stretches = if family == Family::FallWalking {
+                p.finish(hold(Action::Falling, spot, heading))
+            } else {
+                p.finish(hold(Action::LieFloor, spot, heading))
+            };
+            c.actors
+                .push(actor("faller", random_body(rng)?, 0.55, stretches));
+            c.truth.push(TruthEvent {
+                kind: TruthKind::Fall,
+                actor: 0,
+                begins_s: f64::from(begins),
+                at_s: f64::from(landed),
+            });
+            c.watch(0, begins - 1.0, landed + 3.0);
+            c.duration_s = f64::from(landed) + 8.0;
+        }
+        Family::FallFromChair => {
+            let (chair, heading) = (fp(1.2, 1.5), PI * 0.5);
+            let by = fp(1.6, 1.5);
+            let floor = fp(1.9, 1.5 + rng.random_range(-0.3..0.3f32));
+            let mut p = Timeline::absent_until(rng.random_range(0.0..1.0));
+            p.walk(door, by).push(
+                rng.random_range(3.0..6.0),
+                hold(Action::SitChair, chair, heading),
+            );
+            let begins = p.t;
+            let stretches = p.finish(hold(
+                Action::LieFloor,
+                floor,
+                heading + rng.random_range(-0.6..0.6f32),
+            ));
+            c.actors
+                .push(actor("faller", random_body(rng)?, 0.55, stretches));
+            c.truth.push(TruthEvent {
+                kind: TruthKind::Fall,
+                actor: 0,
+                begins_s: f64::from(begins),
+                at_s: f64::from(begins + BLEND_S),
+            });
+            c.watch(0, begins - 1.0, begins + BLEND_S + 3.0);
+            c.duration_s = f64::from(begins + BLEND_S) + 8.0;
+        }
+        Family::LookAlikes => {
+            // One person: sits down fast on the chair, gets up, crouches, bends over.
+            let (chair, heading) = (fp(1.2, 1.5), PI * 0.5);
+            let by = fp(1.6, 1.5);
+            let spot = open_floor(rng, base);
+            let h = rng.random_range(0.0..2.0 * PI);
+            let mut p = Timeline::absent_until(0.0);
+            p.walk(door, by)
+                .push(
+                    rng.random_range(3.0..5.0),
+                    hold(Action::SitChair, chair, heading),
+                )
+                .push(1.0, hold(Action::Standing, by, heading))
+                .walk(by, spot);
+            let crouch = p.t;
+            p.push(rng.random_range(3.0..5.0), hold(Action::Crouching, spot, h))
+                .push(1.5, hold(Action::Standing, spot, h))
+                .push(rng.random_range(3.0..5.0), hold(Action::Bending, spot, h));
+            let bent = p.t;
+            p.push(1.0, hold(Action::Standing, spot, h))
+                .walk(spot, door);
+            let end = p.t;
+            c.actors
+                .push(actor("sitter", random_body(rng)?, 0.55, p.gone()));
+            // The crouching and bending over are what a fall detector might take for a fall.
+            c.watch(0, crouch, bent + 0.5);
+            // Another lies down on the bed (the patient getting into bed).
+            let (edge, eh) = bed.edge;
+            let near = edge + Vector3::new(eh.sin(), 0.0, eh.cos()) * 1.2;
+            let mut q = Timeline::absent_until(rng.random_range(1.0..4.0));
+            q.walk(door, near)
+                .walk(near, edge)
+                .push(3.0, hold(Action::SitBedEdge, edge, eh));
+            let lay = q.t;
+            let stretches = q.finish(hold(Action::LieBed, bed.lie.0, bed.lie.1));
+            c.actors
+                .push(actor("patient", bed.body, bed.mattress, stretches));
+            c.duration_s = f64::from(end.max(lay + 6.0)) + 1.0;
+        }
+        Family::Crossing => {
+            let n = rng.random_range(5..=10);
+            let (a, b) = (base.room.min, base.room.max);
+            let mut last = 0.0f32;
+            for k in 0..n {
+                // From one wall to the opposite one, at staggered times.
+                let along_x = rng.random_bool(0.5);
+                let u = rng.random_range(0.15..0.85f32);
+                let (from, to) = if along_x {
+                    let z = a.z + (b.z - a.z) * u;
+                    (
+                        fp(a.x + 0.3, z),
+                        fp(b.x - 0.3, z + rng.random_range(-1.0..1.0f32)),
+                    )
+                } else {
+                    let x = a.x + (b.x - a.x) * u;
+                    (
+                        fp(x, a.z + 0.3),
+                        fp(x + rng.random_range(-1.0..1.0f32), b.z - 0.3),
+                    )
+                };
+                let (from, to) = if rng.random_bool(0.5) {
+                    (to, from)
+                } else {
+                    (from, to)
+                };
+                let mut p = Timeline::absent_until(k as f32 * rng.random_range(0.8..2.0));
+                p.walk(from, to);
+                last = last.max(p.t);
+                let name = ["p1", "p2", "p3", "p4", "p5", "p6", "p7", "p8", "p9", "p10"][k];
+                c.actors
+                    .push(actor(name, random_body(rng)?, 0.55, p.gone()));
+            }
+            c.duration_s = f64::from(last) + 1.0;
+        }
+        Family::Group => {
+            let n = rng.random_range(3..=4);
+            let centre = open_floor(rng, base);
+            let mut last = 0.0f32;
+            for k in 0..n {
+                let angle = k as f32 / n as f32 * 2.0 * PI + rng.random_range(-0.3..0.3f32);
+                let r = rng.random_range(0.3..0.45f32);
+                let spot = centre + Vector3::new(angle.sin() * r, 0.0, angle.cos() * r);
+                let act = [
+                    Action::Standing,
+                    Action::ArmsCrossed,
+                    Action::PhoneAtEar,
+                    Action::HandsOnHips,
+                ][k % 4];
+                let mut p = Timeline::absent_until(k as f32 * 0.7);
+                p.walk(door, spot);
+                let arrived = p.t;
+                p.push(
+                    rng.random_range(8.0..12.0),
+                    hold(act, spot, facing(spot, centre)),
+                );
+                let leaves = p.t;
+                p.walk(spot, door);
+                last = last.max(p.t);
+                let name = ["g1", "g2", "g3", "g4"][k];
+                c.actors
+                    .push(actor(name, random_body(rng)?, 0.55, p.gone()));
+                // Everyone of the group while they stand together.
+                c.watch(k, arrived + BLEND_S, leaves);
+            }
+            // From when the last has joined.
+            let joined = c.watches.iter().map(|w| w.from).fold(0.0f32, f32::max);
+            for w in &mut c.watches {
+                w.from = joined;
+            }
+            c.duration_s = f64::from(last) + 1.0;
+        }
+        Family::UnderAndEdges => {
+            let below = units
+                .and_then(|u| u.first())
+                .context("the people under a unit are placed after the units")?
+                .translation
+                .vector;
+            let under = fp(below.x, below.z);
+            let mut p = Timeline::absent_until(0.0);
+            p.walk(door, under)
+                .push(
+                    4.0,
+                    hold(Action::Waving, under, rng.random_range(0.0..2.0 * PI)),
+                )
+                .push(3.0, hold(Action::ReachUp, under, 0.0));
+            // Then along the walls, where the views end.
+            let (a, b) = (base.room.min, base.room.max);
+            let corners = [
+                fp(b.x - 0.4, a.z + 0.4),
+                fp(b.x - 0.4, b.z - 0.4),
+                fp(a.x + 0.4, b.z - 0.4),
+            ];
+            let mut at = under;
+            for corner in corners {
+                p.walk(at, corner)
+                    .push(2.0, hold(Action::Standing, corner, facing(corner, under)));
+                at = corner;
+            }
+            let end = p.t;
+            c.actors.push(actor(
+                "walker",
+                random_body(rng)?,
+                0.55,
+                p.finish(hold(Action::Standing, at, 0.0)),
+            ));
+            c.duration_s = f64::from(end) + 1.0;
+        }
+        Family::Quiet => quiet_cast(&mut c, rng, base, bed, period)?,
+    }
+    Ok(c)
+}
+
+/// Ward life without a true event over `period` seconds.
+fn quiet_cast(
+    c: &mut Cast,
+    rng: &mut ChaCha8Rng,
+    base: &Ward,
+    bed: &BedPlaces,
+    period: f32,
+) -> Result<()> {
+    let door = fp(DOOR[0], DOOR[1]);
+    // Half the beds alarm only when the patient leaves them: those patients sit on the edge
+    // now and then, which must not alarm.
+    let sits_up = rng.random_bool(0.5);
+    if sits_up {
+        c.bed_exit_level = "out-of-bed";
+    }
+    let lie = hold(Action::LieBed, bed.lie.0, bed.lie.1);
+    let mut p = Timeline::absent_until_in(0.0, period);
+    loop {
+        let stay = rng.random_range(60.0..240.0f32);
+        if p.t + stay > period - 60.0 {
+            break;
+        }
+        p.push(stay, lie);
+        if sits_up {
+            p.push(
+                rng.random_range(10.0..40.0),
+                hold(Action::SitBedEdge, bed.edge.0, bed.edge.1),
+            );
+        }
+    }
+    c.actors
+        .push(actor("patient", bed.body, bed.mattress, p.finish(lie)));
+    // A unit watches the bed, as a ward installs them.
+    c.watch(0, 1.0, 5.0);
+    let (chair, chair_heading) = (fp(1.2, 1.5), PI * 0.5);
+    let by_chair = fp(1.6, 1.5);
+    let bedside = bed.edge.0 + Vector3::new(-0.9, 0.0, -0.7);
+    let mut start = rng.random_range(5.0..40.0f32);
+    while start < period - 60.0 {
+        let mut v = Timeline::absent_until_in(start, period);
+        let name = match rng.random_range(0..3) {
+            0 => {
+                // Staff tend the patient: reach, bend over the bed, crouch for something
+                // dropped, reach again.
+                let face = facing(bedside, bed.lie.0);
+                v.walk(door, bedside).push(
+                    rng.random_range(10.0..40.0),
+                    hold(Action::ReachForward, bedside, face),
+                );
+                v.push(
+                    rng.random_range(2.0..6.0),
+                    hold(Action::Bending, bedside, face),
+                );
+                if rng.random_bool(0.5) {
+                    v.push(
+                        rng.random_range(2.0..5.0),
+                        hold(Action::Crouching, bedside, face),
+                    );
+                }
+                v.push(2.0, hold(Action::Standing, bedside, face)).push(
+                    rng.random_range(5.0..20.0),
+                    hold(Action::ReachForward, bedside, face),
+                );
+                v.walk(bedside, door);
+                "staff"
+            }
+            1 => {
+                // A visitor sits on the chair, then stands about and leaves.
+                let spot = open_floor(rng, base);
+                v.walk(door, by_chair)
+                    .push(
+                        rng.random_range(30.0..150.0),
+                        hold(Action::SitChair, chair, chair_heading),
+                    )
+                    .push(1.0, hold(Action::Standing, by_chair, chair_heading))
+                    .walk(by_chair, spot);
+                let act = [
+                    Action::Standing,
+                    Action::PhoneAtEar,
+                    Action::ArmsCrossed,
+                    Action::HandsOnHips,
+                ][rng.random_range(0..4)];
+                v.push(
+                    rng.random_range(5.0..30.0),
+                    hold(act, spot, facing(spot, bed.lie.0)),
+                )
+                .walk(spot, door);
+                "visitor"
+            }
+            _ => {
+                // Someone passes through, stopping to pick something up or reach for a shelf.
+                let mut at = door;
+                for _ in 0..rng.random_range(2..=4) {
+                    let spot = open_floor(rng, base);
+                    let act = [
+                        Action::Standing,
+                        Action::Bending,
+                        Action::Crouching,
+                        Action::ReachUp,
+                        Action::ReachSide,
+                    ][rng.random_range(0..5)];
+                    let h = facing(at, spot);
+                    v.walk(at, spot)
+                        .push(rng.random_range(2.0..8.0), hold(act, spot, h));
+                    at = spot;
+                }
+                v.walk(at, door);
+                "passer"
+            }
+        };
+        let len = v.t - start;
+        c.actors
+            .push(actor(name, random_body(rng)?, 0.55, v.gone()));
+        // Visits sometimes overlap.
+        start += rng.random_range(10.0..len + 90.0);
+    }
+    c.duration_s = f64::from(period) - 1.0;
+    Ok(())
 }
 
 /// The suite: `per_family` scenarios of every family, seeds from `seed` on.
@@ -611,15 +946,22 @@ mod tests {
 
     #[test]
     fn scenarios_are_deterministic_for_their_seed_and_vary_with_it() {
-        for f in Family::ALL {
-            let a = Scenario::generate(f, 3).unwrap();
-            let b = Scenario::generate(f, 3).unwrap();
-            let c = Scenario::generate(f, 4).unwrap();
+        let generate = |f: Family, seed: u64| {
+            if f == Family::Quiet {
+                Scenario::quiet(seed, 300.0).unwrap()
+            } else {
+                Scenario::generate(f, seed).unwrap()
+            }
+        };
+        for f in Family::ALL.into_iter().chain([Family::Quiet]) {
+            let a = generate(f, 3);
+            let b = generate(f, 3);
+            let c = generate(f, 4);
             assert_eq!(a.world, b.world, "{}", a.name);
             assert_eq!(a.truth, b.truth);
             assert_ne!(a.world, c.world, "{}", a.name);
             assert!(!a.world.actors.is_empty() && !a.world.units.is_empty());
-            assert!(a.duration_s > 5.0 && a.duration_s < f64::from(Ward::PERIOD_S));
+            assert!(a.duration_s > 5.0 && a.duration_s < f64::from(a.world.period_s));
             for actor in &a.world.actors {
                 // Timelines are in order and cover the ward's period.
                 let s = &actor.stretches;
@@ -628,7 +970,11 @@ mod tests {
                     "{}",
                     a.name
                 );
-                assert!(s.last().unwrap().end >= Ward::PERIOD_S - 1e-3, "{}", a.name);
+                assert!(
+                    s.last().unwrap().end >= a.world.period_s - 1e-3,
+                    "{}",
+                    a.name
+                );
             }
         }
     }
@@ -660,5 +1006,64 @@ mod tests {
             .unwrap()
             .truth
             .is_empty());
+    }
+
+    /// The actor's joints at timeline time `t` in the image of unit `i`, counted with the
+    /// ward's own test ([`Ward::in_unit_view`], no margin).
+    fn joints_in_view(s: &Scenario, actor: usize, t: f64, i: usize) -> usize {
+        let truth = s.world.truth_at(Ward::EMPTY_S + t as f32);
+        let Some(g) = truth.iter().find(|g| g.actor == actor) else {
+            return 0;
+        };
+        g.joints
+            .iter()
+            .filter(|j| s.world.in_unit_view(j, i, Intrinsics::itop()))
+            .count()
+    }
+
+    #[test]
+    fn every_true_event_happens_whole_in_a_units_view() {
+        for seed in 1..=12 {
+            for f in Family::ALL {
+                let s = Scenario::generate(f, seed).unwrap();
+                for e in &s.truth {
+                    // From just before it begins to the moment it is measured from and on.
+                    let mut t = e.begins_s - 0.5;
+                    while t <= e.at_s + 2.0 {
+                        let best = (0..s.world.units.len())
+                            .map(|i| joints_in_view(&s, e.actor, t, i))
+                            .max()
+                            .unwrap_or(0);
+                        assert_eq!(best, 15, "{} at {t:.2} s: {e:?}", s.name);
+                        t += 0.5;
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn quiet_hours_have_no_true_event_and_keep_the_patient_in_bed_in_view() {
+        for seed in 1..=4 {
+            let s = Scenario::quiet(seed, 600.0).unwrap();
+            assert!(s.truth.is_empty());
+            assert_eq!(s.world.period_s, 600.0);
+            assert!(s.duration_s > 590.0, "{}", s.duration_s);
+            // Visitors come and go over the ten minutes.
+            assert!(s.world.actors.len() >= 4, "{} actors", s.world.actors.len());
+            let patient = &s.world.actors[0];
+            for t in [2.0, 100.0, 400.0] {
+                let a = patient.action_at(t).unwrap();
+                assert!(
+                    matches!(a, Action::LieBed | Action::SitBedEdge),
+                    "{a:?} at {t}"
+                );
+                if s.bed_exit_level == "rising" {
+                    assert_eq!(a, Action::LieBed, "a patient of a rising alarm stays lying");
+                }
+            }
+            let seen = (0..s.world.units.len()).map(|i| joints_in_view(&s, 0, 3.0, i));
+            assert_eq!(seen.max(), Some(15), "{}", s.name);
+        }
     }
 }

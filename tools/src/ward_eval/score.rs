@@ -26,6 +26,7 @@ use serde::Serialize;
 
 use super::mot::{MotAccumulator, MotFrame, MotSummary};
 use super::scenario::{Scenario, TruthKind};
+use super::views::{self, ViewJoint};
 use crate::sim::score::mpjpe;
 use crate::sim::ward::{Sample, TruthPerson, ViewSample, WardObserver};
 
@@ -100,6 +101,9 @@ pub struct ScenarioResult {
     pub events: Vec<EventOutcome>,
     /// Fall and bed-exit alarms that met no true event.
     pub false_alarms: Vec<FalseAlarm>,
+    /// Every unit's joints against the truth, where kept ([`Scorer::keeping_view_joints`]).
+    #[serde(skip)]
+    pub view_joints: Vec<ViewJoint>,
 }
 
 /// An alarm that met no true event.
@@ -127,6 +131,8 @@ pub struct Scorer {
     alarms: Vec<(i64, Event)>,
     /// `WARD_EVAL_DEBUG` set: print every fused sample's errors (stderr).
     debug: bool,
+    /// Every unit's joints against the truth, when asked for.
+    view_joints: Option<Vec<ViewJoint>>,
 }
 
 impl Default for Scorer {
@@ -155,6 +161,16 @@ impl Scorer {
             single: BTreeMap::new(),
             alarms: Vec::new(),
             debug: std::env::var_os("WARD_EVAL_DEBUG").is_some(),
+            view_joints: None,
+        }
+    }
+
+    /// A scorer that also keeps every unit's joints against the truth
+    /// ([`ScenarioResult::view_joints`]).
+    pub fn keeping_view_joints() -> Self {
+        Scorer {
+            view_joints: Some(Vec::new()),
+            ..Self::new()
         }
     }
 
@@ -234,6 +250,7 @@ impl Scorer {
             best_single,
             events,
             false_alarms,
+            view_joints: self.view_joints.unwrap_or_default(),
         }
     }
 }
@@ -324,6 +341,23 @@ impl WardObserver for Scorer {
     }
 
     fn view(&mut self, v: &ViewSample<'_>) {
+        if let Some(rows) = &mut self.view_joints {
+            let to_camera = v.camera_to_host.inverse();
+            for p in v.truth.iter().filter(|p| p.seen_by.contains(&v.unit)) {
+                let torso = torso_floor(&p.joints);
+                let nearest = v
+                    .seen
+                    .iter()
+                    .zip(v.reported)
+                    .map(|(sk, r)| (floor_distance(torso_floor(sk), torso), sk, r))
+                    .min_by(|a, b| a.0.total_cmp(&b.0));
+                if let Some((d, sk, r)) = nearest {
+                    if d < MATCH_M {
+                        rows.extend(views::rows(v.unit.0, p, sk, r, &to_camera));
+                    }
+                }
+            }
+        }
         for p in v
             .truth
             .iter()

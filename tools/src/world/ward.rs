@@ -208,6 +208,9 @@ pub struct Ward {
     pub units: Vec<Isometry3<f32>>,
     /// The people.
     pub actors: Vec<ScriptedActor>,
+    /// Length of the timeline, seconds: it plays from [`Ward::EMPTY_S`] and then repeats
+    /// ([`Ward::PERIOD_S`] for the demo's ward, longer for the suite's quiet hours).
+    pub period_s: f32,
 }
 
 /// Floor point (y = 0).
@@ -237,7 +240,7 @@ fn hold(action: Action, anchor: Point3<f32>, heading: f32) -> Doing {
 impl Ward {
     /// Seconds of empty room before the timeline starts.
     pub const EMPTY_S: f32 = 4.0;
-    /// Length of the timeline, seconds (it then repeats).
+    /// Length of the demo's timeline, seconds (it then repeats).
     pub const PERIOD_S: f32 = 60.0;
     /// Height of the ceiling units above the floor, metres.
     pub const UNIT_HEIGHT: f32 = 2.9;
@@ -454,6 +457,7 @@ impl Ward {
             bed_outline,
             units,
             actors,
+            period_s: Self::PERIOD_S,
         })
     }
 
@@ -519,13 +523,14 @@ impl Ward {
             bed_outline: [[0.2, 0.2], [0.4, 0.2], [0.4, 0.4], [0.2, 0.4]],
             units,
             actors,
+            period_s: Self::PERIOD_S,
         })
     }
 
     /// Timeline time at scene time `t` (seconds since the start), or `None` while the room is
     /// still empty.
-    pub fn timeline(t: f32) -> Option<f32> {
-        (t >= Self::EMPTY_S).then(|| (t - Self::EMPTY_S).rem_euclid(Self::PERIOD_S))
+    pub fn timeline(&self, t: f32) -> Option<f32> {
+        (t >= Self::EMPTY_S).then(|| (t - Self::EMPTY_S).rem_euclid(self.period_s))
     }
 
     /// The scene at time `t` seconds since the start, with the indices of the actors shown
@@ -533,7 +538,7 @@ impl Ward {
     pub fn scene_at(&self, t: f32) -> (Scene, Vec<usize>) {
         let mut people = Vec::new();
         let mut shown = Vec::new();
-        if let Some(tl) = Self::timeline(t) {
+        if let Some(tl) = self.timeline(t) {
             for (i, a) in self.actors.iter().enumerate() {
                 if let Some(p) = a.person_at(tl) {
                     let id = u8::try_from(people.len() + 1).unwrap_or(u8::MAX);
@@ -554,7 +559,7 @@ impl Ward {
 
     /// Ground truth of everyone in the room at time `t`.
     pub fn truth_at(&self, t: f32) -> Vec<GroundTruth> {
-        let Some(tl) = Self::timeline(t) else {
+        let Some(tl) = self.timeline(t) else {
             return Vec::new();
         };
         self.actors
@@ -736,8 +741,7 @@ mod tests {
             let truth = w.truth_at(t);
             for g in &truth {
                 let torso = g.joints[joint::TORSO];
-                let getting_up =
-                    g.actor == 0 && (Ward::timeline(t).unwrap_or(0.0) - 18.0).abs() < 0.15;
+                let getting_up = g.actor == 0 && (w.timeline(t).unwrap_or(0.0) - 18.0).abs() < 0.15;
                 if let (Some(p), false) = (prev[g.actor], getting_up) {
                     // 0.1 s apart: no one moves faster than a brisk walk (or a fall).
                     assert!((torso - p).norm() < 0.3, "{} jumps at {t}", g.actor);
