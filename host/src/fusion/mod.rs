@@ -145,6 +145,16 @@ pub struct FusionConfig {
     /// the predicted variance plus the measurement's) exceeds this has every variance grown
     /// by the square of the excess (a view that disagrees as a whole counts for little).
     pub robust_chi2: f64,
+    /// A view's skeleton whose residual against its track, with left and right exchanged,
+    /// is below this share of its residual as sent has its sides exchanged (seen from the
+    /// ceiling, the model often takes a person's left for their right).
+    pub mirror_ratio: f64,
+    /// A track moving faster than this over the floor (and not falling) is walking, and faces
+    /// where it goes, m/s.
+    pub walking_mps: f64,
+    /// A walking track whose left and right make it face backwards for this long has them the
+    /// wrong way round and exchanges them, us.
+    pub backwards_hold_us: i64,
 }
 
 impl Default for FusionConfig {
@@ -174,6 +184,9 @@ impl Default for FusionConfig {
             edge_gain: 20.0,
             truncation_gain: 4.0,
             robust_chi2: 4.0,
+            mirror_ratio: 0.5,
+            walking_mps: 0.6,
+            backwards_hold_us: 1_000_000,
         }
     }
 }
@@ -197,6 +210,10 @@ pub struct FusionStats {
     pub created: u64,
     /// Duplicate tracks merged away.
     pub merged: u64,
+    /// Views whose left and right were exchanged to fit their track.
+    pub sides_exchanged: u64,
+    /// Tracks that exchanged their own left and right, walking backwards by them.
+    pub tracks_turned: u64,
 }
 
 /// One track as reported to consumers.
@@ -306,6 +323,9 @@ struct Track {
     apart: Vec<(TrackId, i64)>,
     /// A track sitting on this one, and since when.
     merge_with: Option<(TrackId, i64)>,
+    /// Since when the track walks backwards by its own left and right.
+    #[serde(default)]
+    backwards_since_us: Option<i64>,
 }
 
 fn q_of(cfg: &FusionConfig, j: usize) -> f64 {
@@ -562,7 +582,9 @@ impl Fusion {
                     self.stats.matched += 1;
                     let cfg = &self.cfg;
                     let tr = &mut self.tracks[*k];
-                    update_track(cfg, tr, &o, t, frame.unit, &mut out.changes);
+                    let turned = update_track(cfg, tr, &o, t, frame.unit, &mut out.changes);
+                    self.stats.sides_exchanged += u64::from(turned.view);
+                    self.stats.tracks_turned += u64::from(turned.track);
                     touched.push(*k);
                 }
                 None if o.score >= self.cfg.new_track_min_score => {
@@ -829,11 +851,21 @@ fn new_track(cfg: &FusionConfig, id: TrackId, o: &Observation, t: i64, unit: Uni
         units: vec![(unit, t)],
         apart: Vec::new(),
         merge_with: None,
+        backwards_since_us: None,
     };
     if tr.hits >= cfg.confirm_hits {
         tr.state = TrackState::Confirmed;
     }
     tr
+}
+
+/// Which sides an update exchanged.
+#[derive(Debug, Clone, Copy, Default)]
+struct Turned {
+    /// The view's skeleton, to fit the track.
+    view: bool,
+    /// The track's own, walking backwards by them.
+    track: bool,
 }
 
 fn update_track(
@@ -843,12 +875,24 @@ fn update_track(
     t: i64,
     unit: UnitId,
     changes: &mut Vec<Lifecycle>,
-) {
+) -> Turned {
     // A frame captured before the track's state (another unit's newer frame was fused first):
     // move the measurement forward along the track's velocity instead of rewinding the filter.
     let behind = ((tr.t_us - t) as f64 / 1e6).max(0.0);
     let dt = ((t - tr.t_us) as f64 / 1e6).max(0.0);
     let torso_vel = tr.joints[Joint::Torso.index()].vel;
+    let mut turned = Turned::default();
+    let mirrored;
+    // The track's sides are those of the view that began it until walking says otherwise.
+    let o = if residual(cfg, tr, &o.mirrored(), dt, behind).0
+        < cfg.mirror_ratio * residual(cfg, tr, o, dt, behind).0
+    {
+        turned.view = true;
+        mirrored = o.mirrored();
+        &mirrored
+    } else {
+        o
+    };
     let robust = robust_scale(cfg, tr, o, dt, behind);
     for j in 0..JOINT_COUNT {
         let f = &mut tr.joints[j];
@@ -873,6 +917,7 @@ fn update_track(
     tr.hits = tr.hits.saturating_add(1);
     note_unit(&mut tr.units, unit, t);
     enforce_bones(cfg, tr, o);
+    turned.track = face_where_walking(cfg, tr, t);
     match tr.state {
         TrackState::Tentative if tr.hits >= cfg.confirm_hits => {
             tr.state = TrackState::Confirmed;
@@ -884,6 +929,111 @@ fn update_track(
         }
         _ => {}
     }
+    turned
+}
+
+/// The index of joint index `j`'s mirror.
+fn mirror_index(j: usize) -> usize {
+    Joint::from_index(j).map_or(j, |jj| jj.mirror().index())
+}
+
+impl Observation {
+    /// The same skeleton with left and right exchanged.
+    fn mirrored(&self) -> Observation {
+        let bits = self.visible.bits();
+        let flags: [bool; JOINT_COUNT] =
+            std::array::from_fn(|j| bits & (1 << mirror_index(j)) != 0);
+        let mut core_mask = 0;
+        for j in 0..JOINT_COUNT {
+            if self.core_mask & (1 << mirror_index(j)) != 0 {
+                core_mask |= 1 << j;
+            }
+        }
+        Observation {
+            pos: std::array::from_fn(|j| self.pos[mirror_index(j)]),
+            var: std::array::from_fn(|j| self.var[mirror_index(j)]),
+            visible: VisibilityMask::from_flags(&flags),
+            core_mask,
+            ..*self
+        }
+    }
+}
+
+/// A view's squared residual against the track's prediction, summed over its joints in
+/// units of the innovation variance, and the number of joints.
+fn residual(cfg: &FusionConfig, tr: &Track, o: &Observation, dt: f64, behind: f64) -> (f64, u32) {
+    let (mut sum, mut n) = (0.0, 0);
+    for j in 0..JOINT_COUNT {
+        let Some(var) = o.var[j] else { continue };
+        let f = &tr.joints[j];
+        let s = f.predicted_var(dt, q_of(cfg, j)) + var;
+        let mut d2 = 0.0;
+        for a in 0..3 {
+            let pred = f.pos[a] + f.vel[a] * dt;
+            let z = o.pos[j][a] + f.vel[a] * behind;
+            d2 += (z - pred).powi(2);
+        }
+        sum += d2 / s;
+        n += 1;
+    }
+    (sum, n)
+}
+
+/// A walking person faces where they go. Right (the right shoulder and hip from the left
+/// ones) crossed with up (neck over the hips) is the way a skeleton faces: the units' camera
+/// frame is ITOP's (X right, Y up, Z forward) and the site frame a rotation of it, so a
+/// person's own right, up and forward follow the same rule as X, Y and Z. A walking track
+/// that faces backwards by its own sides for [`FusionConfig::backwards_hold_us`] took a view's
+/// mistaken left and right at its start, and exchanges them. Returns whether it did.
+fn face_where_walking(cfg: &FusionConfig, tr: &mut Track, t: i64) -> bool {
+    let v = tr.joints[Joint::Torso.index()].vel;
+    let speed = v[0].hypot(v[1]);
+    if tr.state == TrackState::Tentative || speed < cfg.walking_mps || v[2].abs() > 0.5 * speed {
+        tr.backwards_since_us = None;
+        return false;
+    }
+    let p = |j: Joint| tr.joints[j.index()].pos;
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let (rh, lh) = (p(Joint::RHip), p(Joint::LHip));
+    let hips = [
+        (rh[0] + lh[0]) / 2.0,
+        (rh[1] + lh[1]) / 2.0,
+        (rh[2] + lh[2]) / 2.0,
+    ];
+    let up = sub(p(Joint::Neck), hips);
+    let (rs, rp) = (sub(p(Joint::RShoulder), p(Joint::LShoulder)), sub(rh, lh));
+    let right = [rs[0] + rp[0], rs[1] + rp[1], rs[2] + rp[2]];
+    // Horizontal part of right x up.
+    let forward = [
+        right[1] * up[2] - right[2] * up[1],
+        right[2] * up[0] - right[0] * up[2],
+    ];
+    let norm = forward[0].hypot(forward[1]);
+    if norm < 1e-6 {
+        return false;
+    }
+    let cos = (forward[0] * v[0] + forward[1] * v[1]) / (norm * speed);
+    if cos > -0.5 {
+        tr.backwards_since_us = None;
+        return false;
+    }
+    let since = *tr.backwards_since_us.get_or_insert(t);
+    if t - since < cfg.backwards_hold_us {
+        return false;
+    }
+    tr.backwards_since_us = None;
+    let (joints, seen, bones) = (tr.joints, tr.last_seen_us, tr.bones);
+    for j in 0..JOINT_COUNT {
+        tr.joints[j] = joints[mirror_index(j)];
+        tr.last_seen_us[j] = seen[mirror_index(j)];
+    }
+    for (b, (pa, ch)) in BONES.iter().enumerate() {
+        let m = (pa.mirror(), ch.mirror());
+        if let Some(k) = BONES.iter().position(|x| *x == m) {
+            tr.bones[b] = bones[k];
+        }
+    }
+    true
 }
 
 /// Where in image `k` a camera-frame point lies: 0 at the principal point, 1 on the image's
@@ -917,24 +1067,13 @@ pub fn image_edge(k: &protocol::Intrinsics, cam: &Point3<f64>) -> f64 {
 /// residual against the track's prediction (per axis, in units of the innovation variance)
 /// over `robust_chi2`, when above it (1 otherwise).
 fn robust_scale(cfg: &FusionConfig, tr: &Track, o: &Observation, dt: f64, behind: f64) -> f64 {
-    let (mut sum, mut n) = (0.0, 0.0);
-    for j in 0..JOINT_COUNT {
-        let Some(var) = o.var[j] else { continue };
-        let f = &tr.joints[j];
-        let s = f.predicted_var(dt, q_of(cfg, j)) + var;
-        let mut d2 = 0.0;
-        for a in 0..3 {
-            let pred = f.pos[a] + f.vel[a] * dt;
-            let z = o.pos[j][a] + f.vel[a] * behind;
-            d2 += (z - pred).powi(2);
-        }
-        sum += d2 / (3.0 * s);
-        n += 1.0;
-    }
-    if n == 0.0 {
+    let (sum, n) = residual(cfg, tr, o, dt, behind);
+    if n == 0 {
         return 1.0;
     }
-    (sum / n / cfg.robust_chi2).max(1.0).powi(2)
+    (sum / (3.0 * f64::from(n)) / cfg.robust_chi2)
+        .max(1.0)
+        .powi(2)
 }
 
 /// Learns bone lengths from the fused joints of bones this view saw, then pulls every bone

@@ -608,3 +608,67 @@ fn a_view_that_disagrees_as_a_whole_or_places_joints_outside_its_image_counts_fo
     let right = fused_with_a_third_view(|u| (standing_camera_joints(u, at, 0.0), None));
     assert!(right < 0.02, "{right}");
 }
+
+/// The same skeleton with left and right exchanged (the model's mistake seen from above).
+fn mirrored(j: [[f32; 3]; JOINT_COUNT]) -> [[f32; 3]; JOINT_COUNT] {
+    std::array::from_fn(|k| j[Joint::ALL[k].mirror().index()])
+}
+
+#[test]
+fn a_view_that_takes_left_for_right_is_exchanged_back() {
+    let at = [2.3, 2.2];
+    // Averaged in, a third view with its sides exchanged would pull every shoulder, elbow,
+    // hand, hip, knee and foot a third of the way to the other side (12 cm for the
+    // shoulders).
+    let e = fused_with_a_third_view(|u| (mirrored(standing_camera_joints(u, at, 0.0)), None));
+    assert!(e < 0.02, "{e}");
+}
+
+#[test]
+fn a_track_begun_with_left_and_right_exchanged_turns_them_while_walking() {
+    let unit = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
+    let site = site_of(std::slice::from_ref(&unit));
+    let mut f = Fusion::new(&site, FusionConfig::default());
+    let walker = Walker {
+        start: [0.9, 2.0],
+        velocity: [1.0, 0.0],
+        scale: 1.0,
+        phase: 0.3,
+    };
+    let inv = unit.pose.inverse();
+    let mut last = 0.0;
+    for k in 0..66i64 {
+        let t = 1_000_000 + k * 33_333;
+        let s = k as f64 * 0.033_333;
+        let joints = walker.joints_at(s).map(|p| {
+            let c = inv * Point3::from(p);
+            [c.x as f32, c.y as f32, c.z as f32]
+        });
+        // Every frame of this unit has the person's sides the wrong way round.
+        let mut people = heapless::Vec::new();
+        people.push(person(0, &mirrored(joints), &[])).unwrap();
+        f.update(&ViewFrame {
+            unit: unit.id,
+            epoch: 1,
+            seq: k as u32,
+            capture_us: t,
+            arrival_us: t + 5_000,
+            skeletons: Skeletons {
+                capture_us: 0,
+                latency_us: 0,
+                people,
+            },
+            intrinsics: None,
+        });
+        last = s;
+    }
+    let tracks = f.tracks();
+    assert_eq!(tracks.len(), 1, "{tracks:?}");
+    assert_eq!(f.stats().tracks_turned, 1, "{:?}", f.stats());
+    // The track's right shoulder is now on the person's right, and the views after the turn
+    // were exchanged to fit it.
+    let truth = walker.joints_at(last);
+    let e = mpjpe(&tracks[0].joints, &truth);
+    assert!(e < 0.06, "{e}");
+    assert!(f.stats().sides_exchanged > 10, "{:?}", f.stats());
+}

@@ -38,7 +38,9 @@ impl Walker {
             self.phase
         };
         let (fx, fy) = (heading.cos(), heading.sin());
-        let (lx, ly) = (-fy, fx);
+        // The person's left: the units' frames follow ITOP's camera axes (X right, Y up,
+        // Z forward), so in the site frame right x up is forward and left is forward x up.
+        let (lx, ly) = (fy, -fx);
         let phi = std::f64::consts::TAU * 0.9 * t + self.phase;
         let bob = 0.015 * (2.0 * phi).sin() * walking;
         let s = self.scale;
@@ -97,6 +99,23 @@ pub fn ceiling_pose(pos: [f64; 3]) -> Isometry3<f64> {
 mod tests {
     use super::*;
     use nalgebra::Point3;
+
+    #[test]
+    fn a_walker_faces_where_it_goes_with_right_cross_up() {
+        let w = Walker {
+            start: [1.0, 1.0],
+            velocity: [0.6, 0.8],
+            scale: 1.0,
+            phase: 0.0,
+        };
+        let j = w.joints_at(0.4);
+        let v = |k: usize| nalgebra::Vector3::new(j[k][0], j[k][1], j[k][2]);
+        let right = v(2) - v(3) + v(9) - v(10);
+        let up = v(1) - (v(9) + v(10)) / 2.0;
+        let forward = right.cross(&up);
+        let cos = (forward.x * 0.6 + forward.y * 0.8) / forward.xy().norm();
+        assert!(cos > 0.99, "{cos}");
+    }
 
     #[test]
     fn walker_bones_are_rigid() {

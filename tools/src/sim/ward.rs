@@ -1018,6 +1018,9 @@ pub fn run_observed(cfg: &WardConfig, obs: &mut dyn WardObserver) -> Result<Ward
     report.units = units.into_iter().map(|u| u.report).collect();
     report.hosts = hosts_run;
     report.net = q.net;
+    if debug {
+        eprintln!("fusion {:?}", host.pipeline.fusion().stats());
+    }
     Ok(report)
 }
 

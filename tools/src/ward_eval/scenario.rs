@@ -1067,3 +1067,49 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod facing_tests {
+    use super::*;
+    use crate::sim::score::truth_in_host;
+
+    /// The host turns a walking track whose right x up points against its motion
+    /// (`host::fusion`): the world's people face where they walk by that rule (its frames,
+    /// like ITOP's camera, have X right, Y up, Z forward).
+    #[test]
+    fn the_worlds_walkers_face_where_they_go_with_right_cross_up_in_the_host_frame() {
+        let s = Scenario::generate(Family::Crossing, 5).unwrap();
+        let mut checked = 0;
+        for k in 0..200 {
+            let t = Ward::EMPTY_S + k as f32 * 0.1;
+            let (a, b) = (s.world.truth_at(t), s.world.truth_at(t + 0.1));
+            let (ha, hb) = (truth_in_host(&a), truth_in_host(&b));
+            for (i, g) in a.iter().enumerate() {
+                if g.action != Action::Walking {
+                    continue;
+                }
+                let Some(j) = b.iter().position(|h| h.actor == g.actor) else {
+                    continue;
+                };
+                let v = |x: [f64; 3]| Vector3::new(x[0], x[1], x[2]);
+                let p = &ha[i];
+                let hips = (v(p[joint::R_HIP]) + v(p[joint::L_HIP])) / 2.0;
+                let up = v(p[joint::NECK]) - hips;
+                let right = (v(p[joint::R_SHOULDER]) - v(p[joint::L_SHOULDER]))
+                    + (v(p[joint::R_HIP]) - v(p[joint::L_HIP]));
+                let forward = right.cross(&up);
+                let motion = v(hb[j][joint::TORSO]) - v(p[joint::TORSO]);
+                if motion.xy().norm() < 0.05 {
+                    continue;
+                }
+                assert!(
+                    forward.xy().dot(&motion.xy()) > 0.0,
+                    "{} walks backwards by its sides at {t}",
+                    g.actor
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 100, "{checked} walking moments");
+    }
+}

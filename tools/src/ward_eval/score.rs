@@ -325,13 +325,14 @@ impl WardObserver for Scorer {
                             .sqrt()
                     };
                     eprintln!(
-                        "fused t={:.2} actor={actor} {:?} track={} units={:?} age={:.0}ms mpjpe={:.1}cm joints(cm)={:?}",
+                        "fused t={:.2} actor={actor} {:?} track={} units={:?} age={:.0}ms mpjpe={:.1}cm (sides exchanged {:.1}cm) joints(cm)={:?}",
                         s.host_us as f64 * 1e-6,
                         truth.action,
                         track.id,
                         track.units,
                         (s.host_us - track.time_us) as f64 * 1e-3,
                         e * 100.0,
+                        mpjpe(&views::swap_sides(&track.joints), &truth.joints) * 100.0,
                         (0..protocol::JOINT_COUNT).map(|j| (d(j) * 100.0).round() as i32).collect::<Vec<_>>()
                     );
                 }
@@ -374,12 +375,13 @@ impl WardObserver for Scorer {
                     let e = mpjpe(sk, &p.joints);
                     if self.debug {
                         eprintln!(
-                            "view  t={:.2} actor={} {:?} unit={} mpjpe={:.1}cm",
+                            "view  t={:.2} actor={} {:?} unit={} mpjpe={:.1}cm (sides exchanged {:.1}cm)",
                             v.capture_us as f64 * 1e-6,
                             p.actor,
                             p.action,
                             v.unit.0,
-                            e * 100.0
+                            e * 100.0,
+                            mpjpe(&views::swap_sides(sk), &p.joints) * 100.0
                         );
                     }
                     self.single.entry((p.actor, v.unit.0)).or_default().add(e);

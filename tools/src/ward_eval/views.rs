@@ -36,6 +36,12 @@ pub struct ViewJoint {
     pub range_m: f64,
     /// How far the truth is from the camera's optical axis, degrees.
     pub off_axis_deg: f64,
+    /// How far the reported torso is from the camera's optical axis, degrees (what the host
+    /// can know of where the person is in the view).
+    pub person_off_axis_deg: f64,
+    /// Height of the reported torso above the floor, m (what the host can know of the
+    /// person's posture: lying, sitting, standing).
+    pub torso_height_m: f64,
     /// Distance to the true joint, m.
     pub err_m: f64,
     /// Whether the person's skeleton is nearer the truth with left and right exchanged.
@@ -77,6 +83,11 @@ pub fn rows(
         (c.x.hypot(c.y)).atan2(c.z).to_degrees()
     });
     let views = truth.seen_by.len();
+    let torso = cam[Joint::Torso.index()];
+    let person_off_axis_deg = f64::from(torso[0].hypot(torso[1]))
+        .atan2(f64::from(torso[2]))
+        .to_degrees();
+    let torso_height_m = seen[Joint::Torso.index()][2];
     (0..JOINT_COUNT)
         .map(move |j| {
             let c = Point3::new(
@@ -99,6 +110,8 @@ pub fn rows(
                 edge: host::fusion::image_edge(&k, &c),
                 range_m: c.coords.norm(),
                 off_axis_deg: off_axis[j],
+                person_off_axis_deg,
+                torso_height_m,
                 err_m: e,
                 sides_swapped,
             }
@@ -143,13 +156,13 @@ pub fn write_csv(
     if header {
         writeln!(
             out,
-            "scenario,unit,actor,action,views,joint,visible,confidence,edge,range_m,off_axis_deg,err_m,sides_swapped"
+            "scenario,unit,actor,action,views,joint,visible,confidence,edge,range_m,off_axis_deg,person_off_axis_deg,torso_height_m,err_m,sides_swapped"
         )?;
     }
     for r in rows {
         writeln!(
             out,
-            "{scenario},{},{},{},{},{},{},{},{:.4},{:.4},{:.2},{:.4},{}",
+            "{scenario},{},{},{},{},{},{},{},{:.4},{:.4},{:.2},{:.2},{:.3},{:.4},{}",
             r.unit,
             r.actor,
             r.action,
@@ -160,6 +173,8 @@ pub fn write_csv(
             r.edge,
             r.range_m,
             r.off_axis_deg,
+            r.person_off_axis_deg,
+            r.torso_height_m,
             r.err_m,
             u8::from(r.sides_swapped)
         )?;
