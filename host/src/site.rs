@@ -230,6 +230,11 @@ pub struct FallSettings {
     pub still_floor_m: f64,
     /// The fall is over (a `fall_cleared` event) once the head is back above this, metres.
     pub recover_head_above_m: f64,
+    /// A fall within this distance of one raised in the last `same_fall_s` is that fall
+    /// again (a second track of the fallen person), not a new alarm, metres ...
+    pub same_fall_m: f64,
+    /// ... seconds.
+    pub same_fall_s: f64,
 }
 
 impl Default for FallSettings {
@@ -244,6 +249,8 @@ impl Default for FallSettings {
             still_m: 0.2,
             still_floor_m: 0.4,
             recover_head_above_m: 1.0,
+            same_fall_m: 1.2,
+            same_fall_s: 30.0,
         }
     }
 }
@@ -714,6 +721,8 @@ fn check_events(e: EventSettings, ceiling_m: f64) -> Check<EventSettings> {
         ("events.fall.still_m", f.still_m),
         ("events.fall.still_floor_m", f.still_floor_m),
         ("events.fall.recover_head_above_m", f.recover_head_above_m),
+        ("events.fall.same_fall_m", f.same_fall_m),
+        ("events.fall.same_fall_s", f.same_fall_s),
         ("events.bed_exit.lying_head_below_m", b.lying_head_below_m),
         (
             "events.bed_exit.standing_head_above_m",

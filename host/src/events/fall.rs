@@ -10,6 +10,9 @@
 //!        --(up again first: a stumble)--> up
 //!  fallen --(head > recover_head_above for 0.5 s)--> FALL CLEARED, up
 //! ```
+//! One fall raises one alarm: a fall within `same_fall_m` of one raised in the last
+//! `same_fall_s` (a second track of the fallen person: a view that saw them head to foot
+//! the other way) joins that fall instead of raising another.
 //! "Fast enough": within `drop_window_s` before going down the head was at least `min_drop_m`
 //! higher, and its downward speed (over 0.2 s steps) peaked at `min_speed_m_s` or more.
 //! Sitting down never takes the head below `head_below_m`; lying down on purpose is slower.
@@ -62,9 +65,17 @@ struct Thresholds {
     still_s: f64,
 }
 
-/// Every track's fall phase.
+/// A fall raised: its event, when and where.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+struct Raised {
+    event: u64,
+    t_us: i64,
+    floor: [f64; 2],
+}
+
+/// Every track's fall phase, and the falls raised lately.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct FallsState(BTreeMap<TrackId, Phase>);
+pub struct FallsState(BTreeMap<TrackId, Phase>, #[serde(default)] Vec<Raised>);
 
 /// The fall detector of a site.
 #[derive(Debug)]
@@ -72,6 +83,8 @@ pub struct Falls {
     cfg: FallSettings,
     zones: Vec<Zone>,
     phases: BTreeMap<TrackId, Phase>,
+    /// Falls raised within the last `same_fall_s`.
+    raised: Vec<Raised>,
 }
 
 impl Falls {
@@ -81,17 +94,29 @@ impl Falls {
             cfg: site.events.fall.clone(),
             zones: site.zones.clone(),
             phases: BTreeMap::new(),
+            raised: Vec::new(),
         }
     }
 
     /// What to save.
     pub fn state(&self) -> FallsState {
-        FallsState(self.phases.clone())
+        FallsState(self.phases.clone(), self.raised.clone())
     }
 
     /// Resumes from `state`.
     pub fn restore(&mut self, state: FallsState) {
         self.phases = state.0;
+        self.raised = state.1;
+    }
+
+    /// The fall raised lately near `floor` at `t_us`, if any.
+    fn same_fall(&mut self, t_us: i64, floor: [f64; 2]) -> Option<u64> {
+        let keep = us(self.cfg.same_fall_s);
+        self.raised.retain(|r| t_us - r.t_us <= keep);
+        self.raised
+            .iter()
+            .find(|r| (r.floor[0] - floor[0]).hypot(r.floor[1] - floor[1]) <= self.cfg.same_fall_m)
+            .map(|r| r.event)
     }
 
     /// Takes `site`'s thresholds and zones (a reloaded site file); falls under way stay
@@ -165,6 +190,18 @@ impl Falls {
                 // Moved into a bed zone while down (rolled onto a low bed): not a fall.
                 None => Phase::LowNoFall { since: impact_us },
                 Some(th) if still(h, now, th, cfg) => {
+                    if let Some(event) = self.same_fall(now.t_us, now.floor) {
+                        // The same person's fall, seen as another track: no second alarm.
+                        self.phases.insert(
+                            t.id,
+                            Phase::Fallen {
+                                event,
+                                impact_us,
+                                up_since: None,
+                            },
+                        );
+                        return;
+                    }
                     let event = sink.emit(
                         now.t_us,
                         t.id,
@@ -178,6 +215,11 @@ impl Falls {
                         },
                         h.evidence(drop_start_us - EVIDENCE_BEFORE_US),
                     );
+                    self.raised.push(Raised {
+                        event,
+                        t_us: now.t_us,
+                        floor: now.floor,
+                    });
                     Phase::Fallen {
                         event,
                         impact_us,

@@ -697,6 +697,35 @@ mod tests {
     }
 
     #[test]
+    fn one_fall_seen_as_two_tracks_raises_one_alarm_and_another_persons_fall_its_own() {
+        // Standing 1 s, down in 0.3 s, then still: what a fall looks like to the detector.
+        let fall = |ev: &mut Events, out: &mut Vec<Event>, id: TrackId, p: [f64; 2], from: i64| {
+            for i in 0..120i64 {
+                let s = i as f64 * 0.033_333;
+                let head = if s < 1.0 {
+                    1.7
+                } else {
+                    (1.7 - (s - 1.0) / 0.3 * 1.5).max(0.2)
+                };
+                out.extend(ev.update(&posed(id, from + i * 33_333, p, head)));
+            }
+        };
+        let falls = |out: &[Event]| out.iter().filter(|e| e.kind.name() == "fall").count();
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        // One person in the aisle, seen as two tracks 0.4 m apart.
+        fall(&mut ev, &mut out, 1, [4.0, 2.0], 0);
+        fall(&mut ev, &mut out, 2, [4.3, 2.27], 10_000);
+        assert_eq!(falls(&out), 1, "{out:#?}");
+        // Someone else, 3 m away, falls too.
+        fall(&mut ev, &mut out, 3, [7.0, 2.0], 20_000);
+        assert_eq!(falls(&out), 2, "{out:#?}");
+        // The same spot a minute later is a new fall.
+        fall(&mut ev, &mut out, 4, [4.0, 2.0], 60_000_000);
+        assert_eq!(falls(&out), 3, "{out:#?}");
+    }
+
+    #[test]
     fn events_serialise_flat_with_their_kind() {
         let e = Event {
             id: 3,

@@ -391,6 +391,14 @@ impl WardObserver for Scorer {
     }
 
     fn event(&mut self, e: &Event, host_us: i64) {
+        if self.debug {
+            eprintln!(
+                "event t={:.2} track={:?} {:?}",
+                host_us as f64 * 1e-6,
+                e.track,
+                e.kind
+            );
+        }
         if matches!(e.kind, EventKind::Fall { .. } | EventKind::BedExit { .. }) {
             self.alarms.push((host_us, e.clone()));
         }
