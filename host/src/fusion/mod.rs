@@ -7,10 +7,11 @@
 //!
 //! Per frame:
 //! 1. Each person's joints go from millimetres in the camera frame to metres in the world,
-//!    each with a measurement variance from its visibility, the model's confidence, its
-//!    range from the camera (depth noise grows with the square of the range) and where in
-//!    the unit's image it lies (a joint placed at or past the image's edge is the model's
-//!    guess; a person half out of the image is a poor measurement of every joint).
+//!    each with a measurement variance from the measured error model of a view
+//!    ([`view_error`]: by joint, visibility and the person's angle off the unit's optical
+//!    axis) and where in the unit's image it lies (a joint placed at or past the image's edge
+//!    is the model's guess; a person half out of the image is a poor measurement of every
+//!    joint).
 //! 2. Association is global (Hungarian) on the Mahalanobis distance between each person's and
 //!    each track's ground-plane centroid, predicted to the frame's capture time, gated by a
 //!    chi-square bound and a hard distance.
@@ -27,6 +28,7 @@
 
 pub mod hungarian;
 pub mod kalman;
+pub mod view_error;
 
 use std::collections::HashMap;
 
@@ -36,6 +38,7 @@ use protocol::{Joint, UnitId, VisibilityMask, BONES, JOINT_COUNT};
 use crate::ingest::ViewFrame;
 use crate::site::Site;
 use kalman::JointFilter;
+use view_error::{off_axis_deg, ViewErrorModel};
 
 /// A track's id: unique for the life of the host process, never reused.
 pub type TrackId = u64;
@@ -115,12 +118,9 @@ pub struct FusionConfig {
     pub merge_hold_us: i64,
     /// Two tracks matched by one view frame within this long are known to be two people, us.
     pub apart_memory_us: i64,
-    /// Noise of a visible joint at full confidence, m.
-    pub sigma_visible_m: f64,
-    /// Noise of a joint the model judged occluded, m.
-    pub sigma_occluded_m: f64,
-    /// Range term: sigma grows by this times range² (m per m²; OpenPTrack: 0.005 / 1.96).
-    pub range_coeff: f64,
+    /// What a view's joints are worth: their error by joint, visibility and the person's
+    /// angle off the unit's optical axis, measured in the ward suite.
+    pub view_error: ViewErrorModel,
     /// Acceleration spectral density of body-core joints (head, neck, shoulders, torso, hips), m²/s³.
     pub q_core: f64,
     /// ... of elbows and knees.
@@ -143,7 +143,8 @@ pub struct FusionConfig {
     pub truncation_gain: f64,
     /// A view whose joints' mean squared residual against the track (per axis, in units of
     /// the predicted variance plus the measurement's) exceeds this has every variance grown
-    /// by the square of the excess (a view that disagrees as a whole counts for little).
+    /// by the square of the excess (a view that disagrees as a whole counts for little). The
+    /// measured error model makes a view that fits its track about 1 on average.
     pub robust_chi2: f64,
     /// A view's skeleton whose residual against its track, with left and right exchanged,
     /// is below this share of its residual as sent has its sides exchanged (seen from the
@@ -172,9 +173,7 @@ impl Default for FusionConfig {
             merge_m: 0.3,
             merge_hold_us: 300_000,
             apart_memory_us: 2_000_000,
-            sigma_visible_m: 0.03,
-            sigma_occluded_m: 0.12,
-            range_coeff: 0.005 / 1.96,
+            view_error: ViewErrorModel::default(),
             q_core: 1.0,
             q_mid: 8.0,
             q_end: 20.0,
@@ -183,7 +182,7 @@ impl Default for FusionConfig {
             max_lateness_us: 500_000,
             edge_gain: 20.0,
             truncation_gain: 4.0,
-            robust_chi2: 4.0,
+            robust_chi2: 1.0,
             mirror_ratio: 0.5,
             walking_mps: 0.6,
             backwards_hold_us: 1_000_000,
@@ -641,33 +640,32 @@ impl Fusion {
             };
             let mut usable = 0u32;
             let mut outside = 0u32;
-            for j in 0..JOINT_COUNT {
+            let cam_of = |j: usize| {
                 let mm = p.joints.0[j];
-                let cam = Point3::new(
+                Point3::new(
                     f64::from(mm[0]) / 1000.0,
                     f64::from(mm[1]) / 1000.0,
                     f64::from(mm[2]) / 1000.0,
-                );
+                )
+            };
+            // Where the person is in this view: the torso's angle off the optical axis.
+            let torso = cam_of(Joint::Torso.index());
+            let off_axis = off_axis_deg(torso.x, torso.y, torso.z);
+            for j in 0..JOINT_COUNT {
+                let cam = cam_of(j);
                 let range = cam.coords.norm();
                 let visible = p.visible.bits() & (1 << j) != 0;
-                let conf = f64::from(p.confidence[j]) / 255.0;
                 if (!visible && p.confidence[j] == 0) || range > view.max_range_m || range < 0.05 {
                     continue;
                 }
                 let w = view.pose * cam;
                 o.pos[j] = [w.x, w.y, w.z];
-                let base = if visible {
-                    cfg.sigma_visible_m
-                } else {
-                    cfg.sigma_occluded_m
-                };
-                let depth = cfg.range_coeff * range * range;
+                let sigma = cfg.view_error.sigma(j, visible, off_axis);
                 let edge = frame.intrinsics.map_or(0.0, |k| image_edge(&k, &cam));
                 outside += u32::from(edge > 1.0);
                 let past = ((edge - 0.75) / 0.25).clamp(0.0, 4.0);
-                let var = (base * base / conf.max(0.05) + depth * depth)
-                    * view.noise_var_scale
-                    * (1.0 + cfg.edge_gain * past * past);
+                let var =
+                    sigma * sigma * view.noise_var_scale * (1.0 + cfg.edge_gain * past * past);
                 o.var[j] = Some(var);
                 usable += 1;
             }

@@ -55,6 +55,11 @@ pub struct WardEvalArgs {
     /// error is measured from.
     #[arg(long)]
     pub view_errors: Option<PathBuf>,
+    /// Fit the host's error model of a view to every unit's joints against the truth and
+    /// write it here as JSON (`host::fusion::view_error`); run it on seeds the figures do not
+    /// use (`--seed 1001`).
+    #[arg(long)]
+    pub fit_view_errors: Option<PathBuf>,
 }
 
 /// Quiet scenarios from `seed` on until their units have run `unit_hours`.
@@ -124,7 +129,7 @@ pub fn run(args: &WardEvalArgs) -> Result<()> {
         unit_hz: args.unit_hz,
         iterations: Some(3),
         work_dir: default_work_dir(std::path::Path::new(".")),
-        view_joints: args.view_errors.is_some(),
+        view_joints: args.view_errors.is_some() || args.fit_view_errors.is_some(),
     };
     let quiet_cfg = RunConfig {
         unit_hz: args.quiet_hz,
@@ -140,9 +145,14 @@ pub fn run(args: &WardEvalArgs) -> Result<()> {
         None => None,
     };
     let mut written: Result<()> = Ok(());
+    let mut kept: Vec<views::ViewJoint> = Vec::new();
+    let fitting = args.fit_view_errors.is_some();
     let mut progress = |r: &ScenarioResult| {
         k += 1;
         eprintln!("[{k}/{n}] {}", line(r));
+        if fitting {
+            kept.extend_from_slice(&r.view_joints);
+        }
         if let (Some(out), Ok(())) = (&mut csv, &written) {
             written = views::write_csv(out, &r.name, &r.view_joints, k == 1)
                 .context("writing the view errors");
@@ -153,6 +163,18 @@ pub fn run(args: &WardEvalArgs) -> Result<()> {
     written?;
     if let Some(mut out) = csv {
         out.flush().context("writing the view errors")?;
+    }
+    if let Some(p) = &args.fit_view_errors {
+        let model =
+            views::fit(&kept).context("too few unit joints near the optical axis to fit")?;
+        std::fs::write(p, serde_json::to_string_pretty(&model)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+        println!(
+            "view error model from {} unit joints, written to {}:\n{}",
+            kept.len(),
+            p.display(),
+            serde_json::to_string(&model)?
+        );
     }
     let f = figures(&results);
     let q = figures(&quiet_results);

@@ -4,6 +4,8 @@
 
 use std::io::Write;
 
+use host::fusion::view_error::{ViewErrorModel, OFF_AXIS_KNOTS_DEG};
+
 use nalgebra::Point3;
 use protocol::{Joint, JOINT_COUNT};
 use serde::Serialize;
@@ -119,6 +121,70 @@ pub fn rows(
         .collect()
 }
 
+/// People within this angle of the optical axis give each joint's base deviation, degrees.
+const CENTRAL_DEG: f64 = 10.0;
+/// Fewest rows behind a fitted figure (fewer: the pooled or previous figure stands).
+const MIN_ROWS: usize = 50;
+
+/// Fits the host's error model of a view ([`ViewErrorModel`]) to `rows`: each joint's
+/// deviation per axis (root mean square of the 3-D error over the square root of 3) from the
+/// visible joints of people within [`CENTRAL_DEG`] of the axis, the occluded joints' factor
+/// against it, and the factor by which the deviation grows at each off-axis knot (people
+/// within 2.5 degrees of it; non-decreasing). `None` without enough central rows.
+pub fn fit(rows: &[ViewJoint]) -> Option<ViewErrorModel> {
+    let central: Vec<&ViewJoint> = rows
+        .iter()
+        .filter(|r| r.person_off_axis_deg < CENTRAL_DEG && r.err_m.is_finite())
+        .collect();
+    let rms = |it: &mut dyn Iterator<Item = f64>| {
+        let (mut s, mut n) = (0.0, 0usize);
+        for e in it {
+            s += e * e;
+            n += 1;
+        }
+        (n >= MIN_ROWS).then(|| (s / n as f64 / 3.0).sqrt())
+    };
+    let pooled = rms(&mut central.iter().filter(|r| r.visible).map(|r| r.err_m))?;
+    let sigma_m: [f64; JOINT_COUNT] = std::array::from_fn(|j| {
+        rms(&mut central
+            .iter()
+            .filter(|r| r.visible && r.joint == j)
+            .map(|r| r.err_m))
+        .unwrap_or(pooled)
+    });
+    // Mean squared error against what the per-joint deviations predict.
+    let ratio = |it: &mut dyn Iterator<Item = &ViewJoint>, occ: f64| {
+        let (mut got, mut want, mut n) = (0.0, 0.0, 0usize);
+        for r in it {
+            let s = sigma_m[r.joint] * if r.visible { 1.0 } else { occ };
+            got += r.err_m * r.err_m;
+            want += 3.0 * s * s;
+            n += 1;
+        }
+        (n >= MIN_ROWS && want > 0.0).then(|| (got / want).sqrt())
+    };
+    let occluded_factor = ratio(&mut central.iter().copied().filter(|r| !r.visible), 1.0)
+        .unwrap_or(1.0)
+        .max(1.0);
+    let mut off_axis_factor = [1.0; OFF_AXIS_KNOTS_DEG.len()];
+    let last = OFF_AXIS_KNOTS_DEG.len() - 1;
+    let mut previous: f64 = 1.0;
+    for (k, knot) in OFF_AXIS_KNOTS_DEG.iter().enumerate() {
+        let near = |r: &&ViewJoint| {
+            let d = r.person_off_axis_deg - knot;
+            r.err_m.is_finite() && d >= -2.5 && (d < 2.5 || k == last)
+        };
+        let f = ratio(&mut rows.iter().filter(near), occluded_factor).unwrap_or(previous);
+        previous = previous.max(f);
+        off_axis_factor[k] = previous;
+    }
+    Some(ViewErrorModel {
+        sigma_m,
+        occluded_factor,
+        off_axis_factor,
+    })
+}
+
 fn action_name(a: crate::world::pose::Action) -> &'static str {
     use crate::world::pose::Action as A;
     match a {
@@ -185,6 +251,68 @@ pub fn write_csv(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn the_fit_recovers_a_known_error_model() {
+        let truth = ViewErrorModel {
+            sigma_m: std::array::from_fn(|j| 0.05 + 0.01 * j as f64),
+            occluded_factor: 1.5,
+            off_axis_factor: [1.0, 1.0, 1.2, 1.5, 2.0, 3.0, 4.0, 5.0],
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let unit = Normal::new(0.0, 1.0).unwrap();
+        let mut rows = Vec::new();
+        for k in 0..120_000 {
+            let deg = (k % 76) as f64 * 0.5;
+            let j = k % JOINT_COUNT;
+            let visible = (k / JOINT_COUNT) % 4 != 0;
+            // The knots' bins are 5 degrees wide: draw at the knots, so each bin's deviation
+            // is the knot's.
+            let at = (deg / 5.0).round() * 5.0;
+            let s = truth.sigma(j, visible, at);
+            let e: f64 = (0..3)
+                .map(|_| (s * unit.sample(&mut rng)).powi(2))
+                .sum::<f64>();
+            rows.push(ViewJoint {
+                unit: 1,
+                actor: 0,
+                action: "standing",
+                views: 1,
+                joint: j,
+                visible,
+                confidence: 200,
+                edge: 0.3,
+                range_m: 2.0,
+                off_axis_deg: at,
+                person_off_axis_deg: at,
+                torso_height_m: 1.0,
+                err_m: e.sqrt(),
+                sides_swapped: false,
+            });
+        }
+        let m = fit(&rows).unwrap();
+        // About 1,600 central rows a joint: within a few per cent.
+        for j in 0..JOINT_COUNT {
+            let r = m.sigma_m[j] / truth.sigma_m[j];
+            assert!((0.96..1.04).contains(&r), "joint {j}: {r}");
+        }
+        assert!(
+            (m.occluded_factor - 1.5).abs() < 0.08,
+            "{}",
+            m.occluded_factor
+        );
+        for (k, (got, want)) in m
+            .off_axis_factor
+            .iter()
+            .zip(truth.off_axis_factor)
+            .enumerate()
+        {
+            let r = got * m.sigma_m[0] / (want * truth.sigma_m[0]);
+            assert!((0.92..1.08).contains(&r), "knot {k}: {got} against {want}");
+        }
+    }
 
     #[test]
     fn swapping_sides_twice_is_the_identity_and_moves_only_paired_joints() {
