@@ -144,7 +144,8 @@ pub struct FusionConfig {
     /// A view whose joints' mean squared residual against the track (per axis, in units of
     /// the predicted variance plus the measurement's) exceeds this has every variance grown
     /// by the square of the excess (a view that disagrees as a whole counts for little). The
-    /// measured error model makes a view that fits its track about 1 on average.
+    /// measured error model makes a view that fits its track about 1 on average, so any
+    /// excess counts against it.
     pub robust_chi2: f64,
     /// A view's skeleton whose residual against its track, with left and right exchanged,
     /// is below this share of its residual as sent has its sides exchanged (seen from the
