@@ -319,6 +319,28 @@ fn person(index: u8, joints_m: &[[f32; 3]; JOINT_COUNT], hidden: &[Joint]) -> Pe
     }
 }
 
+/// A frame of `unit` captured at `t` (arriving 5 ms later) without intrinsics.
+fn view_frame(
+    unit: UnitId,
+    seq: u32,
+    t: i64,
+    people: heapless::Vec<Person, { protocol::MAX_PEOPLE }>,
+) -> ViewFrame {
+    ViewFrame {
+        unit,
+        epoch: 1,
+        seq,
+        capture_us: t,
+        arrival_us: t + 5_000,
+        skeletons: Skeletons {
+            capture_us: 0,
+            latency_us: 0,
+            people,
+        },
+        intrinsics: None,
+    }
+}
+
 fn standing_camera_joints(unit: &SimUnitConfig, at: [f64; 2], t: f64) -> [[f32; 3]; JOINT_COUNT] {
     let w = Walker {
         start: at,
@@ -344,19 +366,7 @@ fn unseen_joints_are_predicted_and_flagged_and_lifecycle_runs() {
         let mut people = heapless::Vec::new();
         let j = standing_camera_joints(&unit, [2.0, 2.5], 0.0);
         people.push(person(0, &j, &[Joint::LHand])).unwrap();
-        let u = f.update(&ViewFrame {
-            unit: unit.id,
-            epoch: 1,
-            seq: k as u32,
-            capture_us: t,
-            arrival_us: t + 5_000,
-            skeletons: Skeletons {
-                capture_us: 0,
-                latency_us: 0,
-                people,
-            },
-            intrinsics: None,
-        });
+        let u = f.update(&view_frame(unit.id, k as u32, t, people));
         created.extend(u.changes);
         let s = &u.tracks[0];
         assert!(s.is_predicted(Joint::LHand));
@@ -647,19 +657,7 @@ fn a_track_begun_with_left_and_right_exchanged_turns_them_while_walking() {
         // Every frame of this unit has the person's sides the wrong way round.
         let mut people = heapless::Vec::new();
         people.push(person(0, &mirrored(joints), &[])).unwrap();
-        f.update(&ViewFrame {
-            unit: unit.id,
-            epoch: 1,
-            seq: k as u32,
-            capture_us: t,
-            arrival_us: t + 5_000,
-            skeletons: Skeletons {
-                capture_us: 0,
-                latency_us: 0,
-                people,
-            },
-            intrinsics: None,
-        });
+        f.update(&view_frame(unit.id, k as u32, t, people));
         last = s;
     }
     let tracks = f.tracks();

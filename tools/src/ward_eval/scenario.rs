@@ -452,6 +452,16 @@ impl Cast {
     fn watch(&mut self, actor: usize, from: f32, to: f32) {
         self.watches.push(Watch { actor, from, to });
     }
+
+    /// A true event of `actor` beginning at `begins` and measured from `at` (timeline s).
+    fn happens(&mut self, kind: TruthKind, actor: usize, begins: f32, at: f32) {
+        self.truth.push(TruthEvent {
+            kind,
+            actor,
+            begins_s: f64::from(begins),
+            at_s: f64::from(at),
+        });
+    }
 }
 
 /// Times the people of an event scenario are placed anew before giving up.
@@ -562,12 +572,7 @@ fn cast(
             let stretches = p.finish(hold(Action::LieBed, bed.lie.0, bed.lie.1));
             c.actors
                 .push(actor("patient", bed.body, bed.mattress, stretches));
-            c.truth.push(TruthEvent {
-                kind: TruthKind::BedExit,
-                actor: 0,
-                begins_s: f64::from(sit),
-                at_s: f64::from(stand),
-            });
+            c.happens(TruthKind::BedExit, 0, sit, stand);
             // In bed, sitting up and standing beside it.
             c.watch(0, sit - 1.0, stand + 2.0);
             if rng.random_bool(0.5) {
@@ -619,12 +624,7 @@ fn cast(
             };
             c.actors
                 .push(actor("faller", random_body(rng)?, 0.55, stretches));
-            c.truth.push(TruthEvent {
-                kind: TruthKind::Fall,
-                actor: 0,
-                begins_s: f64::from(begins),
-                at_s: f64::from(landed),
-            });
+            c.happens(TruthKind::Fall, 0, begins, landed);
             c.watch(0, begins - 1.0, landed + 3.0);
             c.duration_s = f64::from(landed) + 8.0;
         }
@@ -645,12 +645,7 @@ fn cast(
             ));
             c.actors
                 .push(actor("faller", random_body(rng)?, 0.55, stretches));
-            c.truth.push(TruthEvent {
-                kind: TruthKind::Fall,
-                actor: 0,
-                begins_s: f64::from(begins),
-                at_s: f64::from(begins + BLEND_S),
-            });
+            c.happens(TruthKind::Fall, 0, begins, begins + BLEND_S);
             c.watch(0, begins - 1.0, begins + BLEND_S + 3.0);
             c.duration_s = f64::from(begins + BLEND_S) + 8.0;
         }
