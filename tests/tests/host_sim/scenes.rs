@@ -562,17 +562,8 @@ fn fused_with_a_third_view(
         let mut people = heapless::Vec::new();
         people.push(person(0, &joints, &[])).unwrap();
         f.update(&ViewFrame {
-            unit: u.id,
-            epoch: 1,
-            seq: k as u32,
-            capture_us: t,
-            arrival_us: t + 5_000,
-            skeletons: Skeletons {
-                capture_us: 0,
-                latency_us: 0,
-                people,
-            },
             intrinsics,
+            ..view_frame(u.id, k as u32, t, people)
         });
     }
     let tracks = f.tracks();

@@ -184,6 +184,14 @@ impl Timeline {
         self.push(len, Doing::Walk { from, to })
     }
 
+    /// Walks from `from` to the ward's chair, sits on it for `secs` and stands up beside it.
+    fn sit_on_chair(&mut self, from: Point3<f32>, secs: f32) -> &mut Self {
+        let (chair, by) = (fp(CHAIR[0], CHAIR[1]), fp(BY_CHAIR[0], BY_CHAIR[1]));
+        self.walk(from, by)
+            .push(secs, hold(Action::SitChair, chair, CHAIR_HEADING))
+            .push(1.0, hold(Action::Standing, by, CHAIR_HEADING))
+    }
+
     /// Absent from now to the end of the ward's period.
     fn gone(&mut self) -> Vec<Stretch> {
         self.finish(Doing::Absent)
@@ -257,6 +265,11 @@ fn actor(
 
 /// Where people come in: the ward's door.
 const DOOR: [f32; 2] = [0.5, 0.6];
+/// The ward's chair (floor point), the heading of someone sitting on it, and where they stand
+/// beside it.
+const CHAIR: [f32; 2] = [1.2, 1.5];
+const CHAIR_HEADING: f32 = PI * 0.5;
+const BY_CHAIR: [f32; 2] = [1.6, 1.5];
 
 /// A floor point inside the room, `margin` from the walls.
 fn in_room(rng: &mut ChaCha8Rng, w: &Ward, margin: f32) -> Point3<f32> {
@@ -629,8 +642,8 @@ fn cast(
             c.duration_s = f64::from(landed) + 8.0;
         }
         Family::FallFromChair => {
-            let (chair, heading) = (fp(1.2, 1.5), PI * 0.5);
-            let by = fp(1.6, 1.5);
+            let (chair, heading) = (fp(CHAIR[0], CHAIR[1]), CHAIR_HEADING);
+            let by = fp(BY_CHAIR[0], BY_CHAIR[1]);
             let floor = fp(1.9, 1.5 + rng.random_range(-0.3..0.3f32));
             let mut p = Timeline::absent_until(rng.random_range(0.0..1.0));
             p.walk(door, by).push(
@@ -651,17 +664,11 @@ fn cast(
         }
         Family::LookAlikes => {
             // One person: sits down fast on the chair, gets up, crouches, bends over.
-            let (chair, heading) = (fp(1.2, 1.5), PI * 0.5);
-            let by = fp(1.6, 1.5);
+            let by = fp(BY_CHAIR[0], BY_CHAIR[1]);
             let spot = open_floor(rng, base);
             let h = rng.random_range(0.0..2.0 * PI);
             let mut p = Timeline::absent_until(0.0);
-            p.walk(door, by)
-                .push(
-                    rng.random_range(3.0..5.0),
-                    hold(Action::SitChair, chair, heading),
-                )
-                .push(1.0, hold(Action::Standing, by, heading))
+            p.sit_on_chair(door, rng.random_range(3.0..5.0))
                 .walk(by, spot);
             let crouch = p.t;
             p.push(rng.random_range(3.0..5.0), hold(Action::Crouching, spot, h))
@@ -835,8 +842,7 @@ fn quiet_cast(
         .push(actor("patient", bed.body, bed.mattress, p.finish(lie)));
     // A unit watches the bed, as a ward installs them.
     c.watch(0, 1.0, 5.0);
-    let (chair, chair_heading) = (fp(1.2, 1.5), PI * 0.5);
-    let by_chair = fp(1.6, 1.5);
+    let by_chair = fp(BY_CHAIR[0], BY_CHAIR[1]);
     let bedside = bed.edge.0 + Vector3::new(-0.9, 0.0, -0.7);
     let mut start = rng.random_range(5.0..40.0f32);
     while start < period - 60.0 {
@@ -870,12 +876,7 @@ fn quiet_cast(
             1 => {
                 // A visitor sits on the chair, then stands about and leaves.
                 let spot = open_floor(rng, base);
-                v.walk(door, by_chair)
-                    .push(
-                        rng.random_range(30.0..150.0),
-                        hold(Action::SitChair, chair, chair_heading),
-                    )
-                    .push(1.0, hold(Action::Standing, by_chair, chair_heading))
+                v.sit_on_chair(door, rng.random_range(30.0..150.0))
                     .walk(by_chair, spot);
                 let act = [
                     Action::Standing,
