@@ -240,7 +240,7 @@ pub struct FallSettings {
 impl Default for FallSettings {
     fn default() -> Self {
         FallSettings {
-            head_below_m: 0.5,
+            head_below_m: 0.6,
             torso_below_m: 0.6,
             min_drop_m: 0.4,
             drop_window_s: 1.5,
@@ -262,8 +262,11 @@ impl Default for FallSettings {
 pub struct BedExitSettings {
     /// Head below this height (inside the bed) is lying, metres.
     pub lying_head_below_m: f64,
-    /// Head above this height is standing, metres.
+    /// Head above this height is standing, metres ...
     pub standing_head_above_m: f64,
+    /// ... with the hips this far above the knees (thighs upright: a tall patient sitting
+    /// on a high bed can hold the head above `standing_head_above_m`), metres.
+    pub standing_thigh_drop_m: f64,
     /// Hips within this distance of the bed's outline are at its edge, metres.
     pub edge_m: f64,
     /// A person counts as in bed once seen lying in it this long, seconds.
@@ -277,6 +280,7 @@ impl Default for BedExitSettings {
         BedExitSettings {
             lying_head_below_m: 1.0,
             standing_head_above_m: 1.4,
+            standing_thigh_drop_m: 0.3,
             edge_m: 0.35,
             in_bed_s: 2.0,
             hold_s: 0.3,
@@ -321,6 +325,9 @@ pub enum ZoneKind {
     Shelf,
     Queue,
     Area,
+    /// An exercise mat or therapy area: people lie down on the floor here on purpose. Give it
+    /// a `fall_min_speed_m_s` a fall's drop reaches and lying down does not.
+    Mat,
 }
 
 /// How early a bed exit is reported (the vendors' per-patient sensitivity levels).
@@ -354,6 +361,10 @@ pub struct ZoneRules {
     /// Fall detection: lying still for this long after the drop raises the event here,
     /// seconds (overrides `events.fall.still_s`).
     pub fall_still_s: Option<f64>,
+    /// Fall detection: the head's downward speed must peak at this or more here, m/s
+    /// (overrides `events.fall.min_speed_m_s`; an exercise mat asks for a fall's speed, not
+    /// a person's lying down).
+    pub fall_min_speed_m_s: Option<f64>,
     /// A count line across the zone, two floor points (door zones); crossings left to right
     /// of the line's direction count as entries.
     pub count_line: Option<[[f64; 2]; 2]>,
@@ -630,6 +641,7 @@ impl RawSite {
                 }
             }
             positive(k("rules.fall_still_s"), r.fall_still_s)?;
+            positive(k("rules.fall_min_speed_m_s"), r.fall_min_speed_m_s)?;
             if let Some(line) = r.count_line {
                 finite(&k("rules.count_line"), &line.concat())?;
                 if line[0] == line[1] {
@@ -727,6 +739,10 @@ fn check_events(e: EventSettings, ceiling_m: f64) -> Check<EventSettings> {
         (
             "events.bed_exit.standing_head_above_m",
             b.standing_head_above_m,
+        ),
+        (
+            "events.bed_exit.standing_thigh_drop_m",
+            b.standing_thigh_drop_m,
         ),
         ("events.bed_exit.edge_m", b.edge_m),
         ("events.bed_exit.in_bed_s", b.in_bed_s),
@@ -995,7 +1011,7 @@ mod tests {
         };
         let cases = [
             (
-                swap("head_below_m = 0.5 ", "head_below_m = \"low\" "),
+                swap("head_below_m = 0.6 ", "head_below_m = \"low\" "),
                 "events.fall.head_below_m",
                 "invalid type",
             ),

@@ -8,7 +8,7 @@
 //! |---|---|
 //! | `movement` | any joint more than 10 cm past the outline |
 //! | `rising` | head up (sitting), hips inside within `edge_m` of the outline, knees or feet past it |
-//! | `out_of_bed` | head above `standing_head_above_m` with the body at or past the edge, or the body more than `edge_m` outside |
+//! | `out_of_bed` | standing (head above `standing_head_above_m`, hips `standing_thigh_drop_m` above the knees) with the body at or past the edge, or the body more than `edge_m` outside |
 //!
 //! A stage counts once it (or a later one) has held for `hold_s`. The bed exit event is
 //! raised once per exit, when the stage of the zone's level is reached (`any-movement`,
@@ -329,7 +329,9 @@ fn posture(zone: &Zone, t: &TrackSnapshot, cfg: &BedExitSettings) -> Posture {
         .into_iter()
         .any(past);
     let lying = head < cfg.lying_head_below_m;
-    let standing = head > cfg.standing_head_above_m;
+    let z = |jt: Joint| j[jt.index()][2];
+    let thigh_drop = (z(Joint::RHip) + z(Joint::LHip) - z(Joint::RKnee) - z(Joint::LKnee)) / 2.0;
+    let standing = head > cfg.standing_head_above_m && thigh_drop > cfg.standing_thigh_drop_m;
     let stage = if core_out > cfg.edge_m || (standing && core_out > -cfg.edge_m) {
         Some(BedStage::OutOfBed)
     } else if !lying && hips_out < PAST_EDGE_M && hips_out > -cfg.edge_m && legs_over {

@@ -63,6 +63,7 @@ enum Phase {
 struct Thresholds {
     head_below_m: f64,
     still_s: f64,
+    min_speed_m_s: f64,
 }
 
 /// A fall raised: its event, when and where.
@@ -131,6 +132,7 @@ impl Falls {
         let mut th = Thresholds {
             head_below_m: self.cfg.head_below_m,
             still_s: self.cfg.still_s,
+            min_speed_m_s: self.cfg.min_speed_m_s,
         };
         // The first zone (in file order) that says anything about falls decides.
         for z in &self.zones {
@@ -141,9 +143,13 @@ impl Falls {
             if z.kind == ZoneKind::Bed && r.fall_head_below_m.is_none() {
                 return None;
             }
-            if r.fall_head_below_m.is_some() || r.fall_still_s.is_some() {
+            if r.fall_head_below_m.is_some()
+                || r.fall_still_s.is_some()
+                || r.fall_min_speed_m_s.is_some()
+            {
                 th.head_below_m = r.fall_head_below_m.unwrap_or(th.head_below_m);
                 th.still_s = r.fall_still_s.unwrap_or(th.still_s);
+                th.min_speed_m_s = r.fall_min_speed_m_s.unwrap_or(th.min_speed_m_s);
                 break;
             }
         }
@@ -169,7 +175,8 @@ impl Falls {
                     Phase::LowNoFall { since } => since,
                     _ => now.t_us,
                 };
-                match rapid_drop(h, now, cfg) {
+                let min_speed = th.map_or(cfg.min_speed_m_s, |th| th.min_speed_m_s);
+                match rapid_drop(h, now, cfg, min_speed) {
                     Some((drop_start_us, drop_m, peak_speed)) => Phase::Dropped {
                         impact_us: since,
                         drop_start_us,
@@ -270,6 +277,15 @@ impl Falls {
     pub fn forget(&mut self, id: TrackId) {
         self.phases.remove(&id);
     }
+
+    /// Track `to` is `from` again: a fall under way or raised carries over to it.
+    pub fn take_over(&mut self, from: TrackId, to: TrackId) {
+        if let Some(p @ (Phase::Dropped { .. } | Phase::Fallen { .. })) = self.phases.get(&from) {
+            let p = *p;
+            self.phases.remove(&from);
+            self.phases.insert(to, p);
+        }
+    }
 }
 
 /// The first zone containing `p`, for naming where an event happened.
@@ -282,7 +298,12 @@ fn zone_at(zones: &[Zone], p: [f64; 2]) -> Option<&str> {
 
 /// Whether the head came down fast from high enough just before `now`: the start of the
 /// drop, its height and its peak speed.
-fn rapid_drop(h: &History, now: TraceSample, cfg: &FallSettings) -> Option<(i64, f64, f64)> {
+fn rapid_drop(
+    h: &History,
+    now: TraceSample,
+    cfg: &FallSettings,
+    min_speed_m_s: f64,
+) -> Option<(i64, f64, f64)> {
     let from = now.t_us - us(cfg.drop_window_s);
     let window: Vec<&TraceSample> = h.since(from).collect();
     let top = window
@@ -307,7 +328,7 @@ fn rapid_drop(h: &History, now: TraceSample, cfg: &FallSettings) -> Option<(i64,
         let a = window[i];
         peak = peak.max((a.head_m - b.head_m) / secs(a.t_us, b.t_us));
     }
-    (peak >= cfg.min_speed_m_s).then_some((top.t_us, drop_m, peak))
+    (peak >= min_speed_m_s).then_some((top.t_us, drop_m, peak))
 }
 
 /// Whether the person has lain still, down, for the whole of the last `still_s`.

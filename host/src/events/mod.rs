@@ -259,6 +259,14 @@ impl TraceSample {
     }
 }
 
+/// A new track takes over from one last updated at least this long before (fusion updates a
+/// live track every frame) ...
+const TAKE_OVER_AFTER_US: i64 = 200_000;
+/// ... and at most this long, us ...
+const TAKE_OVER_WITHIN_US: i64 = 2_000_000;
+/// ... within this distance on the floor, m.
+const TAKE_OVER_M: f64 = 1.0;
+
 /// How much history is kept per track, us (the longest detector window plus evidence).
 const HISTORY_US: i64 = 15_000_000;
 
@@ -468,6 +476,9 @@ impl Events {
             if t.state != TrackState::Confirmed {
                 continue;
             }
+            if !self.histories.contains_key(&t.id) {
+                self.take_over(t);
+            }
             let h = self.histories.entry(t.id).or_default();
             h.push(TraceSample::of(t));
             self.zones.observe(t, h, &mut self.sink);
@@ -494,6 +505,31 @@ impl Events {
             self.beds.forget(id, why);
         }
         std::mem::take(&mut self.sink.out)
+    }
+
+    /// A new track where another stopped moments ago is that person again (tracking broke,
+    /// as it does when a body changes shape fast: a fall): it carries on the old one's
+    /// history and fall, so a fall seen half by each track still raises its alarm.
+    fn take_over(&mut self, t: &TrackSnapshot) {
+        let here = t.floor_position();
+        let from = self
+            .histories
+            .iter()
+            .filter(|(id, _)| **id < t.id)
+            .filter_map(|(id, h)| {
+                let last = h.last()?;
+                let gap = t.time_us - last.t_us;
+                let d = (last.floor[0] - here[0]).hypot(last.floor[1] - here[1]);
+                ((TAKE_OVER_AFTER_US..=TAKE_OVER_WITHIN_US).contains(&gap) && d <= TAKE_OVER_M)
+                    .then_some((*id, d))
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(id, _)| id);
+        if let Some(from) = from {
+            let h = self.histories[&from].clone();
+            self.histories.insert(t.id, h);
+            self.falls.take_over(from, t.id);
+        }
     }
 
     /// Crossings so far of each count line: (zone name, in, out), in file order.
@@ -723,6 +759,96 @@ mod tests {
         // The same spot a minute later is a new fall.
         fall(&mut ev, &mut out, 4, [4.0, 2.0], 60_000_000);
         assert_eq!(falls(&out), 3, "{out:#?}");
+    }
+
+    #[test]
+    fn a_tall_patient_sitting_on_the_edge_is_not_out_of_bed_until_standing() {
+        // bed-1 (x 0.2..2.2, y 0.2..1.2) alarming at out-of-bed. The patient lies in it 3 s,
+        // then sits on its edge with the head at 1.45 m (above `standing_head_above_m`) for
+        // 5 s, the thighs level; then stands.
+        let text = include_str!("../../examples/site.toml")
+            .replace("bed_exit = \"rising\"", "bed_exit = \"out-of-bed\"");
+        let site = Site::parse(&text, std::path::Path::new("site.toml")).unwrap();
+        let body = |id: TrackId, t_us: i64, head: f64, hips: f64, knees: f64, y: f64| {
+            let mut u = posed(id, t_us, [1.2, y], head);
+            let j = &mut u.tracks[0].joints;
+            for (jt, z) in [(Joint::RHip, hips), (Joint::LHip, hips)] {
+                j[jt.index()][2] = z;
+            }
+            for jt in [Joint::RKnee, Joint::LKnee, Joint::RFoot, Joint::LFoot] {
+                j[jt.index()] = [1.2, y + 0.4, if jt.index() < 13 { knees } else { 0.1 }];
+            }
+            u
+        };
+        let mut ev = Events::new(&site);
+        let mut out = Vec::new();
+        for i in 0..90i64 {
+            out.extend(ev.update(&posed(1, i * 33_333, [1.2, 0.7], 0.7)));
+        }
+        for i in 90..240i64 {
+            out.extend(ev.update(&body(1, i * 33_333, 1.45, 0.62, 0.50, 1.1)));
+        }
+        assert!(bed_exits(&out).is_empty(), "sitting: {out:#?}");
+        for i in 240..270i64 {
+            out.extend(ev.update(&body(1, i * 33_333, 1.62, 0.95, 0.52, 1.25)));
+        }
+        assert_eq!(bed_exits(&out), [1], "standing: {out:#?}");
+    }
+
+    #[test]
+    fn a_fall_whose_track_breaks_on_the_way_down_still_raises_one_alarm() {
+        // Track 1 stands 1 s and drops in 0.3 s; its last update is just after the drop. Track
+        // 2 begins 0.4 s later where it lay and lies still: the same person.
+        let head = |s: f64| {
+            if s < 1.0 {
+                1.7
+            } else {
+                (1.7 - (s - 1.0) / 0.3 * 1.5).max(0.2)
+            }
+        };
+        let run = |gap_us: i64, to: [f64; 2]| {
+            let mut ev = Events::new(&test_site());
+            let mut out = Vec::new();
+            for i in 0..42i64 {
+                out.extend(ev.update(&posed(1, i * 33_333, [4.0, 2.0], head(i as f64 / 30.0))));
+            }
+            let start = 41 * 33_333 + gap_us;
+            for i in 0..90i64 {
+                out.extend(ev.update(&posed(2, start + i * 33_333, to, 0.2)));
+            }
+            out.iter().filter(|e| e.kind.name() == "fall").count()
+        };
+        assert_eq!(run(400_000, [4.2, 2.1]), 1);
+        // A track beginning far away, or long after, is someone else lying there.
+        assert_eq!(run(400_000, [6.0, 2.0]), 0);
+        assert_eq!(run(5_000_000, [4.2, 2.1]), 0);
+    }
+
+    #[test]
+    fn lying_down_on_an_exercise_mat_is_no_fall_but_a_fall_onto_it_is() {
+        // The example site with its exercise mat uncommented: x 5.5..7.5, y 2.6..3.6.
+        let text = include_str!("../../examples/site.toml").to_string()
+            + "\n[[zone]]\nname = \"physio-mat\"\nkind = \"mat\"\n\
+               polygon = [[5.5, 2.6], [7.5, 2.6], [7.5, 3.6], [5.5, 3.6]]\n\
+               [zone.rules]\nfall_min_speed_m_s = 1.5\n";
+        let site = Site::parse(&text, std::path::Path::new("site.toml")).unwrap();
+        // The head from 1.7 m to 0.2 m with a cosine ease over `secs`, then still for 3 s.
+        let down = |p: [f64; 2], secs: f64| {
+            let mut ev = Events::new(&site);
+            let mut out = Vec::new();
+            for i in 0..150i64 {
+                let s = i as f64 * 0.033_333 - 1.0;
+                let u = (s / secs).clamp(0.0, 1.0);
+                let head = 1.7 - 1.5 * (0.5 - 0.5 * (std::f64::consts::PI * u).cos());
+                out.extend(ev.update(&posed(1, i * 33_333, p, head)));
+            }
+            out.iter().filter(|e| e.kind.name() == "fall").count()
+        };
+        // Down in 2 s: a peak of 1.18 m/s, past the site's 1.0 but short of the mat's 1.5.
+        assert_eq!(down([6.5, 3.1], 2.0), 0, "lying down on the mat");
+        assert_eq!(down([4.0, 3.1], 2.0), 1, "the same off the mat");
+        // Down in 0.6 s (3.9 m/s at the peak) on the mat.
+        assert_eq!(down([6.5, 3.1], 0.6), 1, "a fall onto the mat");
     }
 
     #[test]
