@@ -116,6 +116,11 @@ pub struct FusionConfig {
     pub merge_m: f64,
     /// ... and are merged after staying that close for this long, us.
     pub merge_hold_us: i64,
+    /// Two tracks whose heads are both below this (people lying or sitting on the floor) ...
+    pub low_head_m: f64,
+    /// ... are merge candidates this far apart, m: views of a body lying on the floor
+    /// disagree most on where it is (0.35 m between two pairs of units in the suite's falls).
+    pub merge_low_m: f64,
     /// Two tracks matched by one view frame within this long are known to be two people, us.
     pub apart_memory_us: i64,
     /// What a view's joints are worth: their error by joint, visibility and the person's
@@ -173,6 +178,8 @@ impl Default for FusionConfig {
             delete_after_us: 8_000_000,
             merge_m: 0.3,
             merge_hold_us: 300_000,
+            low_head_m: 0.8,
+            merge_low_m: 0.7,
             apart_memory_us: 2_000_000,
             view_error: ViewErrorModel::default(),
             q_core: 1.0,
@@ -731,12 +738,13 @@ impl Fusion {
     /// Merges tracks updated in this frame with any track sitting on them that no view has
     /// ever seen apart from them.
     fn merge_duplicates(&mut self, touched: &[usize], t: i64, changes: &mut Vec<Lifecycle>) {
-        let merge2 = self.cfg.merge_m * self.cfg.merge_m;
+        let low = |tr: &Track| tr.joints[Joint::Head.index()].pos[2] < self.cfg.low_head_m;
         for &k in touched {
             if self.tracks[k].state == TrackState::Deleted {
                 continue;
             }
             let mine = self.tracks[k].centroid_over(CORE_MASK, 0.0);
+            let mine_low = low(&self.tracks[k]);
             let mut close: Option<usize> = None;
             for (o, other) in self.tracks.iter().enumerate() {
                 if o == k || other.state == TrackState::Deleted {
@@ -745,6 +753,12 @@ impl Fusion {
                 let dt = ((t - other.t_us) as f64 / 1e6).max(0.0);
                 let c = other.centroid_over(CORE_MASK, dt);
                 let d2 = (c[0] - mine[0]).powi(2) + (c[1] - mine[1]).powi(2);
+                let m = if mine_low && low(other) {
+                    self.cfg.merge_low_m
+                } else {
+                    self.cfg.merge_m
+                };
+                let merge2 = m * m;
                 let apart = self.tracks[k]
                     .apart
                     .iter()
@@ -772,8 +786,15 @@ impl Fusion {
                         let (from, into) = (self.tracks[drop].id, self.tracks[keep].id);
                         let hits = self.tracks[drop].hits;
                         let units = self.tracks[drop].units.clone();
+                        let dropped = self.tracks[drop].joints;
                         self.tracks[drop].state = TrackState::Deleted;
                         let survivor = &mut self.tracks[keep];
+                        // Two estimates of one person: the survivor takes the other's joints
+                        // as a measurement, so it sits where both views put the person and
+                        // both keep updating it.
+                        for (f, d) in survivor.joints.iter_mut().zip(dropped) {
+                            f.update(d.pos, d.pos_var());
+                        }
                         survivor.hits += hits;
                         for (u, at) in units {
                             note_unit(&mut survivor.units, u, at);
@@ -879,7 +900,7 @@ fn update_track(
     // move the measurement forward along the track's velocity instead of rewinding the filter.
     let behind = ((tr.t_us - t) as f64 / 1e6).max(0.0);
     let dt = ((t - tr.t_us) as f64 / 1e6).max(0.0);
-    let torso_vel = tr.joints[Joint::Torso.index()].vel;
+    let body_vel = body_velocity(cfg, tr, t);
     let mut turned = Turned::default();
     let mirrored;
     // The track's sides are those of the view that began it until walking says otherwise.
@@ -898,7 +919,7 @@ fn update_track(
         f.predict(dt, q_of(cfg, j));
         // A joint nobody has seen for a while moves with the body, not on its own momentum.
         if t - tr.last_seen_us[j] > 2 * cfg.seen_within_us {
-            f.vel = torso_vel;
+            f.vel = body_vel;
         }
         if let Some(var) = o.var[j] {
             let mut z = o.pos[j];
@@ -929,6 +950,28 @@ fn update_track(
         _ => {}
     }
     turned
+}
+
+/// How the body moves, for the joints no view has seen lately: over the floor as the torso
+/// (or, unseen itself, as the joints seen lately on average), never up or down. An unseen
+/// joint that kept a vertical speed would carry on through the ceiling or the floor: a
+/// view's brief mistake (a person entering its image) can leave the torso rising at 1 m/s.
+fn body_velocity(cfg: &FusionConfig, tr: &Track, t: i64) -> [f64; 3] {
+    let recent = |j: usize| t - tr.last_seen_us[j] <= 2 * cfg.seen_within_us;
+    let torso = Joint::Torso.index();
+    let v = if recent(torso) {
+        tr.joints[torso].vel
+    } else {
+        let seen: Vec<usize> = (0..JOINT_COUNT).filter(|&j| recent(j)).collect();
+        if seen.is_empty() {
+            [0.0; 3]
+        } else {
+            let n = seen.len() as f64;
+            let mean = |a: usize| seen.iter().map(|&j| tr.joints[j].vel[a]).sum::<f64>() / n;
+            [mean(0), mean(1), 0.0]
+        }
+    };
+    [v[0], v[1], 0.0]
 }
 
 /// The index of joint index `j`'s mirror.

@@ -453,6 +453,60 @@ fn two_tracks_of_one_person_are_merged_into_the_older_id() {
 }
 
 #[test]
+fn two_views_of_one_person_lying_on_the_floor_far_apart_become_one_track() {
+    // A person lying on the floor under two units; unit 2 places the body 0.45 m from where
+    // unit 1 does, frame after frame (views of a lying body disagree most). With a gate
+    // tighter than that each unit starts a track; lying, the two are one person and merge
+    // (and the merged track, between the two views, takes both). Standing the same 0.45 m
+    // apart they are two people and stay two tracks.
+    let a = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
+    let b = SimUnitConfig::new(2, [3.0, 2.0, 2.8]);
+    let site = site_of(&[a.clone(), b.clone()]);
+    let run = |lying: bool| {
+        let cfg = FusionConfig {
+            gate_m: 0.35,
+            ..FusionConfig::default()
+        };
+        let mut f = Fusion::new(&site, cfg);
+        let mut changes = Vec::new();
+        for k in 0..40i64 {
+            let t = 1_000_000 + k * 33_333;
+            for (unit, shift) in [(&a, 0.0), (&b, 0.45)] {
+                let at = [2.5 + shift, 2.2];
+                let w = Walker {
+                    start: at,
+                    velocity: [0.0, 0.0],
+                    scale: 1.0,
+                    phase: 0.0,
+                };
+                let inv = unit.pose.inverse();
+                let j = w.joints_at(0.0).map(|p| {
+                    // Lying along +x: height becomes length, the body 0.1-0.25 m up.
+                    let p = if lying {
+                        [at[0] + p[2] - 0.9, p[1], 0.1 + 0.1 * (p[0] - at[0]).abs()]
+                    } else {
+                        p
+                    };
+                    let c = inv * Point3::from(p);
+                    [c.x as f32, c.y as f32, c.z as f32]
+                });
+                let mut people = heapless::Vec::new();
+                people.push(person(0, &j, &[])).unwrap();
+                changes.extend(f.update(&view_frame(unit.id, k as u32, t, people)).changes);
+            }
+        }
+        (f.tracks().len(), changes)
+    };
+    let (n, changes) = run(true);
+    assert_eq!(n, 1, "lying: {changes:?}");
+    assert!(changes
+        .iter()
+        .any(|c| matches!(c, Lifecycle::Merged { .. })));
+    let (n, changes) = run(false);
+    assert_eq!(n, 2, "standing: {changes:?}");
+}
+
+#[test]
 fn six_people_under_one_unit_sent_as_two_frames_of_one_capture_are_six_tracks() {
     // A unit sees more people than one message holds: it sends 4 and then 2 with the same
     // capture time. Standing 0.45 m apart (inside the association gate), the second part's
