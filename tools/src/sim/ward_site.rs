@@ -33,6 +33,11 @@ pub fn host_pose(ward: &Ward, camera: usize) -> Option<Isometry3<f32>> {
     Some(Ward::host_from_world() * ward.units.get(camera)?)
 }
 
+/// The head speed a fall on an exercise mat must reach, m/s: the trunk's downward speed
+/// exceeds about 1.3 m/s in falls and stays below it when people sit or lie down on purpose
+/// (Bourke et al., Med. Eng. Phys. 2008).
+pub const MAT_FALL_MIN_SPEED_M_S: f64 = 1.5;
+
 /// The site file of the ward with units `1..=units` on the ward's first cameras.
 pub fn site_toml(ward: &Ward, units: usize, bed_exit: &str) -> String {
     let r = &ward.room;
@@ -83,6 +88,17 @@ pub fn site_toml(ward: &Ward, units: usize, bed_exit: &str) -> String {
          fall_head_below_m = 0.35\nfall_still_s = 2.0\n",
         polygon(&bed)
     );
+    for (i, mat) in ward.mats.iter().enumerate() {
+        let outline: Vec<[f32; 2]> = mat.iter().map(|p| host_floor(p[0], p[1])).collect();
+        let _ = writeln!(
+            s,
+            "[[zone]]\nname = \"mat-{}\"\nkind = \"mat\"\npolygon = {}\n[zone.rules]\n\
+             # Lying down on purpose keeps the head slower than a fall's drop.\n\
+             fall_min_speed_m_s = {MAT_FALL_MIN_SPEED_M_S}\n",
+            i + 1,
+            polygon(&outline)
+        );
+    }
     let door = [
         host_floor(0.0, 0.0),
         host_floor(1.2, 0.0),

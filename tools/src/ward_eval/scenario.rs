@@ -21,50 +21,70 @@ use serde::Serialize;
 use crate::world::body::{joint, Body, BodyShape, ShapeRanges};
 use crate::world::camera::{top_rig, Intrinsics};
 use crate::world::look::Look;
-use crate::world::pose::Action;
-use crate::world::scene::Room;
+use crate::world::pose::{Action, Motion, MotionParams};
+use crate::world::scene::{cabinet, Room};
+use crate::world::surface::Primitive;
 use crate::world::ward::{Doing, ScriptedActor, Stretch, Ward, BLEND_S, WALK_SPEED};
 
-/// A family of scenarios.
+/// A family of scenarios. Its discriminant seeds its scenarios, so each is fixed: a new family
+/// changes no other's scenarios.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Family {
     /// The patient lies in bed, sits up, gets out, walks, comes back and lies down; a member
     /// of staff may visit. The bed alarms at `rising`.
-    BedExit,
+    BedExit = 0,
     /// The patient sits up on the bed's edge and stays there; the bed alarms only at
     /// `out-of-bed`.
-    BedEdgeStays,
+    BedEdgeStays = 1,
     /// Someone walks in and falls while walking (the world's fall, any heading).
-    FallWalking,
+    FallWalking = 2,
     /// Someone stands, crouches and collapses slowly to the floor.
-    FallSlowCollapse,
+    FallSlowCollapse = 3,
     /// Someone sits on the chair and slides off it to the floor.
-    FallFromChair,
+    FallFromChair = 4,
+    /// Someone walks in and falls backwards, landing on the back.
+    FallBackward = 10,
+    /// Someone walks in and falls sideways, landing on the side.
+    FallSideways = 11,
+    /// The patient sits up on the bed's edge and slides off it to the floor: a fall, and a
+    /// bed exit (measured from the landing).
+    FallFromBed = 12,
     /// Look-alikes: sitting down fast on the chair, crouching, bending over, lying down on
     /// the bed; nobody falls.
-    LookAlikes,
+    LookAlikes = 5,
+    /// Look-alikes on the floor: kneeling, and lying down on an exercise mat the site marks
+    /// (kneel, sit, lie on the back, get up again); nobody falls.
+    LookAlikesFloor = 13,
+    /// People at a bedside cabinet that hides their legs from a unit's slanted view: standing
+    /// and reaching at it, walking round it, and half the time a fall beside it.
+    BehindFurniture = 14,
     /// 5-10 people crossing the room like a corridor or a shop aisle.
-    Crossing,
+    Crossing = 6,
     /// A group of 3-4 standing close together, then leaving.
-    Group,
+    Group = 7,
     /// One person directly under a unit, then at the edges of the views (partly out of view).
-    UnderAndEdges,
+    UnderAndEdges = 8,
     /// Minutes of ordinary ward life with no true event, for the false-alarm rate: the
     /// patient in bed, staff tending, visitors sitting, people passing ([`Scenario::quiet`];
     /// not one of [`Family::ALL`]).
-    Quiet,
+    Quiet = 9,
 }
 
 impl Family {
     /// All families, in suite order.
-    pub const ALL: [Family; 9] = [
+    pub const ALL: [Family; 14] = [
         Family::BedExit,
         Family::BedEdgeStays,
         Family::FallWalking,
         Family::FallSlowCollapse,
         Family::FallFromChair,
+        Family::FallBackward,
+        Family::FallSideways,
+        Family::FallFromBed,
         Family::LookAlikes,
+        Family::LookAlikesFloor,
+        Family::BehindFurniture,
         Family::Crossing,
         Family::Group,
         Family::UnderAndEdges,
@@ -78,7 +98,12 @@ impl Family {
             Family::FallWalking => "fall-walking",
             Family::FallSlowCollapse => "fall-slow-collapse",
             Family::FallFromChair => "fall-from-chair",
+            Family::FallBackward => "fall-backward",
+            Family::FallSideways => "fall-sideways",
+            Family::FallFromBed => "fall-from-bed",
             Family::LookAlikes => "look-alikes",
+            Family::LookAlikesFloor => "look-alikes-floor",
+            Family::BehindFurniture => "behind-furniture",
             Family::Crossing => "crossing",
             Family::Group => "group",
             Family::UnderAndEdges => "under-and-edges",
@@ -141,6 +166,27 @@ fn hold(action: Action, anchor: Point3<f32>, heading: f32) -> Doing {
         heading,
     }
 }
+
+/// `action` with `variant` (which way a person lies) and `side` (which side leads).
+fn perform(action: Action, variant: f32, side: usize, anchor: Point3<f32>, heading: f32) -> Doing {
+    Doing::Perform {
+        motion: Motion {
+            action,
+            params: MotionParams {
+                variant,
+                side,
+                ..MotionParams::default()
+            },
+        },
+        anchor,
+        heading,
+    }
+}
+
+/// [`Action::LieFloor`]'s variant of lying on the back.
+const ON_THE_BACK: f32 = 0.85;
+/// ... and of lying on the side.
+const ON_THE_SIDE: f32 = 0.55;
 
 /// A timeline under construction: stretches appended one after the other.
 struct Timeline {
@@ -282,27 +328,38 @@ fn in_room(rng: &mut ChaCha8Rng, w: &Ward, margin: f32) -> Point3<f32> {
 
 /// A floor point in the open part of the ward, clear of the bed and the chair.
 fn open_floor(rng: &mut ChaCha8Rng, w: &Ward) -> Point3<f32> {
+    open_floor_within(rng, w, 0.7, 0.0)
+}
+
+/// [`open_floor`] at least `margin` from the walls and `room` further from the bed and the
+/// chair (space for a cabinet, or a person lying down).
+fn open_floor_within(rng: &mut ChaCha8Rng, w: &Ward, margin: f32, room: f32) -> Point3<f32> {
     for _ in 0..100 {
-        let p = in_room(rng, w, 0.7);
-        let bed = w
-            .bed_outline
-            .iter()
-            .fold([f32::MAX, f32::MIN, f32::MAX, f32::MIN], |b, c| {
-                [
-                    b[0].min(c[0]),
-                    b[1].max(c[0]),
-                    b[2].min(c[1]),
-                    b[3].max(c[1]),
-                ]
-            });
-        let in_bed =
-            p.x > bed[0] - 0.6 && p.x < bed[1] + 0.6 && p.z > bed[2] - 0.6 && p.z < bed[3] + 0.6;
-        let by_chair = (p.x - 1.2).hypot(p.z - 1.5) < 0.9;
-        if !in_bed && !by_chair {
+        let p = in_room(rng, w, margin);
+        if clear_of_bed_and_chair(w, p, room) {
             return p;
         }
     }
     fp(4.6, 1.8)
+}
+
+/// Whether floor point `p` is 0.6 m + `room` from the bed and 0.9 m + `room` from the chair.
+fn clear_of_bed_and_chair(w: &Ward, p: Point3<f32>, room: f32) -> bool {
+    let bed = w
+        .bed_outline
+        .iter()
+        .fold([f32::MAX, f32::MIN, f32::MAX, f32::MIN], |b, c| {
+            [
+                b[0].min(c[0]),
+                b[1].max(c[0]),
+                b[2].min(c[1]),
+                b[3].max(c[1]),
+            ]
+        });
+    let m = 0.6 + room;
+    let in_bed = p.x > bed[0] - m && p.x < bed[1] + m && p.z > bed[2] - m && p.z < bed[3] + m;
+    let by_chair = (p.x - CHAIR[0]).hypot(p.z - CHAIR[1]) < 0.9 + room;
+    !in_bed && !by_chair
 }
 
 /// The units of a scenario: a subset of the ward's three, or four on a grid, with a small
@@ -449,6 +506,10 @@ struct Cast {
     watches: Vec<Watch>,
     duration_s: f64,
     bed_exit_level: &'static str,
+    /// Furniture beyond the ward's own.
+    furniture: Vec<Primitive>,
+    /// Exercise mats the site marks.
+    mats: Vec<[[f32; 2]; 4]>,
 }
 
 impl Cast {
@@ -459,6 +520,8 @@ impl Cast {
             watches: Vec::new(),
             duration_s: 0.0,
             bed_exit_level: "rising",
+            furniture: Vec::new(),
+            mats: Vec::new(),
         }
     }
 
@@ -528,6 +591,8 @@ impl Scenario {
                 )?,
             };
             if let Some(units) = placed {
+                let mut furniture = base.furniture.clone();
+                furniture.extend(cast.furniture);
                 return Ok(Scenario {
                     name: format!("{}-{seed}", family.name()),
                     family,
@@ -536,6 +601,8 @@ impl Scenario {
                         units,
                         actors: cast.actors,
                         period_s: period,
+                        furniture,
+                        mats: cast.mats,
                         ..base
                     },
                     duration_s: cast.duration_s.min(f64::from(period) - 1.0),
@@ -611,7 +678,10 @@ fn cast(
             c.watch(0, sit - 1.0, sit + 4.0);
             c.duration_s = f64::from(sit) + rng.random_range(10.0..16.0);
         }
-        Family::FallWalking | Family::FallSlowCollapse => {
+        Family::FallWalking
+        | Family::FallSlowCollapse
+        | Family::FallBackward
+        | Family::FallSideways => {
             let spot = open_floor(rng, base);
             let heading = rng.random_range(0.0..2.0 * PI);
             let mut p = Timeline::absent_until(rng.random_range(0.0..1.5));
@@ -620,21 +690,35 @@ fn cast(
                 hold(Action::Standing, spot, heading),
             );
             let begins = p.t;
-            let landed = if family == Family::FallWalking {
-                // The world's fall: standing to lying in 1.2 s.
-                begins + 1.2
-            } else {
+            let landed = if family == Family::FallSlowCollapse {
                 p.push(
                     rng.random_range(1.0..2.5),
                     hold(Action::Crouching, spot, heading),
                 );
                 p.t + BLEND_S
-            };
-            let stretches = if family == Family::FallWalking {
-                p.finish(hold(Action::Falling, spot, heading))
             } else {
-                p.finish(hold(Action::LieFloor, spot, heading))
+                // The world's falls: standing to lying in 1.2 s.
+                begins + 1.2
             };
+            let last = match family {
+                Family::FallWalking => hold(Action::Falling, spot, heading),
+                Family::FallSlowCollapse => hold(Action::LieFloor, spot, heading),
+                Family::FallBackward => perform(
+                    Action::FallingBackward,
+                    ON_THE_BACK,
+                    rng.random_range(0..2),
+                    spot,
+                    heading,
+                ),
+                _ => perform(
+                    Action::FallingSideways,
+                    ON_THE_SIDE,
+                    rng.random_range(0..2),
+                    spot,
+                    heading,
+                ),
+            };
+            let stretches = p.finish(last);
             c.actors
                 .push(actor("faller", random_body(rng)?, 0.55, stretches));
             c.happens(TruthKind::Fall, 0, begins, landed);
@@ -661,6 +745,138 @@ fn cast(
             c.happens(TruthKind::Fall, 0, begins, begins + BLEND_S);
             c.watch(0, begins - 1.0, begins + BLEND_S + 3.0);
             c.duration_s = f64::from(begins + BLEND_S) + 8.0;
+        }
+        Family::FallFromBed => {
+            // In bed, sits up on the edge, slides off it onto the floor beside the bed.
+            let sit = rng.random_range(6.0..10.0f32);
+            let slide = sit + rng.random_range(2.0..5.0f32);
+            let (edge, heading) = bed.edge;
+            let floor = edge
+                + Vector3::new(heading.sin(), 0.0, heading.cos()) * rng.random_range(0.6..0.8f32);
+            let mut p = Timeline::absent_until(0.0);
+            p.push(sit, hold(Action::LieBed, bed.lie.0, bed.lie.1))
+                .push(slide - sit, hold(Action::SitBedEdge, edge, heading));
+            let lying = perform(
+                Action::LieFloor,
+                [ON_THE_SIDE, ON_THE_BACK, 0.0][rng.random_range(0..3)],
+                rng.random_range(0..2),
+                floor,
+                heading + rng.random_range(-0.6..0.6f32),
+            );
+            let stretches = p.finish(lying);
+            c.actors
+                .push(actor("patient", bed.body, bed.mattress, stretches));
+            let landed = slide + BLEND_S;
+            // Out of the bed, though never standing: its lead time counts to the landing.
+            c.happens(TruthKind::BedExit, 0, sit, landed);
+            c.happens(TruthKind::Fall, 0, slide, landed);
+            c.watch(0, sit - 1.0, landed + 3.0);
+            c.duration_s = f64::from(landed) + 8.0;
+        }
+        Family::LookAlikesFloor => {
+            // Kneels (to look under something), gets up, then lies down on an exercise mat:
+            // kneel, sit, lie on the back, and up again the same way.
+            let spot = open_floor(rng, base);
+            let h = rng.random_range(0.0..2.0 * PI);
+            let on_mat = open_floor_within(rng, base, 1.3, 0.6);
+            let mh = rng.random_range(0.0..2.0 * PI);
+            let mut p = Timeline::absent_until(0.0);
+            p.walk(door, spot);
+            let kneel = p.t;
+            p.push(rng.random_range(3.0..6.0), hold(Action::Kneeling, spot, h))
+                .push(1.5, hold(Action::Standing, spot, h))
+                .walk(spot, on_mat);
+            let down = p.t;
+            p.push(
+                rng.random_range(1.5..3.0),
+                hold(Action::Kneeling, on_mat, mh),
+            )
+            .push(
+                rng.random_range(1.5..3.0),
+                hold(Action::SitFloor, on_mat, mh),
+            )
+            .push(
+                rng.random_range(8.0..15.0),
+                perform(Action::LieFloor, ON_THE_BACK, 0, on_mat, mh),
+            )
+            .push(2.0, hold(Action::SitFloor, on_mat, mh))
+            .push(1.5, hold(Action::Kneeling, on_mat, mh))
+            .push(1.5, hold(Action::Standing, on_mat, mh));
+            let up = p.t;
+            p.walk(on_mat, door);
+            let end = p.t;
+            c.actors
+                .push(actor("exerciser", random_body(rng)?, 0.55, p.gone()));
+            c.watch(0, kneel, kneel + 3.0);
+            c.watch(0, down, up);
+            // The mat: the lying body's head lies about 0.85 m behind the anchor, the feet
+            // about 0.95 m in front of it.
+            let (fwd, side) = (
+                Vector3::new(mh.sin(), 0.0, mh.cos()),
+                Vector3::new(mh.cos(), 0.0, -mh.sin()),
+            );
+            let corner = |f: f32, s: f32| {
+                let q = on_mat + fwd * f + side * s;
+                [q.x, q.z]
+            };
+            c.mats.push([
+                corner(-1.1, -0.6),
+                corner(1.1, -0.6),
+                corner(1.1, 0.6),
+                corner(-1.1, 0.6),
+            ]);
+            c.duration_s = f64::from(end) + 1.0;
+        }
+        Family::BehindFurniture => {
+            // A cabinet in the open floor; someone stands at it reaching, bends over it, walks
+            // round to its far side and reaches again; half the time falls beside it.
+            let at = open_floor_within(rng, base, 1.1, 0.7);
+            let yaw = rng.random_range(0.0..2.0 * PI);
+            let fwd = Vector3::new(yaw.sin(), 0.0, yaw.cos());
+            c.furniture.extend(cabinet(at, yaw, 0.8, 0.5, 0.85));
+            let (near, far) = (at - fwd * 0.55, at + fwd * 0.55);
+            let around = at + Vector3::new(yaw.cos(), 0.0, -yaw.sin()) * 0.8;
+            let mut p = Timeline::absent_until(rng.random_range(0.0..1.0));
+            p.walk(door, near);
+            let arrived = p.t;
+            p.push(
+                rng.random_range(3.0..6.0),
+                hold(Action::ReachForward, near, facing(near, at)),
+            )
+            .push(
+                rng.random_range(2.0..4.0),
+                hold(Action::Bending, near, facing(near, at)),
+            )
+            .walk(near, around)
+            .walk(around, far)
+            .push(
+                rng.random_range(3.0..5.0),
+                hold(Action::ReachForward, far, facing(far, at)),
+            );
+            let falls = rng.random_bool(0.5);
+            let (stretches, end) = if falls {
+                // Forward, away from the cabinet.
+                p.push(1.0, hold(Action::Standing, far, facing(at, far)));
+                let begins = p.t;
+                c.happens(TruthKind::Fall, 0, begins, begins + 1.2);
+                c.watch(0, begins - 1.0, begins + 4.2);
+                let end = begins + 1.2 + 8.0;
+                (p.finish(hold(Action::Falling, far, facing(at, far))), end)
+            } else {
+                p.walk(far, door);
+                let end = p.t + 1.0;
+                (p.gone(), end)
+            };
+            c.watch(0, arrived + BLEND_S, arrived + 5.0);
+            c.actors
+                .push(actor("worker", random_body(rng)?, 0.55, stretches));
+            // Someone walks past the cabinet's side on the way across.
+            let past = at - Vector3::new(yaw.cos(), 0.0, -yaw.sin()) * 1.0;
+            let mut q = Timeline::absent_until(rng.random_range(3.0..8.0));
+            q.walk(door, past).walk(past, open_floor(rng, base));
+            c.actors
+                .push(actor("passer", random_body(rng)?, 0.55, q.gone()));
+            c.duration_s = f64::from(end);
         }
         Family::LookAlikes => {
             // One person: sits down fast on the chair, gets up, crouches, bends over.
@@ -1002,6 +1218,153 @@ mod tests {
             .unwrap()
             .truth
             .is_empty());
+    }
+
+    /// Whether floor point (x, z) lies inside the convex outline `o`.
+    fn inside(o: &[[f32; 2]; 4], x: f32, z: f32) -> bool {
+        let sides = (0..4).map(|i| {
+            let (a, b) = (o[i], o[(i + 1) % 4]);
+            (b[0] - a[0]) * (z - a[1]) - (b[1] - a[1]) * (x - a[0])
+        });
+        let s: Vec<f32> = sides.collect();
+        s.iter().all(|v| *v >= 0.0) || s.iter().all(|v| *v <= 0.0)
+    }
+
+    #[test]
+    fn the_new_falls_land_the_way_they_are_named() {
+        use crate::world::body::joint;
+        for seed in 1..=6 {
+            for f in [Family::FallBackward, Family::FallSideways] {
+                let s = Scenario::generate(f, seed).unwrap();
+                let [e] = s.truth[..] else {
+                    panic!("{:?}", s.truth)
+                };
+                let a = &s.world.actors[e.actor];
+                let before = a.person_at(e.begins_s as f32 - 0.1).unwrap();
+                let after = a.person_at(e.at_s as f32 + 0.5).unwrap();
+                let j = after.posed(1).joints;
+                assert!(
+                    j[joint::HEAD].y < 0.5,
+                    "{}: head {:?}",
+                    s.name,
+                    j[joint::HEAD]
+                );
+                // Where the head went, in the person's own frame before the fall.
+                let h = before.heading;
+                let moved = j[joint::HEAD] - before.posed(1).joints[joint::HEAD];
+                let forward = moved.x * h.sin() + moved.z * h.cos();
+                let sideways = moved.x * h.cos() - moved.z * h.sin();
+                if f == Family::FallBackward {
+                    assert!(after.pose.pitch < -1.2, "{}: on the back", s.name);
+                    assert!(forward < -0.5, "{}: head {forward:.2} m forward", s.name);
+                } else {
+                    assert!(after.pose.roll.abs() > 1.2, "{}: on the side", s.name);
+                    assert!(
+                        sideways.abs() > 0.5 && sideways.abs() > forward.abs(),
+                        "{}: head {sideways:.2} m sideways, {forward:.2} m forward",
+                        s.name
+                    );
+                }
+            }
+            // Off the bed's edge onto the floor beside it: a fall and a bed exit.
+            let s = Scenario::generate(Family::FallFromBed, seed).unwrap();
+            let kinds: Vec<TruthKind> = s.truth.iter().map(|e| e.kind).collect();
+            assert_eq!(kinds, [TruthKind::BedExit, TruthKind::Fall], "{}", s.name);
+            let a = &s.world.actors[0];
+            assert_eq!(
+                a.action_at(s.truth[1].begins_s as f32 - 0.1),
+                Some(Action::SitBedEdge)
+            );
+            let j = a
+                .person_at(s.truth[1].at_s as f32 + 0.5)
+                .unwrap()
+                .posed(1)
+                .joints;
+            let torso = j[joint::TORSO];
+            assert!(
+                j[joint::HEAD].y < 0.5,
+                "{}: head {:?}",
+                s.name,
+                j[joint::HEAD]
+            );
+            assert!(
+                !inside(&s.world.bed_outline, torso.x, torso.z),
+                "{}: torso {torso:?} on the bed",
+                s.name
+            );
+        }
+    }
+
+    #[test]
+    fn the_floor_look_alikes_lie_on_their_mat_and_the_cabinet_stands_clear() {
+        use crate::world::body::joint;
+        for seed in 1..=6 {
+            let s = Scenario::generate(Family::LookAlikesFloor, seed).unwrap();
+            assert!(s.truth.is_empty());
+            let [mat] = s.world.mats[..] else {
+                panic!("{:?}", s.world.mats)
+            };
+            let r = &s.world.room;
+            for c in mat {
+                assert!(c[0] > r.min.x && c[0] < r.max.x && c[1] > r.min.z && c[1] < r.max.z);
+                assert!(!inside(&s.world.bed_outline, c[0], c[1]), "{}", s.name);
+            }
+            let a = &s.world.actors[0];
+            let kinds = [Action::Kneeling, Action::SitFloor, Action::LieFloor];
+            let (mut seen, mut prev) = (Vec::new(), None);
+            for k in 0..600 {
+                let act = a.action_at(k as f32 * 0.1);
+                if act != prev && act.is_some_and(|x| kinds.contains(&x)) {
+                    seen.extend(act);
+                }
+                prev = act;
+            }
+            // Kneels (off the mat), then kneel, sit, lie, sit, kneel on it.
+            assert_eq!(seen.len(), 6, "{}: {seen:?}", s.name);
+            let lying = a
+                .stretches
+                .iter()
+                .find(|st| matches!(st.doing, Doing::Perform { .. }))
+                .unwrap();
+            let j = a
+                .person_at(0.5 * (lying.start + lying.end))
+                .unwrap()
+                .posed(1)
+                .joints;
+            assert!(
+                j[joint::HEAD].y < 0.4,
+                "{}: head {:?}",
+                s.name,
+                j[joint::HEAD]
+            );
+            // The body on the mat (the hands may reach past it).
+            let hands_and_elbows = [joint::R_HAND, joint::L_HAND, joint::R_ELBOW, joint::L_ELBOW];
+            for (i, p) in j.iter().enumerate() {
+                if !hands_and_elbows.contains(&i) {
+                    assert!(
+                        inside(&mat, p.x, p.z),
+                        "{}: joint {i} {p:?} off the mat",
+                        s.name
+                    );
+                }
+            }
+
+            let s = Scenario::generate(Family::BehindFurniture, seed).unwrap();
+            let extra = s.world.furniture.len() - Ward::standard().unwrap().furniture.len();
+            assert_eq!(extra, 2, "{}: the cabinet's body and top", s.name);
+            let worker = &s.world.actors[0];
+            for k in 0..400 {
+                let Some(p) = worker.person_at(k as f32 * 0.1) else {
+                    continue;
+                };
+                let torso = p.posed(1).joints[joint::TORSO];
+                assert!(
+                    !inside(&s.world.bed_outline, torso.x, torso.z),
+                    "{}: in the bed",
+                    s.name
+                );
+            }
+        }
     }
 
     /// The actor's joints at timeline time `t` in the image of unit `i`, counted with the

@@ -206,6 +206,10 @@ fn action_name(a: crate::world::pose::Action) -> &'static str {
         A::HandsOnHips => "hands-on-hips",
         A::PhoneAtEar => "phone-at-ear",
         A::PushingCart => "pushing-cart",
+        A::FallingBackward => "falling-backward",
+        A::FallingSideways => "falling-sideways",
+        A::Kneeling => "kneeling",
+        A::SitFloor => "sit-floor",
     }
 }
 

@@ -336,6 +336,14 @@ pub enum Action {
     PhoneAtEar,
     /// Walking while pushing a cart or walker.
     PushingCart,
+    /// Falling backwards from standing: sitting back, then onto the back.
+    FallingBackward,
+    /// Falling sideways from standing: the knees give, the body tips onto its side.
+    FallingSideways,
+    /// Kneeling upright on both knees.
+    Kneeling,
+    /// Sitting on the floor, legs out in front, hands behind on the floor.
+    SitFloor,
 }
 
 /// How the scene must support the body.
@@ -350,7 +358,7 @@ pub enum Support {
 }
 
 impl Action {
-    /// Every action.
+    /// The actions the datasets draw from (synthetic-v2's: its bytes depend on this list).
     pub const ALL: [Action; 18] = [
         Action::Standing,
         Action::Walking,
@@ -372,6 +380,15 @@ impl Action {
         Action::PushingCart,
     ];
 
+    /// The ward's motions beyond [`Action::ALL`] (the suite's falls backward and sideways, and
+    /// getting down onto the floor on purpose).
+    pub const WARD: [Action; 4] = [
+        Action::FallingBackward,
+        Action::FallingSideways,
+        Action::Kneeling,
+        Action::SitFloor,
+    ];
+
     /// How the scene supports this action.
     pub fn support(self) -> Support {
         match self {
@@ -390,6 +407,10 @@ impl Action {
                 | Action::LieBed
                 | Action::LieFloor
                 | Action::Falling
+                | Action::FallingBackward
+                | Action::FallingSideways
+                | Action::Kneeling
+                | Action::SitFloor
                 | Action::Crouching
                 | Action::Bending
         )
@@ -551,6 +572,46 @@ pub fn key_pose(action: Action, p: &MotionParams) -> Pose {
             q.elbow = [deg(20.0); 2];
             q.neck = [deg(-20.0), 0.0, 0.0];
         }
+        Action::FallingBackward => {
+            // The mid-fall moment backwards: seat dropping, trunk tipping back, arms forward
+            // and the chin tucked.
+            q.pitch = deg(-35.0);
+            q.hip = [[deg(55.0), deg(8.0), 0.0]; 2];
+            q.knee = [deg(75.0); 2];
+            q.shoulder = [[deg(70.0), deg(25.0), 0.0]; 2];
+            q.elbow = [deg(30.0); 2];
+            q.neck = [deg(30.0), 0.0, 0.0];
+        }
+        Action::FallingSideways => {
+            // The mid-fall moment sideways: knees giving, the body tipping to the side it
+            // lands on, that arm out to catch it.
+            q.pitch = deg(10.0);
+            q.roll = deg(35.0 * sgn);
+            q.hip = [[deg(35.0), deg(5.0), 0.0]; 2];
+            q.knee = [deg(55.0); 2];
+            q.shoulder[side] = [deg(20.0), deg(75.0), 0.0];
+            q.elbow[side] = deg(15.0);
+            q.shoulder[other] = [deg(40.0), deg(30.0), 0.0];
+            q.elbow[other] = deg(40.0);
+            q.neck = [0.0, deg(-20.0 * sgn), 0.0];
+        }
+        Action::Kneeling => {
+            // Upright on both knees, shins along the floor, toes pointing back.
+            q.hip = [[deg(8.0), deg(6.0), 0.0]; 2];
+            q.knee = [deg(100.0); 2];
+            q.ankle = [deg(-40.0); 2];
+            q.shoulder = [[deg(15.0), deg(12.0), 0.0]; 2];
+            q.elbow = [deg(30.0); 2];
+        }
+        Action::SitFloor => {
+            // Long sitting: legs out in front, trunk leaning back a little on the arms.
+            q.pitch = deg(-12.0);
+            q.hip = [[deg(95.0), deg(10.0), 0.0]; 2];
+            q.knee = [deg(15.0 * a); 2];
+            q.shoulder = [[deg(-35.0), deg(15.0), 0.0]; 2];
+            q.elbow = [deg(5.0); 2];
+            q.neck = [deg(-10.0), 0.0, 0.0];
+        }
         Action::Bending => {
             q.pitch = deg(45.0 * a);
             q.hip = [[deg(50.0 * a), deg(5.0), 0.0]; 2];
@@ -698,7 +759,7 @@ impl Motion {
         match self.action {
             Action::Walking | Action::PushingCart => 1.1 / self.params.speed,
             Action::Waving => 0.8 / self.params.speed,
-            Action::Falling => 1.2,
+            Action::Falling | Action::FallingBackward | Action::FallingSideways => 1.2,
             Action::Turning => 2.0 * PI / (1.0 * self.params.speed),
             Action::Bending
             | Action::Crouching
@@ -750,10 +811,23 @@ impl Motion {
                 );
                 q
             }
-            Action::Falling => {
-                // Standing -> buckling (key) -> lying, one way through over `duration`.
+            Action::Falling | Action::FallingBackward | Action::FallingSideways => {
+                // Standing -> buckling (key) -> lying, one way through over `duration`. A
+                // fall forward lies as `p.variant` says; backwards lands on the back,
+                // sideways on the side.
                 let u = (t / self.duration()).clamp(0.0, 1.0);
-                let lying = key_pose(Action::LieFloor, p);
+                let landing = match self.action {
+                    Action::FallingBackward => MotionParams {
+                        variant: 0.85,
+                        ..*p
+                    },
+                    Action::FallingSideways => MotionParams {
+                        variant: 0.55,
+                        ..*p
+                    },
+                    _ => *p,
+                };
+                let lying = key_pose(Action::LieFloor, &landing);
                 let ease = |x: f32| 0.5 - 0.5 * (PI * x).cos();
                 if u < 0.5 {
                     Pose::lerp(&stand, &key, ease(u / 0.5))
@@ -852,7 +926,7 @@ mod tests {
     #[test]
     fn every_motion_is_within_limits_and_smooth() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for a in Action::ALL {
+        for a in Action::ALL.into_iter().chain(Action::WARD) {
             let m = Motion::random(a, &mut rng);
             let mut prev = m.pose_at(0.0);
             for k in 1..200 {

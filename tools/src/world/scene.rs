@@ -198,6 +198,26 @@ pub fn chair(c: Point3<f32>, yaw: f32, seat: f32) -> Vec<Primitive> {
     v
 }
 
+/// A bedside cabinet `width` x `depth`, `height` tall, centred at floor point `c`, its front
+/// facing `yaw`: solid to the floor, so it hides the legs of whoever stands beyond it.
+pub fn cabinet(c: Point3<f32>, yaw: f32, width: f32, depth: f32, height: f32) -> Vec<Primitive> {
+    let (hw, hd) = (width * 0.5, depth * 0.5);
+    vec![
+        // Body.
+        cuboid(
+            local(c, yaw, 0.0, (height - 0.03) * 0.5, 0.0),
+            yaw,
+            Vector3::new(hw - 0.01, (height - 0.03) * 0.5, hd - 0.01),
+        ),
+        // Top, a little proud of the body.
+        cuboid(
+            local(c, yaw, 0.0, height - 0.015, 0.0),
+            yaw,
+            Vector3::new(hw, 0.015, hd),
+        ),
+    ]
+}
+
 /// A bed of `width` x `length` with the mattress top at `height`, centred at floor point `c`,
 /// its length along heading `yaw`.
 pub fn bed(c: Point3<f32>, yaw: f32, height: f32, width: f32, length: f32) -> Vec<Primitive> {

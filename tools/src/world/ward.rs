@@ -45,6 +45,16 @@ pub enum Doing {
         /// Heading (0 faces world +z).
         heading: f32,
     },
+    /// An action with chosen parameters (which way a person lands, which side leads), held in
+    /// place like [`Doing::Hold`].
+    Perform {
+        /// The motion (it plays from the stretch's start).
+        motion: Motion,
+        /// Floor anchor.
+        anchor: Point3<f32>,
+        /// Heading (0 faces world +z).
+        heading: f32,
+    },
 }
 
 /// One stretch of an actor's timeline, `[start, end)` seconds of timeline time.
@@ -158,6 +168,11 @@ impl ScriptedActor {
                 anchor,
                 heading,
             ),
+            Doing::Perform {
+                motion,
+                anchor,
+                heading,
+            } => (motion, anchor, heading),
         };
         Some(self.place(motion.pose_at(local), anchor, heading, motion.action))
     }
@@ -180,6 +195,7 @@ impl ScriptedActor {
             Doing::Absent => None,
             Doing::Walk { .. } => Some(Action::Walking),
             Doing::Hold { action, .. } => Some(action),
+            Doing::Perform { motion, .. } => Some(motion.action),
         }
     }
 }
@@ -204,6 +220,9 @@ pub struct Ward {
     pub furniture: Vec<Primitive>,
     /// Floor outline of the bed (world x, z), corners in order.
     pub bed_outline: [[f32; 2]; 4],
+    /// Floor outlines of the exercise mats the site marks (world x, z, corners in order):
+    /// lying down on one on purpose is no fall.
+    pub mats: Vec<[[f32; 2]; 4]>,
     /// Camera-to-world poses of the ceiling units.
     pub units: Vec<Isometry3<f32>>,
     /// The people.
@@ -455,6 +474,7 @@ impl Ward {
             room,
             furniture,
             bed_outline,
+            mats: Vec::new(),
             units,
             actors,
             period_s: Self::PERIOD_S,
@@ -521,6 +541,7 @@ impl Ward {
             room,
             furniture: Vec::new(),
             bed_outline: [[0.2, 0.2], [0.4, 0.2], [0.4, 0.4], [0.2, 0.4]],
+            mats: Vec::new(),
             units,
             actors,
             period_s: Self::PERIOD_S,
