@@ -355,6 +355,24 @@ fn standing_camera_joints(unit: &SimUnitConfig, at: [f64; 2], t: f64) -> [[f32; 
     })
 }
 
+/// A person lying on the floor along +x with the hips near `at`, the body 0.1-0.25 m up, in
+/// `unit`'s camera frame.
+fn lying_camera_joints(unit: &SimUnitConfig, at: [f64; 2]) -> [[f32; 3]; JOINT_COUNT] {
+    let w = Walker {
+        start: at,
+        velocity: [0.0, 0.0],
+        scale: 1.0,
+        phase: 0.0,
+    };
+    let inv = unit.pose.inverse();
+    w.joints_at(0.0).map(|p| {
+        // Height becomes length along x.
+        let lying = [at[0] + p[2] - 0.9, p[1], 0.1 + 0.1 * (p[0] - at[0]).abs()];
+        let c = inv * Point3::from(lying);
+        [c.x as f32, c.y as f32, c.z as f32]
+    })
+}
+
 #[test]
 fn unseen_joints_are_predicted_and_flagged_and_lifecycle_runs() {
     let unit = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
@@ -473,23 +491,11 @@ fn two_views_of_one_person_lying_on_the_floor_far_apart_become_one_track() {
             let t = 1_000_000 + k * 33_333;
             for (unit, shift) in [(&a, 0.0), (&b, 0.45)] {
                 let at = [2.5 + shift, 2.2];
-                let w = Walker {
-                    start: at,
-                    velocity: [0.0, 0.0],
-                    scale: 1.0,
-                    phase: 0.0,
+                let j = if lying {
+                    lying_camera_joints(unit, at)
+                } else {
+                    standing_camera_joints(unit, at, 0.0)
                 };
-                let inv = unit.pose.inverse();
-                let j = w.joints_at(0.0).map(|p| {
-                    // Lying along +x: height becomes length, the body 0.1-0.25 m up.
-                    let p = if lying {
-                        [at[0] + p[2] - 0.9, p[1], 0.1 + 0.1 * (p[0] - at[0]).abs()]
-                    } else {
-                        p
-                    };
-                    let c = inv * Point3::from(p);
-                    [c.x as f32, c.y as f32, c.z as f32]
-                });
                 let mut people = heapless::Vec::new();
                 people.push(person(0, &j, &[])).unwrap();
                 changes.extend(f.update(&view_frame(unit.id, k as u32, t, people)).changes);
