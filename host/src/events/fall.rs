@@ -278,8 +278,12 @@ impl Falls {
         self.phases.remove(&id);
     }
 
-    /// Track `to` is `from` again: a fall under way or raised carries over to it.
-    pub fn take_over(&mut self, from: TrackId, to: TrackId) {
+    /// Track `to` (its head at `head_m`) is `from` again: a fall under way or raised carries
+    /// over to it if it is down too.
+    pub fn take_over(&mut self, from: TrackId, to: TrackId, head_m: f64) {
+        if head_m > self.cfg.recover_head_above_m {
+            return;
+        }
         if let Some(p @ (Phase::Dropped { .. } | Phase::Fallen { .. })) = self.phases.get(&from) {
             let p = *p;
             self.phases.remove(&from);

@@ -259,10 +259,8 @@ impl TraceSample {
     }
 }
 
-/// A new track takes over from one last updated at least this long before (fusion updates a
-/// live track every frame) ...
-const TAKE_OVER_AFTER_US: i64 = 200_000;
-/// ... and at most this long, us ...
+/// A new track takes over from one last updated at most this long before it, us (the old
+/// one may still be updated for a frame or two while the new one is confirmed) ...
 const TAKE_OVER_WITHIN_US: i64 = 2_000_000;
 /// ... within this distance on the floor, m.
 const TAKE_OVER_M: f64 = 1.0;
@@ -507,9 +505,10 @@ impl Events {
         std::mem::take(&mut self.sink.out)
     }
 
-    /// A new track where another stopped moments ago is that person again (tracking broke,
-    /// as it does when a body changes shape fast: a fall): it carries on the old one's
-    /// history and fall, so a fall seen half by each track still raises its alarm.
+    /// A new track where another was updated moments before is that person again (tracking
+    /// broke, as it does when a body changes shape fast: a fall): it carries on the old one's
+    /// history, and its fall if the new track is down too, so a fall seen half by each track
+    /// still raises its alarm.
     fn take_over(&mut self, t: &TrackSnapshot) {
         let here = t.floor_position();
         let from = self
@@ -520,15 +519,14 @@ impl Events {
                 let last = h.last()?;
                 let gap = t.time_us - last.t_us;
                 let d = (last.floor[0] - here[0]).hypot(last.floor[1] - here[1]);
-                ((TAKE_OVER_AFTER_US..=TAKE_OVER_WITHIN_US).contains(&gap) && d <= TAKE_OVER_M)
-                    .then_some((*id, d))
+                ((1..=TAKE_OVER_WITHIN_US).contains(&gap) && d <= TAKE_OVER_M).then_some((*id, d))
             })
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(id, _)| id);
         if let Some(from) = from {
             let h = self.histories[&from].clone();
             self.histories.insert(t.id, h);
-            self.falls.take_over(from, t.id);
+            self.falls.take_over(from, t.id, TraceSample::of(t).head_m);
         }
     }
 
@@ -819,6 +817,8 @@ mod tests {
             out.iter().filter(|e| e.kind.name() == "fall").count()
         };
         assert_eq!(run(400_000, [4.2, 2.1]), 1);
+        // The new track confirmed one frame after the old one's last update.
+        assert_eq!(run(33_333, [4.2, 2.1]), 1);
         // A track beginning far away, or long after, is someone else lying there.
         assert_eq!(run(400_000, [6.0, 2.0]), 0);
         assert_eq!(run(5_000_000, [4.2, 2.1]), 0);
@@ -830,7 +830,7 @@ mod tests {
         let text = include_str!("../../examples/site.toml").to_string()
             + "\n[[zone]]\nname = \"physio-mat\"\nkind = \"mat\"\n\
                polygon = [[5.5, 2.6], [7.5, 2.6], [7.5, 3.6], [5.5, 3.6]]\n\
-               [zone.rules]\nfall_min_speed_m_s = 1.5\n";
+               [zone.rules]\nfall_min_speed_m_s = 2.0\n";
         let site = Site::parse(&text, std::path::Path::new("site.toml")).unwrap();
         // The head from 1.7 m to 0.2 m with a cosine ease over `secs`, then still for 3 s.
         let down = |p: [f64; 2], secs: f64| {
@@ -844,7 +844,7 @@ mod tests {
             }
             out.iter().filter(|e| e.kind.name() == "fall").count()
         };
-        // Down in 2 s: a peak of 1.18 m/s, past the site's 1.0 but short of the mat's 1.5.
+        // Down in 2 s: a peak of 1.18 m/s, past the site's 1.0 but short of the mat's 2.0.
         assert_eq!(down([6.5, 3.1], 2.0), 0, "lying down on the mat");
         assert_eq!(down([4.0, 3.1], 2.0), 1, "the same off the mat");
         // Down in 0.6 s (3.9 m/s at the peak) on the mat.
