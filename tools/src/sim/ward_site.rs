@@ -33,10 +33,12 @@ pub fn host_pose(ward: &Ward, camera: usize) -> Option<Isometry3<f32>> {
     Some(Ward::host_from_world() * ward.units.get(camera)?)
 }
 
-/// The head speed a fall on an exercise mat must reach, m/s: the trunk's downward speed
-/// exceeds about 1.3 m/s in falls and stays below it when people sit or lie down on purpose
-/// (Bourke et al., Med. Eng. Phys. 2008).
-pub const MAT_FALL_MIN_SPEED_M_S: f64 = 1.5;
+/// The head speed a fall on an exercise mat must reach, as the host measures it (over 0.2 s
+/// steps of a fused track, which adds its noise to the true speed), m/s: the suite's falls
+/// measure 2.4-3.9 m/s, its people lying down on purpose up to 1.6 m/s (their true speed is
+/// about 1.1 m/s; an inertial sensor on the trunk separates falls from lying down at about
+/// 1.3 m/s, Bourke et al., Med. Eng. Phys. 2008).
+pub const MAT_FALL_MIN_SPEED_M_S: f64 = 2.0;
 
 /// The site file of the ward with units `1..=units` on the ward's first cameras.
 pub fn site_toml(ward: &Ward, units: usize, bed_exit: &str) -> String {

@@ -775,7 +775,7 @@ fn cast(
         }
         Family::LookAlikesFloor => {
             // Kneels (to look under something), gets up, then lies down on an exercise mat:
-            // kneel, sit, lie on the back, and up again the same way.
+            // crouch, sit, lie on the back, and up again the same way.
             let spot = open_floor(rng, base);
             let h = rng.random_range(0.0..2.0 * PI);
             let on_mat = open_floor_within(rng, base, 1.3, 0.6);
@@ -787,9 +787,11 @@ fn cast(
                 .push(1.5, hold(Action::Standing, spot, h))
                 .walk(spot, on_mat);
             let down = p.t;
+            // Down by a crouch (kneeling to sitting would pass through standing in the
+            // world's joint-space blend), and up the same way.
             p.push(
                 rng.random_range(1.5..3.0),
-                hold(Action::Kneeling, on_mat, mh),
+                hold(Action::Crouching, on_mat, mh),
             )
             .push(
                 rng.random_range(1.5..3.0),
@@ -800,7 +802,7 @@ fn cast(
                 perform(Action::LieFloor, ON_THE_BACK, 0, on_mat, mh),
             )
             .push(2.0, hold(Action::SitFloor, on_mat, mh))
-            .push(1.5, hold(Action::Kneeling, on_mat, mh))
+            .push(1.5, hold(Action::Crouching, on_mat, mh))
             .push(1.5, hold(Action::Standing, on_mat, mh));
             let up = p.t;
             p.walk(on_mat, door);
@@ -1310,7 +1312,12 @@ mod tests {
                 assert!(!inside(&s.world.bed_outline, c[0], c[1]), "{}", s.name);
             }
             let a = &s.world.actors[0];
-            let kinds = [Action::Kneeling, Action::SitFloor, Action::LieFloor];
+            let kinds = [
+                Action::Kneeling,
+                Action::Crouching,
+                Action::SitFloor,
+                Action::LieFloor,
+            ];
             let (mut seen, mut prev) = (Vec::new(), None);
             for k in 0..600 {
                 let act = a.action_at(k as f32 * 0.1);
@@ -1319,13 +1326,42 @@ mod tests {
                 }
                 prev = act;
             }
-            // Kneels (off the mat), then kneel, sit, lie, sit, kneel on it.
+            // Kneels (off the mat), then crouch, sit, lie, sit, crouch on it.
             assert_eq!(seen.len(), 6, "{}: {seen:?}", s.name);
             let lying = a
                 .stretches
                 .iter()
                 .find(|st| matches!(st.doing, Doing::Perform { .. }))
                 .unwrap();
+            // Getting down on purpose goes down: the head never rises far on the way (a blend
+            // through standing would make a fall-like drop after it).
+            let head_at = |t: f32| a.person_at(t).unwrap().posed(1).joints[joint::HEAD].y;
+            let crouch = a
+                .stretches
+                .iter()
+                .rev()
+                .find(|st| {
+                    st.end <= lying.start
+                        && matches!(
+                            st.doing,
+                            Doing::Hold {
+                                action: Action::Crouching,
+                                ..
+                            }
+                        )
+                })
+                .unwrap();
+            let (mut low, mut t) = (head_at(crouch.start + BLEND_S), crouch.start + BLEND_S);
+            while t < lying.start + 2.0 {
+                let h = head_at(t);
+                assert!(
+                    h < low + 0.15,
+                    "{}: the head rises to {h:.2} m at {t:.1} s",
+                    s.name
+                );
+                low = low.min(h);
+                t += 0.05;
+            }
             let j = a
                 .person_at(0.5 * (lying.start + lying.end))
                 .unwrap()

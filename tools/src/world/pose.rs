@@ -604,10 +604,10 @@ pub fn key_pose(action: Action, p: &MotionParams) -> Pose {
             q.elbow = [deg(30.0); 2];
         }
         Action::SitFloor => {
-            // Long sitting: legs out in front, trunk leaning back a little on the arms.
+            // Sitting on the floor, knees up and feet flat, leaning back a little on the arms.
             q.pitch = deg(-12.0);
-            q.hip = [[deg(95.0), deg(10.0), 0.0]; 2];
-            q.knee = [deg(15.0 * a); 2];
+            q.hip = [[deg(105.0), deg(10.0), 0.0]; 2];
+            q.knee = [deg(95.0 * a); 2];
             q.shoulder = [[deg(-35.0), deg(15.0), 0.0]; 2];
             q.elbow = [deg(5.0); 2];
             q.neck = [deg(-10.0), 0.0, 0.0];
