@@ -19,7 +19,7 @@ pub struct WardEvalArgs {
     /// The small subset (one scenario of every family) that CI runs.
     #[arg(long)]
     pub quick: bool,
-    /// Scenarios of every family (the full suite: 12, 108 scenarios).
+    /// Scenarios of every family (the full suite: 12, 168 scenarios).
     #[arg(long, default_value_t = 12)]
     pub per_family: usize,
     /// First seed.
@@ -31,6 +31,10 @@ pub struct WardEvalArgs {
     /// Frames each unit processes per second.
     #[arg(long, default_value_t = 10.0)]
     pub unit_hz: f64,
+    /// Scenarios run at once, each on its own thread (the figures do not depend on it; the
+    /// progress lines come in the order scenarios finish).
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
     /// Write the figures and every scenario's result here as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -88,6 +92,7 @@ pub fn run(args: &WardEvalArgs) -> Result<()> {
         args.unit_hz
     );
     anyhow::ensure!(args.per_family > 0, "--per-family must be at least 1");
+    anyhow::ensure!(args.jobs > 0, "--jobs must be at least 1");
     anyhow::ensure!(
         args.quiet_hz.is_finite() && args.quiet_hz > 0.0 && args.quiet_hz <= 30.0,
         "--quiet-hz must be above 0 and at most 30, got {}",
@@ -158,8 +163,8 @@ pub fn run(args: &WardEvalArgs) -> Result<()> {
                 .context("writing the view errors");
         }
     };
-    let results = run_all(&scenarios, &cfg, &mut progress)?;
-    let quiet_results = run_all(&quiet, &quiet_cfg, &mut progress)?;
+    let results = run_all(&scenarios, &cfg, args.jobs, &mut progress)?;
+    let quiet_results = run_all(&quiet, &quiet_cfg, args.jobs, &mut progress)?;
     written?;
     if let Some(mut out) = csv {
         out.flush().context("writing the view errors")?;

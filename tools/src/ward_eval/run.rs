@@ -4,7 +4,8 @@
 //! events), scored as it runs ([`super::score::Scorer`]).
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{mpsc, Arc};
 
 use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
@@ -83,22 +84,56 @@ pub fn run_scenario(s: &Scenario, cfg: &RunConfig) -> Result<ScenarioResult> {
     Ok(scorer.finish(s, (EMPTY_S * 1e6) as i64, units, cfg.unit_hz))
 }
 
-/// Runs every scenario, one after the other, calling `progress` after each.
+/// Runs every scenario, `jobs` at a time on threads of their own, calling `progress` after
+/// each as it finishes; the results come back in the order of `scenarios` (each scenario is
+/// deterministic for its seed, so they do not depend on `jobs`).
 ///
 /// # Errors
-/// The first scenario that cannot be set up.
+/// The first scenario that cannot be set up (the others under way finish first; none starts
+/// after it).
 pub fn run_all(
     scenarios: &[Scenario],
     cfg: &RunConfig,
+    jobs: usize,
     mut progress: impl FnMut(&ScenarioResult),
 ) -> Result<Vec<ScenarioResult>> {
-    let mut out = Vec::with_capacity(scenarios.len());
-    for s in scenarios {
-        let r = run_scenario(s, cfg)?;
-        progress(&r);
-        out.push(r);
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let (tx, rx) = mpsc::channel::<(usize, Result<ScenarioResult>)>();
+    let mut slots: Vec<Option<ScenarioResult>> = scenarios.iter().map(|_| None).collect();
+    let mut first_error = None;
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.clamp(1, scenarios.len().max(1)) {
+            let (tx, next, failed) = (tx.clone(), &next, &failed);
+            scope.spawn(move || loop {
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                if i >= scenarios.len() || failed.load(Ordering::SeqCst) {
+                    break;
+                }
+                let r = run_scenario(&scenarios[i], cfg);
+                failed.fetch_or(r.is_err(), Ordering::SeqCst);
+                if tx.send((i, r)).is_err() {
+                    break;
+                }
+            });
+        }
+        drop(tx);
+        for (i, r) in rx {
+            match r {
+                Ok(r) => {
+                    progress(&r);
+                    slots[i] = Some(r);
+                }
+                Err(e) => {
+                    first_error.get_or_insert(e);
+                }
+            }
+        }
+    });
+    if let Some(e) = first_error {
+        return Err(e);
     }
-    Ok(out)
+    Ok(slots.into_iter().flatten().collect())
 }
 
 /// The default work directory: `runs/ward-eval-work` under `root`.
