@@ -259,8 +259,8 @@ impl TraceSample {
     }
 }
 
-/// A new track takes over from one last updated at most this long before it, us (the old
-/// one may still be updated for a frame or two while the new one is confirmed) ...
+/// A lost track hands over to a younger one that began at most this long before or after it
+/// was last seen, us ...
 const TAKE_OVER_WITHIN_US: i64 = 2_000_000;
 /// ... within this distance on the floor, m.
 const TAKE_OVER_M: f64 = 1.0;
@@ -294,6 +294,29 @@ impl History {
     /// The newest sample.
     pub fn last(&self) -> Option<&TraceSample> {
         self.samples.back()
+    }
+
+    /// The oldest sample.
+    pub fn first(&self) -> Option<&TraceSample> {
+        self.samples.front()
+    }
+
+    /// This history continues `older` (the same person's earlier track): its samples from
+    /// before this one's first go in front.
+    fn follow(&mut self, older: &History) {
+        let from = self.samples.front().map_or(i64::MAX, |f| f.t_us);
+        for s in older.samples.iter().rev().filter(|s| s.t_us < from) {
+            self.samples.push_front(*s);
+        }
+        if let Some(newest) = self.samples.back().map(|b| b.t_us) {
+            while self
+                .samples
+                .front()
+                .is_some_and(|f| newest - f.t_us > HISTORY_US)
+            {
+                self.samples.pop_front();
+            }
+        }
     }
 
     /// Samples at or after `from_us`, oldest first.
@@ -474,9 +497,6 @@ impl Events {
             if t.state != TrackState::Confirmed {
                 continue;
             }
-            if !self.histories.contains_key(&t.id) {
-                self.take_over(t);
-            }
             let h = self.histories.entry(t.id).or_default();
             h.push(TraceSample::of(t));
             self.zones.observe(t, h, &mut self.sink);
@@ -486,6 +506,10 @@ impl Events {
         }
         for c in &u.changes {
             let (id, why) = match *c {
+                Lifecycle::Lost(id) => {
+                    self.hand_over(id);
+                    continue;
+                }
                 Lifecycle::Deleted(id) => (id, Forget::Deleted { at_us: u.time_us }),
                 Lifecycle::Merged { from, into } => (
                     from,
@@ -505,29 +529,38 @@ impl Events {
         std::mem::take(&mut self.sink.out)
     }
 
-    /// A new track where another was updated moments before is that person again (tracking
-    /// broke, as it does when a body changes shape fast: a fall): it carries on the old one's
-    /// history, and its fall if the new track is down too, so a fall seen half by each track
-    /// still raises its alarm.
-    fn take_over(&mut self, t: &TrackSnapshot) {
-        let here = t.floor_position();
-        let from = self
+    /// A track lost where a younger one began around the moment it was last seen (within
+    /// [`TAKE_OVER_WITHIN_US`] and [`TAKE_OVER_M`]) was that person: tracking broke, as it does
+    /// when a body changes shape fast (a fall). The younger track takes the lost one's earlier
+    /// history, and its fall if the younger one is down too, so a fall seen half by each track
+    /// still raises its alarm. A track that lives on (a fragment began beside it) hands
+    /// nothing over.
+    fn hand_over(&mut self, lost: TrackId) {
+        let Some(last) = self.histories.get(&lost).and_then(|h| h.last().copied()) else {
+            return;
+        };
+        let to = self
             .histories
             .iter()
-            .filter(|(id, _)| **id < t.id)
+            .filter(|(id, _)| **id > lost)
             .filter_map(|(id, h)| {
-                let last = h.last()?;
-                let gap = t.time_us - last.t_us;
-                let d = (last.floor[0] - here[0]).hypot(last.floor[1] - here[1]);
-                ((1..=TAKE_OVER_WITHIN_US).contains(&gap) && d <= TAKE_OVER_M).then_some((*id, d))
+                let first = h.first()?;
+                let gap = (first.t_us - last.t_us).abs();
+                let d = (last.floor[0] - first.floor[0]).hypot(last.floor[1] - first.floor[1]);
+                (gap <= TAKE_OVER_WITHIN_US && d <= TAKE_OVER_M).then_some((*id, d))
             })
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(id, _)| id);
-        if let Some(from) = from {
-            let h = self.histories[&from].clone();
-            self.histories.insert(t.id, h);
-            self.falls.take_over(from, t.id, TraceSample::of(t).head_m);
-        }
+        let Some(to) = to else {
+            return;
+        };
+        let older = self.histories[&lost].clone();
+        let Some(h) = self.histories.get_mut(&to) else {
+            return;
+        };
+        h.follow(&older);
+        let head_m = h.last().map_or(f64::INFINITY, |s| s.head_m);
+        self.falls.take_over(lost, to, head_m);
     }
 
     /// Crossings so far of each count line: (zone name, in, out), in file order.
@@ -795,8 +828,9 @@ mod tests {
 
     #[test]
     fn a_fall_whose_track_breaks_on_the_way_down_still_raises_one_alarm() {
-        // Track 1 stands 1 s and drops in 0.3 s; its last update is just after the drop. Track
-        // 2 begins 0.4 s later where it lay and lies still: the same person.
+        // Track 1 stands 1 s and drops in 0.3 s; its last update is just after the drop, and
+        // fusion calls it lost 0.6 s later. Track 2 begins `gap_us` after that last update
+        // where it lay and lies still: the same person.
         let head = |s: f64| {
             if s < 1.0 {
                 1.7
@@ -810,18 +844,37 @@ mod tests {
             for i in 0..42i64 {
                 out.extend(ev.update(&posed(1, i * 33_333, [4.0, 2.0], head(i as f64 / 30.0))));
             }
-            let start = 41 * 33_333 + gap_us;
-            for i in 0..90i64 {
-                out.extend(ev.update(&posed(2, start + i * 33_333, to, 0.2)));
+            let last = 41 * 33_333;
+            let mut lost = false;
+            for i in 0..150i64 {
+                let t = last + gap_us + i * 33_333;
+                let mut u = posed(2, t, to, 0.2);
+                if !lost && t >= last + 600_000 {
+                    u.changes.push(Lifecycle::Lost(1));
+                    lost = true;
+                }
+                out.extend(ev.update(&u));
             }
             out.iter().filter(|e| e.kind.name() == "fall").count()
         };
         assert_eq!(run(400_000, [4.2, 2.1]), 1);
-        // The new track confirmed one frame after the old one's last update.
+        // The new track begins one frame after the old one's last update.
         assert_eq!(run(33_333, [4.2, 2.1]), 1);
         // A track beginning far away, or long after, is someone else lying there.
         assert_eq!(run(400_000, [6.0, 2.0]), 0);
         assert_eq!(run(5_000_000, [4.2, 2.1]), 0);
+
+        // A fragment (a seated patient's legs found as a person) beside a track that lives
+        // on takes nothing over: no fall.
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        for i in 0..150i64 {
+            out.extend(ev.update(&posed(1, i * 33_333, [4.0, 2.0], 1.3)));
+            if i >= 40 {
+                out.extend(ev.update(&posed(2, i * 33_333 + 1, [4.2, 2.1], 0.45)));
+            }
+        }
+        assert_eq!(out.iter().filter(|e| e.kind.name() == "fall").count(), 0);
     }
 
     #[test]
