@@ -282,10 +282,18 @@ impl History {
             return;
         }
         self.samples.push_back(s);
+        self.trim();
+    }
+
+    /// Drops the samples more than [`HISTORY_US`] older than the newest.
+    fn trim(&mut self) {
+        let Some(newest) = self.samples.back().map(|b| b.t_us) else {
+            return;
+        };
         while self
             .samples
             .front()
-            .is_some_and(|f| s.t_us - f.t_us > HISTORY_US)
+            .is_some_and(|f| newest - f.t_us > HISTORY_US)
         {
             self.samples.pop_front();
         }
@@ -308,15 +316,7 @@ impl History {
         for s in older.samples.iter().rev().filter(|s| s.t_us < from) {
             self.samples.push_front(*s);
         }
-        if let Some(newest) = self.samples.back().map(|b| b.t_us) {
-            while self
-                .samples
-                .front()
-                .is_some_and(|f| newest - f.t_us > HISTORY_US)
-            {
-                self.samples.pop_front();
-            }
-        }
+        self.trim();
     }
 
     /// Samples at or after `from_us`, oldest first.

@@ -959,19 +959,23 @@ fn update_track(
 fn body_velocity(cfg: &FusionConfig, tr: &Track, t: i64) -> [f64; 3] {
     let recent = |j: usize| t - tr.last_seen_us[j] <= 2 * cfg.seen_within_us;
     let torso = Joint::Torso.index();
-    let v = if recent(torso) {
-        tr.joints[torso].vel
+    let [vx, vy] = if recent(torso) {
+        let v = tr.joints[torso].vel;
+        [v[0], v[1]]
     } else {
-        let seen: Vec<usize> = (0..JOINT_COUNT).filter(|&j| recent(j)).collect();
-        if seen.is_empty() {
-            [0.0; 3]
+        let (mut sum, mut n) = ([0.0; 2], 0.0);
+        for j in (0..JOINT_COUNT).filter(|&j| recent(j)) {
+            sum[0] += tr.joints[j].vel[0];
+            sum[1] += tr.joints[j].vel[1];
+            n += 1.0;
+        }
+        if n > 0.0 {
+            [sum[0] / n, sum[1] / n]
         } else {
-            let n = seen.len() as f64;
-            let mean = |a: usize| seen.iter().map(|&j| tr.joints[j].vel[a]).sum::<f64>() / n;
-            [mean(0), mean(1), 0.0]
+            [0.0; 2]
         }
     };
-    [v[0], v[1], 0.0]
+    [vx, vy, 0.0]
 }
 
 /// The index of joint index `j`'s mirror.
