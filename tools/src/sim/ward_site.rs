@@ -40,6 +40,15 @@ pub fn host_pose(ward: &Ward, camera: usize) -> Option<Isometry3<f32>> {
 /// 1.3 m/s, Bourke et al., Med. Eng. Phys. 2008).
 pub const MAT_FALL_MIN_SPEED_M_S: f64 = 2.0;
 
+/// The name of the site's zone of bed `i` of the ward (`bed`, then `bed-2`, `bed-3`, ...).
+pub fn bed_zone_name(i: usize) -> String {
+    if i == 0 {
+        "bed".to_string()
+    } else {
+        format!("bed-{}", i + 1)
+    }
+}
+
 /// The site file of the ward with units `1..=units` on the ward's first cameras.
 pub fn site_toml(ward: &Ward, units: usize, bed_exit: &str) -> String {
     let r = &ward.room;
@@ -78,18 +87,17 @@ pub fn site_toml(ward: &Ward, units: usize, bed_exit: &str) -> String {
             q.k
         );
     }
-    let bed: Vec<[f32; 2]> = ward
-        .bed_outline
-        .iter()
-        .map(|p| host_floor(p[0], p[1]))
-        .collect();
-    let _ = writeln!(
-        s,
-        "[[zone]]\nname = \"bed\"\nkind = \"bed\"\npolygon = {}\n[zone.rules]\n\
-         bed_exit = \"{bed_exit}\"\n# Lying in bed is no fall; a head below the mattress is.\n\
-         fall_head_below_m = 0.35\nfall_still_s = 2.0\n",
-        polygon(&bed)
-    );
+    for (i, outline) in ward.beds.iter().enumerate() {
+        let bed: Vec<[f32; 2]> = outline.iter().map(|p| host_floor(p[0], p[1])).collect();
+        let _ = writeln!(
+            s,
+            "[[zone]]\nname = \"{}\"\nkind = \"bed\"\npolygon = {}\n[zone.rules]\n\
+             bed_exit = \"{bed_exit}\"\n# Lying in bed is no fall; a head below the mattress is.\n\
+             fall_head_below_m = 0.35\nfall_still_s = 2.0\n",
+            bed_zone_name(i),
+            polygon(&bed)
+        );
+    }
     for (i, mat) in ward.mats.iter().enumerate() {
         let outline: Vec<[f32; 2]> = mat.iter().map(|p| host_floor(p[0], p[1])).collect();
         let _ = writeln!(

@@ -37,6 +37,10 @@ pub enum Family {
     /// The patient sits up on the bed's edge and stays there; the bed alarms only at
     /// `out-of-bed`.
     BedEdgeStays = 1,
+    /// A two-bed ward: one patient gets out of bed and stands about beside it or towards the
+    /// other bed while the other lies still; staff may tend the one who stays. Only the
+    /// bed left alarms.
+    TwoBedWard = 15,
     /// Someone walks in and falls while walking (the world's fall, any heading).
     FallWalking = 2,
     /// Someone stands, crouches and collapses slowly to the floor.
@@ -50,6 +54,10 @@ pub enum Family {
     /// The patient sits up on the bed's edge and slides off it to the floor: a fall, and a
     /// bed exit (measured from the landing).
     FallFromBed = 12,
+    /// The bathroom door in the room's far corner: the patient gets out of bed, walks to
+    /// the bathroom and in (out of every view), and comes out again; half the time slips
+    /// and falls just outside the door, in the corner at the views' edge.
+    BathroomDoor = 16,
     /// Look-alikes: sitting down fast on the chair, crouching, bending over, lying down on
     /// the bed; nobody falls.
     LookAlikes = 5,
@@ -73,15 +81,17 @@ pub enum Family {
 
 impl Family {
     /// All families, in suite order.
-    pub const ALL: [Family; 14] = [
+    pub const ALL: [Family; 16] = [
         Family::BedExit,
         Family::BedEdgeStays,
+        Family::TwoBedWard,
         Family::FallWalking,
         Family::FallSlowCollapse,
         Family::FallFromChair,
         Family::FallBackward,
         Family::FallSideways,
         Family::FallFromBed,
+        Family::BathroomDoor,
         Family::LookAlikes,
         Family::LookAlikesFloor,
         Family::BehindFurniture,
@@ -95,12 +105,14 @@ impl Family {
         match self {
             Family::BedExit => "bed-exit",
             Family::BedEdgeStays => "bed-edge-stays",
+            Family::TwoBedWard => "two-bed-ward",
             Family::FallWalking => "fall-walking",
             Family::FallSlowCollapse => "fall-slow-collapse",
             Family::FallFromChair => "fall-from-chair",
             Family::FallBackward => "fall-backward",
             Family::FallSideways => "fall-sideways",
             Family::FallFromBed => "fall-from-bed",
+            Family::BathroomDoor => "bathroom-door",
             Family::LookAlikes => "look-alikes",
             Family::LookAlikesFloor => "look-alikes-floor",
             Family::BehindFurniture => "behind-furniture",
@@ -133,6 +145,10 @@ pub struct TruthEvent {
     pub begins_s: f64,
     /// The moment it is measured from: a fall's landing on the floor, a patient standing up.
     pub at_s: f64,
+    /// The bed a bed exit leaves (an index into the ward's beds; its alarm must name that
+    /// bed's zone, [`crate::sim::ward_site::bed_zone_name`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bed: Option<usize>,
 }
 
 /// One scenario.
@@ -343,21 +359,23 @@ fn open_floor_within(rng: &mut ChaCha8Rng, w: &Ward, margin: f32, room: f32) -> 
     fp(4.6, 1.8)
 }
 
-/// Whether floor point `p` is 0.6 m + `room` from the bed and 0.9 m + `room` from the chair.
+/// Whether floor point `p` is 0.6 m + `room` from every bed and 0.9 m + `room` from the
+/// chair.
 fn clear_of_bed_and_chair(w: &Ward, p: Point3<f32>, room: f32) -> bool {
-    let bed = w
-        .bed_outline
-        .iter()
-        .fold([f32::MAX, f32::MIN, f32::MAX, f32::MIN], |b, c| {
-            [
-                b[0].min(c[0]),
-                b[1].max(c[0]),
-                b[2].min(c[1]),
-                b[3].max(c[1]),
-            ]
-        });
     let m = 0.6 + room;
-    let in_bed = p.x > bed[0] - m && p.x < bed[1] + m && p.z > bed[2] - m && p.z < bed[3] + m;
+    let in_bed = w.beds.iter().any(|outline| {
+        let bed = outline
+            .iter()
+            .fold([f32::MAX, f32::MIN, f32::MAX, f32::MIN], |b, c| {
+                [
+                    b[0].min(c[0]),
+                    b[1].max(c[0]),
+                    b[2].min(c[1]),
+                    b[3].max(c[1]),
+                ]
+            });
+        p.x > bed[0] - m && p.x < bed[1] + m && p.z > bed[2] - m && p.z < bed[3] + m
+    });
     let by_chair = (p.x - CHAIR[0]).hypot(p.z - CHAIR[1]) < 0.9 + room;
     !in_bed && !by_chair
 }
@@ -498,12 +516,78 @@ fn units_watching(
     Ok(None)
 }
 
+/// How far the two-bed ward's second bed stands from the first, along the ward's long wall
+/// (world +x), m: beds 2.0 m long with 0.7 m between them, as two-bed rooms place them.
+const SECOND_BED_SHIFT_M: f32 = 2.7;
+/// The two-bed ward is this much wider than the demo's ward (world x), m.
+const TWO_BED_WIDER_M: f32 = 1.4;
+
+/// The demo's ward widened, with a second bed beside the first.
+fn two_bed_ward(standard: Ward) -> Result<Ward> {
+    let mut w = standard;
+    w.room.max.x += TWO_BED_WIDER_M;
+    Ok(w.with_second_bed(Vector3::new(SECOND_BED_SHIFT_M, 0.0, 0.0))?)
+}
+
+/// The bathroom's door, on the ward's right-hand wall (world +x) in its far corner: the
+/// floor point just inside it.
+const BATHROOM_DOOR: [f32; 2] = [6.55, 5.05];
+/// Where someone coming out of the bathroom may slip, in the corner by its door.
+const BY_BATHROOM: [f32; 2] = [6.0, 4.6];
+
+/// `count` units (at least one per point of `over`) that keep `watches` in view: one above
+/// each point of `over` (within 0.5 m) and the rest anywhere in the room, each with a small
+/// random tilt and turn, drawn again until the watched people are whole in some unit's image
+/// throughout; `None` when no draw does.
+fn units_over(
+    rng: &mut ChaCha8Rng,
+    count: usize,
+    room: &Room,
+    actors: &[ScriptedActor],
+    watches: &[Watch],
+    over: &[Point3<f32>],
+) -> Result<Option<Vec<Isometry3<f32>>>> {
+    let (a, b) = (room.min, room.max);
+    for _ in 0..PLACEMENT_TRIES {
+        let mut spots = Vec::new();
+        for k in 0..count.max(over.len()) {
+            let at = match over.get(k) {
+                Some(p) => {
+                    let (r, t) = (
+                        rng.random_range(0.0..0.5f32),
+                        rng.random_range(0.0..2.0 * PI),
+                    );
+                    fp(
+                        (p.x + r * t.sin()).clamp(a.x + 0.3, b.x - 0.3),
+                        (p.z + r * t.cos()).clamp(a.z + 0.3, b.z - 0.3),
+                    )
+                }
+                None => fp(
+                    rng.random_range(a.x + 1.0..b.x - 1.0),
+                    rng.random_range(a.z + 1.0..b.z - 1.0),
+                ),
+            };
+            let tilt = rng.random_range(0.0..0.08f32);
+            let dir = rng.random_range(0.0..2.0 * PI);
+            let up = rng.random_range(-0.3..0.3f32);
+            spots.push(top_rig(at, Ward::UNIT_HEIGHT, tilt, dir, up)?);
+        }
+        if watched(&spots, actors, watches) {
+            return Ok(Some(spots));
+        }
+    }
+    Ok(None)
+}
+
 /// A scenario's people before its units are placed: who does what, what truly happens, what
 /// must stay in view.
 struct Cast {
     actors: Vec<ScriptedActor>,
     truth: Vec<TruthEvent>,
     watches: Vec<Watch>,
+    /// Floor points far apart (two beds; a bed and a door) that the site puts a unit above
+    /// each of, as a ward installs them; the units of a layout otherwise.
+    over: Vec<Point3<f32>>,
     duration_s: f64,
     bed_exit_level: &'static str,
     /// Furniture beyond the ward's own.
@@ -518,6 +602,7 @@ impl Cast {
             actors: Vec::new(),
             truth: Vec::new(),
             watches: Vec::new(),
+            over: Vec::new(),
             duration_s: 0.0,
             bed_exit_level: "rising",
             furniture: Vec::new(),
@@ -529,14 +614,24 @@ impl Cast {
         self.watches.push(Watch { actor, from, to });
     }
 
-    /// A true event of `actor` beginning at `begins` and measured from `at` (timeline s).
+    /// A true event of `actor` beginning at `begins` and measured from `at` (timeline s); a
+    /// bed exit leaves the ward's own bed.
     fn happens(&mut self, kind: TruthKind, actor: usize, begins: f32, at: f32) {
         self.truth.push(TruthEvent {
             kind,
             actor,
             begins_s: f64::from(begins),
             at_s: f64::from(at),
+            bed: (kind == TruthKind::BedExit).then_some(0),
         });
+    }
+
+    /// `actor` leaves bed `bed`: sits up at `begins`, stands at `at`.
+    fn leaves_bed(&mut self, actor: usize, bed: usize, begins: f32, at: f32) {
+        self.happens(TruthKind::BedExit, actor, begins, at);
+        if let Some(e) = self.truth.last_mut() {
+            e.bed = Some(bed);
+        }
     }
 }
 
@@ -564,11 +659,19 @@ impl Scenario {
 
     fn generate_in(family: Family, seed: u64, period: f32) -> Result<Scenario> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (family as u64) << 48);
-        let base = Ward::standard().context("building the ward")?;
-        let bed = bed_places(&base)?;
+        let standard = Ward::standard().context("building the ward")?;
+        let bed = bed_places(&standard)?;
+        let base = if family == Family::TwoBedWard {
+            two_bed_ward(standard)?
+        } else {
+            standard
+        };
         let unit_count = match family {
             Family::UnderAndEdges => rng.random_range(1..=2),
-            Family::Crossing | Family::Group => rng.random_range(2..=4),
+            // Two places far apart: two beds, a bed and the bathroom door.
+            Family::Crossing | Family::Group | Family::TwoBedWard | Family::BathroomDoor => {
+                rng.random_range(2..=4)
+            }
             _ => rng.random_range(1..=4),
         };
         for _ in 0..CAST_TRIES {
@@ -582,6 +685,14 @@ impl Scenario {
             let placed = match first {
                 Some(u) => Some(u),
                 None if cast.watches.is_empty() => Some(units(&mut rng, unit_count)?),
+                None if !cast.over.is_empty() => units_over(
+                    &mut rng,
+                    unit_count,
+                    &base.room,
+                    &cast.actors,
+                    &cast.watches,
+                    &cast.over,
+                )?,
                 None => units_watching(
                     &mut rng,
                     unit_count,
@@ -772,6 +883,126 @@ fn cast(
             c.happens(TruthKind::Fall, 0, slide, landed);
             c.watch(0, sit - 1.0, landed + 3.0);
             c.duration_s = f64::from(landed) + 8.0;
+        }
+        Family::TwoBedWard => {
+            let shift = Vector3::new(SECOND_BED_SHIFT_M, 0.0, 0.0);
+            let leaver = rng.random_range(0..2usize);
+            let sit = rng.random_range(6.0..10.0f32);
+            let stand = sit + rng.random_range(2.5..6.0f32);
+            let mut back = stand;
+            for k in 0..2 {
+                let d = shift * k as f32;
+                let lie = hold(Action::LieBed, bed.lie.0 + d, bed.lie.1);
+                // The second patient is built like the first (so lies on the bed the same
+                // way), dressed differently.
+                let body = if k == 0 {
+                    bed.body
+                } else {
+                    Body {
+                        look: Look::random(rng),
+                        ..bed.body
+                    }
+                };
+                let mut p = Timeline::absent_until(0.0);
+                if k == leaver {
+                    let (edge, heading) = (bed.edge.0 + d, bed.edge.1);
+                    // Out into the room, or part of the way towards the other bed.
+                    let towards = if k == 0 { shift } else { -shift };
+                    let beside = edge
+                        + Vector3::new(heading.sin(), 0.0, heading.cos())
+                            * rng.random_range(1.0..1.4f32)
+                        + towards * rng.random_range(0.0..0.5f32);
+                    p.push(sit, lie)
+                        .push(stand - sit, hold(Action::SitBedEdge, edge, heading))
+                        .push(2.0, hold(Action::Standing, edge, heading))
+                        .walk(edge, beside)
+                        .push(
+                            rng.random_range(2.0..5.0),
+                            hold(Action::Standing, beside, facing(beside, edge)),
+                        )
+                        .walk(beside, edge)
+                        .push(3.0, hold(Action::SitBedEdge, edge, heading));
+                    back = p.t;
+                }
+                let name = ["patient-1", "patient-2"][k];
+                c.actors
+                    .push(actor(name, body, bed.mattress, p.finish(lie)));
+            }
+            c.leaves_bed(leaver, leaver, sit, stand);
+            // Both beds in view while one patient gets up: the other must stay quiet.
+            c.watch(0, sit - 1.0, stand + 2.0);
+            c.watch(1, sit - 1.0, stand + 2.0);
+            c.over = vec![bed.lie.0, bed.lie.0 + shift];
+            if rng.random_bool(0.5) {
+                // Staff tend the patient who stays.
+                let stays = 1 - leaver;
+                let edge = bed.edge.0 + shift * stays as f32;
+                let at = edge + Vector3::new(if stays == 0 { -0.9 } else { 0.9 }, 0.0, -0.7);
+                let lie_at = bed.lie.0 + shift * stays as f32;
+                let mut s = Timeline::absent_until(rng.random_range(0.0..3.0));
+                s.walk(door, at)
+                    .push(
+                        rng.random_range(3.0..8.0),
+                        hold(Action::ReachForward, at, facing(at, lie_at)),
+                    )
+                    .walk(at, door);
+                c.actors
+                    .push(actor("staff", random_body(rng)?, 0.55, s.gone()));
+            }
+            c.duration_s = f64::from(back) + 4.0;
+        }
+        Family::BathroomDoor => {
+            // Out of bed (a bed exit), to the bathroom and in, out again after a while, and
+            // back to bed, or a slip in the corner by the door.
+            let sit = rng.random_range(5.0..8.0f32);
+            let stand = sit + rng.random_range(2.0..4.0f32);
+            let (edge, heading) = bed.edge;
+            let (door_in, by) = (
+                fp(BATHROOM_DOOR[0], BATHROOM_DOOR[1]),
+                fp(BY_BATHROOM[0], BY_BATHROOM[1]),
+            );
+            c.happens(TruthKind::BedExit, 0, sit, stand);
+            let mut p = Timeline::absent_until(0.0);
+            p.push(sit, hold(Action::LieBed, bed.lie.0, bed.lie.1))
+                .push(stand - sit, hold(Action::SitBedEdge, edge, heading))
+                .push(1.5, hold(Action::Standing, edge, heading))
+                .walk(edge, by)
+                .walk(by, door_in)
+                .push(1.0, hold(Action::Standing, door_in, PI * 0.5))
+                .push(rng.random_range(8.0..25.0), Doing::Absent)
+                .push(1.0, hold(Action::Standing, door_in, -PI * 0.5))
+                .walk(door_in, by);
+            let falls = rng.random_bool(0.5);
+            let (stretches, end) = if falls {
+                p.push(0.5, hold(Action::Standing, by, PI * 1.25));
+                let begins = p.t;
+                // Forwards into the room, or backwards facing the door.
+                let last = if rng.random_bool(0.5) {
+                    hold(Action::Falling, by, PI * rng.random_range(1.05..1.4f32))
+                } else {
+                    perform(
+                        Action::FallingBackward,
+                        ON_THE_BACK,
+                        rng.random_range(0..2),
+                        by,
+                        PI * rng.random_range(0.1..0.4f32),
+                    )
+                };
+                c.happens(TruthKind::Fall, 0, begins, begins + 1.2);
+                c.watch(0, begins - 1.0, begins + 4.2);
+                (p.finish(last), begins + 1.2 + 8.0)
+            } else {
+                p.walk(by, edge)
+                    .push(3.0, hold(Action::SitBedEdge, edge, heading));
+                let end = p.t + 4.0;
+                (p.finish(hold(Action::LieBed, bed.lie.0, bed.lie.1)), end)
+            };
+            c.actors
+                .push(actor("patient", bed.body, bed.mattress, stretches));
+            c.watch(0, sit - 1.0, stand + 1.5);
+            // A unit over the bed and one over the corner by the bathroom.
+            c.over = vec![edge, by];
+            c.duration_s = f64::from(end);
         }
         Family::LookAlikesFloor => {
             // Kneels (to look under something), gets up, then lies down on an exercise mat:
@@ -1290,7 +1521,7 @@ mod tests {
                 j[joint::HEAD]
             );
             assert!(
-                !inside(&s.world.bed_outline, torso.x, torso.z),
+                !inside(&s.world.beds[0], torso.x, torso.z),
                 "{}: torso {torso:?} on the bed",
                 s.name
             );
@@ -1309,7 +1540,7 @@ mod tests {
             let r = &s.world.room;
             for c in mat {
                 assert!(c[0] > r.min.x && c[0] < r.max.x && c[1] > r.min.z && c[1] < r.max.z);
-                assert!(!inside(&s.world.bed_outline, c[0], c[1]), "{}", s.name);
+                assert!(!inside(&s.world.beds[0], c[0], c[1]), "{}", s.name);
             }
             let a = &s.world.actors[0];
             let kinds = [
@@ -1395,7 +1626,7 @@ mod tests {
                 };
                 let torso = p.posed(1).joints[joint::TORSO];
                 assert!(
-                    !inside(&s.world.bed_outline, torso.x, torso.z),
+                    !inside(&s.world.beds[0], torso.x, torso.z),
                     "{}: in the bed",
                     s.name
                 );
@@ -1414,6 +1645,76 @@ mod tests {
             .iter()
             .filter(|j| s.world.in_unit_view(j, i, Intrinsics::itop()))
             .count()
+    }
+
+    #[test]
+    fn the_two_bed_ward_and_the_bathroom_door_do_what_they_are_named() {
+        use crate::sim::ward_site::site_toml;
+        for seed in 1..=8 {
+            let s = Scenario::generate(Family::TwoBedWard, seed).unwrap();
+            assert_eq!(s.world.beds.len(), 2, "{}", s.name);
+            let [e] = s.truth[..] else {
+                panic!("{}: {:?}", s.name, s.truth)
+            };
+            let (leaver, stays) = (e.actor, 1 - e.actor);
+            assert_eq!((e.kind, e.bed), (TruthKind::BedExit, Some(leaver)));
+            // Each patient lies in their own bed; the one who stays lies there throughout.
+            for (k, bed) in s.world.beds.iter().enumerate() {
+                let torso = s.world.actors[k].person_at(1.0).unwrap().posed(1).joints[joint::TORSO];
+                assert!(inside(bed, torso.x, torso.z), "{}: patient {k}", s.name);
+            }
+            let mut t = 0.0;
+            while t < s.duration_s as f32 {
+                assert_eq!(
+                    s.world.actors[stays].action_at(t),
+                    Some(Action::LieBed),
+                    "{} at {t}",
+                    s.name
+                );
+                t += 0.5;
+            }
+            let a = &s.world.actors[leaver];
+            assert_eq!(a.action_at(e.at_s as f32 + 0.1), Some(Action::Standing));
+            // The site names the second bed's zone, as the alarm must.
+            let site = host::site::Site::parse(
+                &site_toml(&s.world, s.world.units.len(), s.bed_exit_level),
+                std::path::Path::new("site.toml"),
+            )
+            .unwrap();
+            let beds: Vec<&str> = site
+                .zones
+                .iter()
+                .filter(|z| z.kind == host::site::ZoneKind::Bed)
+                .map(|z| z.name.as_str())
+                .collect();
+            assert_eq!(beds, ["bed", "bed-2"]);
+
+            let s = Scenario::generate(Family::BathroomDoor, seed).unwrap();
+            let a = &s.world.actors[0];
+            assert_eq!(s.truth[0].kind, TruthKind::BedExit);
+            // Gone into the bathroom for a while, from its door, and back out of it.
+            let stand = s.truth[0].at_s as f32;
+            let gone: Vec<f32> = (0..400)
+                .map(|i| i as f32 * 0.1)
+                .filter(|&t| t > stand && a.person_at(t).is_none())
+                .collect();
+            let (first, last) = (gone[0], gone[gone.len() - 1]);
+            assert!(last - first > 7.0, "{}: in for {first}-{last}", s.name);
+            for t in [first - 0.3, last + 0.3] {
+                let torso = a.person_at(t).unwrap().posed(1).joints[joint::TORSO];
+                let at_door = (torso.x - BATHROOM_DOOR[0]).hypot(torso.z - BATHROOM_DOOR[1]);
+                assert!(at_door < 0.3, "{}: {at_door} m from the door", s.name);
+            }
+            if let Some(f) = s.truth.iter().find(|e| e.kind == TruthKind::Fall) {
+                assert!(f.begins_s > f64::from(last));
+                let j = a.person_at(f.at_s as f32 + 0.5).unwrap().posed(1).joints;
+                let (head, r) = (j[joint::HEAD], &s.world.room);
+                assert!(head.y < 0.5, "{}: head {head:?}", s.name);
+                assert!(
+                    head.x > r.min.x && head.x < r.max.x && head.z > r.min.z && head.z < r.max.z
+                );
+            }
+        }
     }
 
     #[test]

@@ -193,7 +193,12 @@ impl Scorer {
             };
             let hit = self.alarms.iter().enumerate().find(|(k, (us, e))| {
                 let at = to_timeline(*us);
-                !used[*k] && e.kind.name() == kind && at >= t.begins_s && at <= t.at_s + window
+                let zone = t.bed.map(crate::sim::ward_site::bed_zone_name);
+                !used[*k]
+                    && e.kind.name() == kind
+                    && (zone.is_none() || e.zone == zone)
+                    && at >= t.begins_s
+                    && at <= t.at_s + window
             });
             let alarm_after_s = hit.map(|(k, (us, _))| {
                 used[k] = true;

@@ -19,7 +19,8 @@ use super::camera::{top_rig, Camera, Intrinsics};
 use super::look::Look;
 use super::pose::{Action, Motion, MotionParams, Pose, Support};
 use super::scene::{
-    bed_edge_pose, lying_bed_pose, seat_height, support_furniture, Person, Room, Scene, BED_WIDTH,
+    bed, bed_edge_pose, lying_bed_pose, seat_height, support_furniture, Person, Room, Scene,
+    BED_WIDTH,
 };
 use super::surface::Primitive;
 use super::WorldError;
@@ -218,8 +219,9 @@ pub struct Ward {
     pub room: Room,
     /// Bed, chair and the rest of the fixed furniture.
     pub furniture: Vec<Primitive>,
-    /// Floor outline of the bed (world x, z), corners in order.
-    pub bed_outline: [[f32; 2]; 4],
+    /// Floor outlines of the beds (world x, z), corners in order; the first is the ward's
+    /// own bed, the one its patient lies in.
+    pub beds: Vec<[[f32; 2]; 4]>,
     /// Floor outlines of the exercise mats the site marks (world x, z, corners in order):
     /// lying down on one on purpose is no fall.
     pub mats: Vec<[[f32; 2]; 4]>,
@@ -473,7 +475,7 @@ impl Ward {
         Ok(Ward {
             room,
             furniture,
-            bed_outline,
+            beds: vec![bed_outline],
             mats: Vec::new(),
             units,
             actors,
@@ -540,12 +542,53 @@ impl Ward {
         Ok(Ward {
             room,
             furniture: Vec::new(),
-            bed_outline: [[0.2, 0.2], [0.4, 0.2], [0.4, 0.4], [0.2, 0.4]],
+            beds: Vec::new(),
             mats: Vec::new(),
             units,
             actors,
             period_s: Self::PERIOD_S,
         })
+    }
+
+    /// This ward with a second bed like its own (same make and mattress height) `shift`
+    /// along the floor from it, as in a two-bed ward; its outline is appended to
+    /// [`Ward::beds`]. A person lying or sitting on the first bed at `shift` from where they
+    /// were lies or sits on the second.
+    ///
+    /// # Errors
+    /// If the ward has no bed or no patient (the demo's ward has both).
+    pub fn with_second_bed(mut self, shift: Vector3<f32>) -> Result<Ward, WorldError> {
+        let (Some(own), Some(patient)) = (self.beds.first().copied(), self.actors.first()) else {
+            return Err(WorldError::BadScene(
+                "a second bed copies the ward's own bed and its patient's mattress".into(),
+            ));
+        };
+        let centre = own.iter().fold(Vector3::zeros(), |c, p| {
+            c + Vector3::new(p[0], 0.0, p[1]) / 4.0
+        });
+        let head_end = Vector3::new(
+            (own[0][0] + own[1][0]) / 2.0,
+            0.0,
+            (own[0][1] + own[1][1]) / 2.0,
+        ) - centre;
+        let yaw = head_end.x.atan2(head_end.z);
+        let at = Point3::from(centre + shift);
+        self.furniture.extend(
+            bed(
+                at,
+                yaw,
+                patient.bed_height,
+                BED_WIDTH,
+                2.0 * head_end.norm(),
+            )
+            .into_iter()
+            .map(|p| Primitive {
+                reflectance: 0.75,
+                ..p
+            }),
+        );
+        self.beds.push(own.map(|[x, z]| [x + shift.x, z + shift.z]));
+        Ok(self)
     }
 
     /// Timeline time at scene time `t` (seconds since the start), or `None` while the room is
@@ -686,6 +729,51 @@ mod tests {
     }
 
     #[test]
+    fn a_second_bed_is_the_first_moved_and_holds_a_patient_moved_with_it() {
+        let w = ward();
+        let shift = Vector3::new(2.3, 0.0, 0.0);
+        let two = w.clone().with_second_bed(shift).expect("a second bed");
+        assert_eq!(two.beds.len(), 2);
+        for (a, b) in w.beds[0].iter().zip(&two.beds[1]) {
+            assert!((b[0] - a[0] - 2.3).abs() < 1e-5 && (b[1] - a[1]).abs() < 1e-5);
+        }
+        // The patient's lying, moved by the shift, rests on the new bed's mattress: nothing of
+        // the body sinks into it and the body rests on it, not in the air.
+        let lying = w.actors[0].stretches[0].doing;
+        let Doing::Hold {
+            action,
+            anchor,
+            heading,
+        } = lying
+        else {
+            panic!("{lying:?}")
+        };
+        assert_eq!(action, Action::LieBed);
+        let mut moved = two.clone();
+        moved.actors.truncate(1);
+        moved.actors[0].stretches = vec![stretch(
+            0.0,
+            Ward::PERIOD_S,
+            hold(action, anchor + shift, heading),
+        )];
+        let (scene, _) = moved.scene_at(Ward::EMPTY_S + 1.0);
+        let lowest = crate::world::surface::min_y(&scene.people[0].primitives);
+        assert!(
+            (lowest - w.actors[0].bed_height).abs() < 1e-3,
+            "lowest {lowest}"
+        );
+        // The new bed is the first one's solids moved by the shift.
+        let new_bed = &two.furniture[w.furniture.len()..];
+        assert!(!new_bed.is_empty());
+        for (old, new) in w.furniture.iter().zip(new_bed) {
+            let (a, b) = (old.solid.aabb(), new.solid.aabb());
+            assert!((b.0 - a.0 - shift).norm() < 1e-4 && (b.1 - a.1 - shift).norm() < 1e-4);
+        }
+        // A ward without a bed has nothing to copy.
+        assert!(Ward::crowd(2).unwrap().with_second_bed(shift).is_err());
+    }
+
+    #[test]
     fn the_patient_lies_on_the_bed_and_sits_on_its_edge() {
         let w = ward();
         let t = Ward::EMPTY_S + 5.0;
@@ -697,7 +785,7 @@ mod tests {
             "lowest {lowest}"
         );
         let inside = |x: f32, z: f32| {
-            let o = &w.bed_outline;
+            let o = &w.beds[0];
             // Convex quad: the point is on the same side of every edge.
             let side =
                 |a: [f32; 2], b: [f32; 2]| (b[0] - a[0]) * (z - a[1]) - (b[1] - a[1]) * (x - a[0]);
