@@ -197,9 +197,7 @@ impl FrameProcessor {
                 confidence: e
                     .visibility
                     .map(|a| (a.clamp(0.0, 1.0) * 255.0).round() as u8),
-                // A head and shoulders from above is about 0.1 m^2: smaller regions are
-                // less certainly a person.
-                score: ((p.area / 0.1).min(1.0) * 255.0).round() as u8,
+                score: person_score(p, w, h),
             };
             out.push(person);
         }
@@ -208,6 +206,24 @@ impl FrameProcessor {
             people: out,
         }
     }
+}
+
+/// A region this close to the image's border, pixels, is cut by it.
+const CUT_MARGIN_PX: usize = 2;
+/// The score of a region the image's border cuts, as a share of a whole one's: the model
+/// made a whole skeleton of the part in view (a sitting patient's knees at the image's
+/// corner read as a small person lying down), so the host weighs it accordingly.
+const CUT_SCORE_SHARE: f32 = 0.4;
+
+/// How certainly region `p` of a `w` x `h` frame is one whole person ([`Person::score`]): a
+/// head and shoulders from above is about 0.1 m^2, so smaller regions are less certainly a
+/// person, and a region the border cuts is only part of one.
+fn person_score(p: &crate::people::Person, w: usize, h: usize) -> u8 {
+    let (u0, v0, u1, v1) = p.bbox;
+    let m = CUT_MARGIN_PX;
+    let cut = u0 < m || v0 < m || u1 + m >= w || v1 + m >= h;
+    let share = if cut { CUT_SCORE_SHARE } else { 1.0 };
+    ((p.area / 0.1).min(1.0) * share * 255.0).round() as u8
 }
 
 /// Keeps a person's wire index while the unit keeps seeing them: each person goes to the
@@ -287,6 +303,30 @@ fn to_model_resolution(f: &DepthFrame) -> (Vec<f32>, usize, usize, Camera) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_region_the_image_border_cuts_scores_lower() {
+        let region = |bbox, area| crate::people::Person {
+            pixels: Vec::new(),
+            centroid: [0.0, 0.0, 2.0],
+            area,
+            bbox,
+        };
+        let (w, h) = (320, 240);
+        assert_eq!(person_score(&region((100, 80, 180, 200), 0.3), w, h), 255);
+        // Too small to be surely a person: half the area, half the score.
+        assert_eq!(person_score(&region((100, 80, 180, 200), 0.05), w, h), 128);
+        // Cut by any of the four borders.
+        for bbox in [
+            (0, 80, 60, 200),
+            (100, 1, 180, 200),
+            (250, 80, 318, 200),
+            (100, 80, 180, 239),
+        ] {
+            assert_eq!(person_score(&region(bbox, 0.3), w, h), 102, "{bbox:?}");
+        }
+        assert_eq!(person_score(&region((2, 2, 317, 237), 0.3), w, h), 255);
+    }
 
     #[test]
     fn indices_follow_people_and_reuse_free_numbers() {

@@ -124,7 +124,9 @@ pub struct Person {
     pub visible: VisibilityMask,
     /// Per-joint confidence, 0 = none, 255 = certain.
     pub confidence: [u8; JOINT_COUNT],
-    /// Confidence that this is a person at all, 0..=255.
+    /// Confidence that this is one whole person, 0..=255: lower for a region too small to
+    /// be surely a person, and for one the image's border cuts (only part of the person is
+    /// in view, yet the joints are a whole skeleton's).
     pub score: u8,
 }
 

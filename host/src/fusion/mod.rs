@@ -146,6 +146,9 @@ pub struct FusionConfig {
     /// A view's joints all grow by (1 + this x the share of its joints outside the image)²:
     /// a person half out of the image is a poor measurement of every joint.
     pub truncation_gain: f64,
+    /// A view's joints all grow by (255 / its score) to this power: the unit's own word
+    /// that the region is small or cut by its image's border (`protocol::Person::score`).
+    pub score_power: f64,
     /// A view whose joints' mean squared residual against the track (per axis, in units of
     /// the predicted variance plus the measurement's) exceeds this has every variance grown
     /// by the square of the excess (a view that disagrees as a whole counts for little). The
@@ -190,6 +193,7 @@ impl Default for FusionConfig {
             max_lateness_us: 500_000,
             edge_gain: 20.0,
             truncation_gain: 4.0,
+            score_power: 2.0,
             robust_chi2: 1.0,
             mirror_ratio: 0.5,
             walking_mps: 0.6,
@@ -913,7 +917,9 @@ fn update_track(
     } else {
         o
     };
-    let robust = robust_scale(cfg, tr, o, dt, behind);
+    // The unit's word that the region is partial weighs on top of how far the view is
+    // off: inflating the variance first would make it look less far off.
+    let robust = robust_scale(cfg, tr, o, dt, behind) * partial_scale(cfg, o.score);
     for j in 0..JOINT_COUNT {
         let f = &mut tr.joints[j];
         f.predict(dt, q_of(cfg, j));
@@ -950,6 +956,11 @@ fn update_track(
         _ => {}
     }
     turned
+}
+
+/// How much a view's variances grow for its score: (255 / score) to `score_power`.
+fn partial_scale(cfg: &FusionConfig, score: u8) -> f64 {
+    (255.0 / f64::from(score.max(1))).powf(cfg.score_power)
 }
 
 /// How the body moves, for the joints no view has seen lately: over the floor as the torso

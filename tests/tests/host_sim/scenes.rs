@@ -315,7 +315,9 @@ fn person(index: u8, joints_m: &[[f32; 3]; JOINT_COUNT], hidden: &[Joint]) -> Pe
         joints: Joints::from_metres(joints_m),
         visible: VisibilityMask::from_flags(&visible),
         confidence,
-        score: 200,
+        // A whole person in view (the unit lowers it for a small region or one its image's
+        // border cuts).
+        score: 255,
     }
 }
 
@@ -668,6 +670,66 @@ fn a_view_that_disagrees_as_a_whole_or_places_joints_outside_its_image_counts_fo
     // A right third view changes nothing.
     let right = fused_with_a_third_view(|u| (standing_camera_joints(u, at, 0.0), None));
     assert!(right < 0.02, "{right}");
+}
+
+#[test]
+fn a_view_the_image_border_cuts_counts_for_less_than_a_whole_one() {
+    // Four units see one person standing still. Units 3 and 4 see only part of them (their
+    // regions touch their images' borders) and report a whole skeleton 0.5 m too low, as the
+    // model reads a sitting patient's knees at an image's corner. Their scores say so: the
+    // track should follow the units that see the whole person.
+    let units = [
+        SimUnitConfig::new(1, [2.0, 2.0, 2.8]),
+        SimUnitConfig::new(2, [2.6, 2.0, 2.8]),
+        SimUnitConfig::new(3, [3.4, 2.2, 2.8]),
+        SimUnitConfig::new(4, [1.2, 2.4, 2.8]),
+    ];
+    let site = site_of(&units);
+    let at = [2.3, 2.2];
+    let truth = Walker {
+        start: at,
+        velocity: [0.0, 0.0],
+        scale: 1.0,
+        phase: 0.0,
+    }
+    .joints_at(0.0);
+    let run = |cut_score: u8| {
+        let mut f = Fusion::new(&site, FusionConfig::default());
+        for k in 0..80i64 {
+            let t = 1_000_000 + k * 25_000;
+            let u = &units[(k % 4) as usize];
+            let inv = u.pose.inverse();
+            let (world, score) = if u.id.0 >= 3 {
+                (truth.map(|p| [p[0], p[1], p[2] - 0.5]), cut_score)
+            } else {
+                (truth, 255)
+            };
+            let cam = world.map(|p| {
+                let c = inv * Point3::from(p);
+                [c.x as f32, c.y as f32, c.z as f32]
+            });
+            let mut people = heapless::Vec::new();
+            people
+                .push(Person {
+                    score,
+                    ..person(0, &cam, &[])
+                })
+                .unwrap();
+            f.update(&view_frame(u.id, k as u32, t, people));
+        }
+        let tracks = f.tracks();
+        assert_eq!(tracks.len(), 1, "{tracks:?}");
+        let head = Joint::Head.index();
+        (tracks[0].joints[head][2] - truth[head][2]).abs()
+    };
+    let whole = run(255);
+    let cut = run(102);
+    // Taken as whole, two low views of four drag the head down, robust fusion or not.
+    assert!(whole > 0.07, "{whole}");
+    assert!(
+        cut < 0.3 * whole && cut < 0.03,
+        "cut {cut} m against whole {whole} m"
+    );
 }
 
 /// The same skeleton with left and right exchanged (the model's mistake seen from above).
