@@ -261,7 +261,8 @@ impl SimUnit {
                 joints: Joints::from_metres(&cam),
                 visible: VisibilityMask::from_flags(&flags),
                 confidence,
-                score: 220,
+                // Whole in view, as the real unit scores a region its image's border does not cut.
+                score: u8::MAX,
             });
         }
         seen

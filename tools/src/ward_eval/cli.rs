@@ -19,7 +19,7 @@ pub struct WardEvalArgs {
     /// The small subset (one scenario of every family) that CI runs.
     #[arg(long)]
     pub quick: bool,
-    /// Scenarios of every family (the full suite: 12, 192 scenarios).
+    /// Scenarios of every family (the full suite: 12, 204 scenarios).
     #[arg(long, default_value_t = 12)]
     pub per_family: usize,
     /// First seed.

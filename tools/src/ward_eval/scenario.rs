@@ -67,8 +67,12 @@ pub enum Family {
     /// People at a bedside cabinet that hides their legs from a unit's slanted view: standing
     /// and reaching at it, walking round it, and half the time a fall beside it.
     BehindFurniture = 14,
-    /// 5-10 people crossing the room like a corridor or a shop aisle.
+    /// 5-10 people crossing the ward's room from wall to wall.
     Crossing = 6,
+    /// A shop aisle (10 m x 2.6 m, shelving along both long walls, 2-4 units in a row above
+    /// it): 5-10 people walk its length both ways at staggered times, passing each other;
+    /// some stop to take something off a shelf (reaching, reaching up, bending, crouching).
+    Aisle = 17,
     /// A group of 3-4 standing close together, then leaving.
     Group = 7,
     /// One person directly under a unit, then at the edges of the views (partly out of view).
@@ -81,7 +85,7 @@ pub enum Family {
 
 impl Family {
     /// All families, in suite order.
-    pub const ALL: [Family; 16] = [
+    pub const ALL: [Family; 17] = [
         Family::BedExit,
         Family::BedEdgeStays,
         Family::TwoBedWard,
@@ -96,6 +100,7 @@ impl Family {
         Family::LookAlikesFloor,
         Family::BehindFurniture,
         Family::Crossing,
+        Family::Aisle,
         Family::Group,
         Family::UnderAndEdges,
     ];
@@ -117,6 +122,7 @@ impl Family {
             Family::LookAlikesFloor => "look-alikes-floor",
             Family::BehindFurniture => "behind-furniture",
             Family::Crossing => "crossing",
+            Family::Aisle => "aisle",
             Family::Group => "group",
             Family::UnderAndEdges => "under-and-edges",
             Family::Quiet => "quiet",
@@ -529,6 +535,62 @@ fn two_bed_ward(standard: Ward) -> Result<Ward> {
     Ok(w.with_second_bed(Vector3::new(SECOND_BED_SHIFT_M, 0.0, 0.0))?)
 }
 
+/// The shop aisle's length (world x) and width (world z), m.
+const AISLE_LENGTH_M: f32 = 10.0;
+const AISLE_WIDTH_M: f32 = 2.6;
+/// Depth of the shelving along its walls, m.
+const SHELF_DEPTH_M: f32 = 0.4;
+
+/// A shop aisle: a room of its own, the ward's height, with shelving 1.5 m high along both
+/// long walls and no bed.
+fn aisle(standard: Ward) -> Ward {
+    let room = Room {
+        min: Point3::new(0.0, 0.0, 0.0),
+        max: Point3::new(AISLE_LENGTH_M, standard.room.max.y, AISLE_WIDTH_M),
+        ..standard.room
+    };
+    let mut furniture = Vec::new();
+    for (z, yaw) in [
+        (SHELF_DEPTH_M / 2.0, 0.0),
+        (AISLE_WIDTH_M - SHELF_DEPTH_M / 2.0, PI),
+    ] {
+        for k in 0..7 {
+            let x = 0.9 + k as f32 * 1.35;
+            furniture.extend(cabinet(fp(x, z), yaw, 1.2, SHELF_DEPTH_M, 1.5));
+        }
+    }
+    Ward {
+        room,
+        furniture,
+        beds: Vec::new(),
+        mats: Vec::new(),
+        actors: Vec::new(),
+        ..standard
+    }
+}
+
+/// `count` units in a row along the middle of a long room (world x), overlapping (1.4 m
+/// apart) or not (2.7 m), each with a small random offset, tilt and turn.
+fn units_in_a_row(rng: &mut ChaCha8Rng, count: usize, room: &Room) -> Result<Vec<Isometry3<f32>>> {
+    let spacing = if rng.random_bool(0.5) { 1.4 } else { 2.7 };
+    let (mid_x, mid_z) = (
+        (room.min.x + room.max.x) / 2.0,
+        (room.min.z + room.max.z) / 2.0,
+    );
+    (0..count)
+        .map(|k| {
+            let x = mid_x
+                + (k as f32 - (count as f32 - 1.0) / 2.0) * spacing
+                + rng.random_range(-0.2..0.2f32);
+            let z = mid_z + rng.random_range(-0.15..0.15f32);
+            let tilt = rng.random_range(0.0..0.08f32);
+            let dir = rng.random_range(0.0..2.0 * PI);
+            let up = rng.random_range(-0.3..0.3f32);
+            Ok(top_rig(fp(x, z), Ward::UNIT_HEIGHT, tilt, dir, up)?)
+        })
+        .collect()
+}
+
 /// The bathroom's door, on the ward's right-hand wall (world +x) in its far corner: the
 /// floor point just inside it.
 const BATHROOM_DOOR: [f32; 2] = [6.55, 5.05];
@@ -661,17 +723,19 @@ impl Scenario {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (family as u64) << 48);
         let standard = Ward::standard().context("building the ward")?;
         let bed = bed_places(&standard)?;
-        let base = if family == Family::TwoBedWard {
-            two_bed_ward(standard)?
-        } else {
-            standard
+        let base = match family {
+            Family::TwoBedWard => two_bed_ward(standard)?,
+            Family::Aisle => aisle(standard),
+            _ => standard,
         };
         let unit_count = match family {
             Family::UnderAndEdges => rng.random_range(1..=2),
             // Two places far apart: two beds, a bed and the bathroom door.
-            Family::Crossing | Family::Group | Family::TwoBedWard | Family::BathroomDoor => {
-                rng.random_range(2..=4)
-            }
+            Family::Crossing
+            | Family::Group
+            | Family::TwoBedWard
+            | Family::BathroomDoor
+            | Family::Aisle => rng.random_range(2..=4),
             _ => rng.random_range(1..=4),
         };
         for _ in 0..CAST_TRIES {
@@ -684,6 +748,9 @@ impl Scenario {
             let cast = cast(family, &mut rng, &base, &bed, first.as_deref(), period)?;
             let placed = match first {
                 Some(u) => Some(u),
+                None if family == Family::Aisle => {
+                    Some(units_in_a_row(&mut rng, unit_count, &base.room)?)
+                }
                 None if cast.watches.is_empty() => Some(units(&mut rng, unit_count)?),
                 None if !cast.over.is_empty() => units_over(
                     &mut rng,
@@ -1172,6 +1239,51 @@ fn cast(
                 };
                 let mut p = Timeline::absent_until(k as f32 * rng.random_range(0.8..2.0));
                 p.walk(from, to);
+                last = last.max(p.t);
+                let name = ["p1", "p2", "p3", "p4", "p5", "p6", "p7", "p8", "p9", "p10"][k];
+                c.actors
+                    .push(actor(name, random_body(rng)?, 0.55, p.gone()));
+            }
+            c.duration_s = f64::from(last) + 1.0;
+        }
+        Family::Aisle => {
+            let n = rng.random_range(5..=10);
+            let (a, b) = (base.room.min, base.room.max);
+            let walkway = (a.z + SHELF_DEPTH_M + 0.3, b.z - SHELF_DEPTH_M - 0.3);
+            let mut last = 0.0f32;
+            for k in 0..n {
+                let lane = rng.random_range(walkway.0..walkway.1);
+                let drift = rng.random_range(-0.3..0.3f32);
+                let ends = (
+                    fp(a.x + 0.3, lane),
+                    fp(b.x - 0.3, (lane + drift).clamp(walkway.0, walkway.1)),
+                );
+                let (from, to) = if rng.random_bool(0.5) {
+                    ends
+                } else {
+                    (ends.1, ends.0)
+                };
+                let mut p = Timeline::absent_until(k as f32 * rng.random_range(0.8..2.0));
+                if rng.random_bool(0.4) {
+                    // Stops partway at a shelf, facing it, to take something off it.
+                    let x = from.x + (to.x - from.x) * rng.random_range(0.3..0.7f32);
+                    let (at, shelf) = if rng.random_bool(0.5) {
+                        (fp(x, walkway.0), fp(x, a.z))
+                    } else {
+                        (fp(x, walkway.1), fp(x, b.z))
+                    };
+                    let act = [
+                        Action::ReachForward,
+                        Action::ReachUp,
+                        Action::Bending,
+                        Action::Crouching,
+                    ][rng.random_range(0..4)];
+                    p.walk(from, at)
+                        .push(rng.random_range(2.0..5.0), hold(act, at, facing(at, shelf)))
+                        .walk(at, to);
+                } else {
+                    p.walk(from, to);
+                }
                 last = last.max(p.t);
                 let name = ["p1", "p2", "p3", "p4", "p5", "p6", "p7", "p8", "p9", "p10"][k];
                 c.actors
@@ -1713,6 +1825,38 @@ mod tests {
                 assert!(
                     head.x > r.min.x && head.x < r.max.x && head.z > r.min.z && head.z < r.max.z
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn the_aisle_is_a_long_room_of_shelves_walked_end_to_end() {
+        for seed in 1..=8 {
+            let s = Scenario::generate(Family::Aisle, seed).unwrap();
+            let (w, r) = (&s.world, &s.world.room);
+            assert!((r.max.x - r.min.x - AISLE_LENGTH_M).abs() < 1e-4);
+            assert!((r.max.z - r.min.z - AISLE_WIDTH_M).abs() < 1e-4);
+            assert!(w.beds.is_empty() && s.truth.is_empty());
+            assert_eq!(w.furniture.len(), 2 * 7 * 2, "{}: shelving", s.name);
+            assert!((5..=10).contains(&w.actors.len()));
+            // The units in a row down the middle.
+            for u in &w.units {
+                let p = u.translation.vector;
+                assert!((p.z - AISLE_WIDTH_M / 2.0).abs() < 0.2, "{}: {p:?}", s.name);
+            }
+            // Everyone walks (nearly) its whole length, on the floor between the shelves.
+            for a in &w.actors {
+                let xs: Vec<f32> = (0..1200)
+                    .filter_map(|i| a.person_at(i as f32 * 0.05))
+                    .map(|p| {
+                        let t = p.posed(1).joints[joint::TORSO];
+                        assert!(t.z > SHELF_DEPTH_M && t.z < AISLE_WIDTH_M - SHELF_DEPTH_M);
+                        t.x
+                    })
+                    .collect();
+                let span = xs.iter().fold(f32::MIN, |m, &x| m.max(x))
+                    - xs.iter().fold(f32::MAX, |m, &x| m.min(x));
+                assert!(span > 8.5, "{}: {} walks {span} m", s.name, a.name);
             }
         }
     }
