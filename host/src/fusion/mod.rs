@@ -583,7 +583,8 @@ impl Fusion {
                 self.costs[i * m + k] = d2 / var;
             }
         }
-        let assignment = hungarian::assign(&self.costs, n, m, self.cfg.gate_chi2);
+        let mut assignment = hungarian::assign(&self.costs, n, m, self.cfg.gate_chi2);
+        self.recover_lost(&mut assignment, &capture, t);
 
         let mut touched: Vec<usize> = Vec::with_capacity(n);
         for (i, a) in assignment.iter().enumerate() {
@@ -633,6 +634,40 @@ impl Fusion {
         }
         self.tracks.retain(|t| t.state != TrackState::Deleted);
         out
+    }
+
+    /// Gives each person no track took to the nearest lost track within `gate_m` that may have
+    /// been them: one that left the views and came back (to the bed from beyond a unit's
+    /// image). While lost a track's person may have stopped or turned back, so its motion
+    /// counts only up to being lost (by its speed it would have walked on metres). Its reach
+    /// does not grow while lost: people crossing a room or an aisle would take each other's
+    /// ids. Only people the association left without a track get here, so a lost track takes
+    /// no one a live track took.
+    fn recover_lost(&self, assignment: &mut [Option<usize>], capture: &[TrackId], t: i64) {
+        let cfg = &self.cfg;
+        let lost_after_s = cfg.lost_after_us as f64 / 1e6;
+        for i in 0..assignment.len() {
+            if assignment[i].is_some() {
+                continue;
+            }
+            let o = &self.obs[i];
+            let mut best: Option<(f64, usize)> = None;
+            for (k, tr) in self.tracks.iter().enumerate() {
+                if tr.state != TrackState::Lost
+                    || capture.contains(&tr.id)
+                    || assignment.contains(&Some(k))
+                {
+                    continue;
+                }
+                let dt = ((t - tr.t_us) as f64 / 1e6).max(0.0);
+                let c = tr.centroid_over(o.core_mask, dt.min(lost_after_s));
+                let d = (c[0] - o.centroid[0]).hypot(c[1] - o.centroid[1]);
+                if d <= cfg.gate_m && best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, k));
+                }
+            }
+            assignment[i] = best.map(|(_, k)| k);
+        }
     }
 
     /// Converts a frame's people into world-frame observations in `self.obs`.
@@ -904,6 +939,13 @@ fn update_track(
     // move the measurement forward along the track's velocity instead of rewinding the filter.
     let behind = ((tr.t_us - t) as f64 / 1e6).max(0.0);
     let dt = ((t - tr.t_us) as f64 / 1e6).max(0.0);
+    // Back after a while lost: where the person went meanwhile is unknown, and the speed they
+    // had then would carry the prediction off.
+    if tr.state == TrackState::Lost && t - tr.last_update_us > 2 * cfg.lost_after_us {
+        for f in &mut tr.joints {
+            f.vel = [0.0; 3];
+        }
+    }
     let body_vel = body_velocity(cfg, tr, t);
     let mut turned = Turned::default();
     let mirrored;

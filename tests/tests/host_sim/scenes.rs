@@ -732,6 +732,53 @@ fn a_view_the_image_border_cuts_counts_for_less_than_a_whole_one() {
     );
 }
 
+#[test]
+fn a_person_back_in_view_after_a_few_seconds_near_where_they_left_keeps_their_track() {
+    // Someone walks at 1 m/s under a unit, vanishes from its view for 3 s (beyond its image,
+    // behind a screen) and comes back 0.3 m from where they vanished: the lost track, which
+    // would have walked on 3 m by its speed, takes them back. Someone appearing 3 m away from
+    // it is someone else.
+    let unit = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
+    let site = site_of(std::slice::from_ref(&unit));
+    let run = |back_at: [f64; 2]| {
+        let mut f = Fusion::new(&site, FusionConfig::default());
+        let mut changes = Vec::new();
+        let mut seq = 0u32;
+        // `None`: the unit's frame holds nobody (the person is beyond its image).
+        let mut frame = |t: i64, at: Option<[f64; 2]>| {
+            let mut people = heapless::Vec::new();
+            if let Some(at) = at {
+                people
+                    .push(person(0, &standing_camera_joints(&unit, at, 0.0), &[]))
+                    .unwrap();
+            }
+            seq += 1;
+            changes.extend(f.update(&view_frame(unit.id, seq, t, people)).changes);
+        };
+        // Walking +x for 1.5 s, then gone from the view for 3 s.
+        for k in 0..45i64 {
+            frame(1_000_000 + k * 33_333, Some([1.5 + k as f64 * 0.0333, 2.0]));
+        }
+        let gone_us = 1_000_000 + 45 * 33_333;
+        for k in 0..90i64 {
+            frame(gone_us + k * 33_333, None);
+        }
+        for k in 0..15i64 {
+            frame(gone_us + 3_000_000 + k * 33_333, Some(back_at));
+        }
+        changes
+    };
+    let changes = run([3.3, 2.0]);
+    assert!(
+        changes.contains(&Lifecycle::Lost(1)) && changes.contains(&Lifecycle::Recovered(1)),
+        "{changes:?}"
+    );
+    assert!(!changes.contains(&Lifecycle::Created(2)), "{changes:?}");
+    let changes = run([0.3, 2.0]);
+    assert!(changes.contains(&Lifecycle::Created(2)), "{changes:?}");
+    assert!(!changes.contains(&Lifecycle::Recovered(1)), "{changes:?}");
+}
+
 /// The same skeleton with left and right exchanged (the model's mistake seen from above).
 fn mirrored(j: [[f32; 3]; JOINT_COUNT]) -> [[f32; 3]; JOINT_COUNT] {
     std::array::from_fn(|k| j[Joint::ALL[k].mirror().index()])
