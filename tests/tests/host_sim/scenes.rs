@@ -343,6 +343,17 @@ fn view_frame(
     }
 }
 
+/// Someone standing still at floor point `at`, world frame.
+fn standing_joints(at: [f64; 2]) -> [[f64; 3]; JOINT_COUNT] {
+    Walker {
+        start: at,
+        velocity: [0.0, 0.0],
+        scale: 1.0,
+        phase: 0.0,
+    }
+    .joints_at(0.0)
+}
+
 fn standing_camera_joints(unit: &SimUnitConfig, at: [f64; 2], t: f64) -> [[f32; 3]; JOINT_COUNT] {
     let w = Walker {
         start: at,
@@ -630,13 +641,7 @@ fn fused_with_a_third_view(
     }
     let tracks = f.tracks();
     assert_eq!(tracks.len(), 1, "{tracks:?}");
-    let truth = Walker {
-        start: at,
-        velocity: [0.0, 0.0],
-        scale: 1.0,
-        phase: 0.0,
-    }
-    .joints_at(0.0);
+    let truth = standing_joints(at);
     mpjpe(&tracks[0].joints, &truth)
 }
 
@@ -686,13 +691,7 @@ fn a_view_the_image_border_cuts_counts_for_less_than_a_whole_one() {
     ];
     let site = site_of(&units);
     let at = [2.3, 2.2];
-    let truth = Walker {
-        start: at,
-        velocity: [0.0, 0.0],
-        scale: 1.0,
-        phase: 0.0,
-    }
-    .joints_at(0.0);
+    let truth = standing_joints(at);
     let run = |cut_score: u8| {
         let mut f = Fusion::new(&site, FusionConfig::default());
         for k in 0..80i64 {

@@ -260,6 +260,27 @@ impl Timeline {
             .push(1.0, hold(Action::Standing, by, CHAIR_HEADING))
     }
 
+    /// Sits up on the bed's edge at `edge` (anchor, heading) for `sitting` s, stands, walks to
+    /// `beside`, stands there 2-5 s facing the bed, comes back and sits on the edge for 3 s.
+    fn out_of_bed_and_back(
+        &mut self,
+        rng: &mut ChaCha8Rng,
+        sitting: f32,
+        edge: (Point3<f32>, f32),
+        beside: Point3<f32>,
+    ) -> &mut Self {
+        let (at, heading) = edge;
+        self.push(sitting, hold(Action::SitBedEdge, at, heading))
+            .push(2.0, hold(Action::Standing, at, heading))
+            .walk(at, beside)
+            .push(
+                rng.random_range(2.0..5.0),
+                hold(Action::Standing, beside, facing(beside, at)),
+            )
+            .walk(beside, at)
+            .push(3.0, hold(Action::SitBedEdge, at, heading))
+    }
+
     /// Absent from now to the end of the ward's period.
     fn gone(&mut self) -> Vec<Stretch> {
         self.finish(Doing::Absent)
@@ -817,15 +838,7 @@ fn cast(
                 + Vector3::new(heading.sin(), 0.0, heading.cos()) * rng.random_range(1.0..1.6f32);
             let mut p = Timeline::absent_until(0.0);
             p.push(sit, hold(Action::LieBed, bed.lie.0, bed.lie.1))
-                .push(stand - sit, hold(Action::SitBedEdge, edge, heading))
-                .push(2.0, hold(Action::Standing, edge, heading))
-                .walk(edge, beside)
-                .push(
-                    rng.random_range(2.0..5.0),
-                    hold(Action::Standing, beside, facing(beside, edge)),
-                )
-                .walk(beside, edge)
-                .push(3.0, hold(Action::SitBedEdge, edge, heading));
+                .out_of_bed_and_back(rng, stand - sit, (edge, heading), beside);
             let back = p.t;
             let stretches = p.finish(hold(Action::LieBed, bed.lie.0, bed.lie.1));
             c.actors
@@ -980,15 +993,7 @@ fn cast(
                             * rng.random_range(1.0..1.4f32)
                         + towards * rng.random_range(0.0..0.5f32);
                     p.push(sit, lie)
-                        .push(stand - sit, hold(Action::SitBedEdge, edge, heading))
-                        .push(2.0, hold(Action::Standing, edge, heading))
-                        .walk(edge, beside)
-                        .push(
-                            rng.random_range(2.0..5.0),
-                            hold(Action::Standing, beside, facing(beside, edge)),
-                        )
-                        .walk(beside, edge)
-                        .push(3.0, hold(Action::SitBedEdge, edge, heading));
+                        .out_of_bed_and_back(rng, stand - sit, (edge, heading), beside);
                     back = p.t;
                 }
                 let name = ["patient-1", "patient-2"][k];
