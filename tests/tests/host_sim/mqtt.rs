@@ -213,6 +213,17 @@ fn mqtt_site(port: u16, room: &str) -> Site {
     Site::parse(&text, Path::new("mqtt-test.toml")).unwrap()
 }
 
+/// Which piece of the retained state `r` is: the online status, the site's health or one
+/// unit's; none for anything else.
+fn retained_name(r: &Received) -> Option<String> {
+    match r {
+        r if is_status(r, "online", None) => Some("status".to_string()),
+        Received::Health(_) => Some("health".to_string()),
+        Received::UnitHealth(u, _) => Some(format!("unit {u}")),
+        _ => None,
+    }
+}
+
 fn is_status(r: &Received, state: &str, reason: Option<&str>) -> bool {
     matches!(r, Received::Status(s) if s.state == state && s.reason.as_deref() == reason)
 }
@@ -338,21 +349,25 @@ async fn a_real_broker_gets_tracks_events_and_health_across_a_restart() {
     let fresh = fresh.unwrap();
     assert_eq!(fresh.tracks.len(), 2, "{fresh:?}");
 
-    // A late subscriber gets the retained state: online, health, every unit.
+    // A late subscriber gets the retained state: online, health, every unit. The broker sends
+    // retained messages in an order of its own, and only once (what follows is live, without
+    // the retain flag), so every one is counted whichever comes first.
     let (mut late, late_task) = subscriber(port, "test-late", false);
-    until(&mut late, &topics, "retained status", |r, retain| {
-        retain && is_status(r, "online", None)
-    })
-    .await;
-    until(&mut late, &topics, "retained health", |r, retain| {
-        retain && matches!(r, Received::Health(_))
-    })
-    .await;
-    for unit in [1u16, 2, 3] {
-        until(&mut late, &topics, "retained unit health", |r, retain| {
-            retain && matches!(r, Received::UnitHealth(u, _) if *u == unit)
+    let mut missing = vec![
+        "status".to_string(),
+        "health".to_string(),
+        "unit 1".to_string(),
+        "unit 2".to_string(),
+        "unit 3".to_string(),
+    ];
+    while !missing.is_empty() {
+        let what = format!("retained {}", missing.join(", "));
+        let r = until(&mut late, &topics, &what, |r, retain| {
+            retain && retained_name(r).is_some_and(|n| missing.contains(&n))
         })
         .await;
+        let name = retained_name(&r).expect("accepted above");
+        missing.retain(|m| *m != name);
     }
     late_task.abort();
 
