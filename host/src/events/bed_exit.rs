@@ -20,9 +20,11 @@
 //! Tracking can break while the occupant gets up (the body changes shape fast between lying and
 //! sitting, and a model's estimate jumps with it): the occupant's track is lost and a new one
 //! starts at the bed. An exit must not be missed for that, so the occupancy passes to a track
-//! whose first update comes within `edge_m` of the bed while the occupant has been unseen for
-//! [`HANDOVER_AFTER_US`] and for at most [`HANDOVER_WITHIN_US`].
-//! A visitor tracked before the occupant vanished never takes it over.
+//! first seen after the occupant's last update that comes within `edge_m` of the bed while
+//! the occupant has been unseen for [`HANDOVER_AFTER_US`] and for at most
+//! [`HANDOVER_WITHIN_US`]. The new track often starts before the occupant's is even lost, so
+//! it may take the bed over at any of its updates in that time, not only at its first. A
+//! visitor tracked before the occupant vanished never takes it over.
 
 use nalgebra::Point2;
 use protocol::{Joint, JOINT_COUNT};
@@ -59,6 +61,10 @@ enum Phase {
         lying_since: Option<i64>,
         /// The occupant's last update, us.
         seen: i64,
+        /// The newest track id seen at the occupant's last update: only a newer one may take
+        /// the bed over.
+        #[serde(default)]
+        newest_then: TrackId,
     },
 }
 
@@ -150,7 +156,6 @@ impl Beds {
         let now = t.time_us;
         let hold = us(self.cfg.hold_s);
         let in_bed = us(self.cfg.in_bed_s);
-        let newest_before = self.newest;
         self.newest = self.newest.max(t.id);
         for bed in &mut self.beds {
             let p = posture(&bed.zone, t, &self.cfg);
@@ -172,6 +177,7 @@ impl Beds {
                                     alerted: false,
                                     lying_since: Some(since),
                                     seen: now,
+                                    newest_then: self.newest,
                                 };
                             }
                         }
@@ -187,13 +193,15 @@ impl Beds {
                     alerted,
                     lying_since,
                     seen,
+                    newest_then,
                 } => {
                     if *occupant != t.id {
-                        // A track seen here for the first time, the occupant gone meanwhile.
+                        // A track first seen since the occupant's last update, at the bed,
+                        // the occupant gone meanwhile.
                         let unseen = now - *seen;
-                        let first_seen = t.id > newest_before;
+                        let newer = t.id > *newest_then;
                         let at_bed = outside_by(&bed.zone, t.floor_position()) < self.cfg.edge_m;
-                        if !(first_seen
+                        if !(newer
                             && at_bed
                             && (HANDOVER_AFTER_US..=HANDOVER_WITHIN_US).contains(&unseen))
                         {
@@ -201,6 +209,11 @@ impl Beds {
                         }
                         // The occupant's track broke: this new one at the bed is them.
                         *occupant = t.id;
+                    }
+                    if now > *seen {
+                        // Only a fresh measurement counts as seen (a coasting track's state
+                        // keeps the time of its last one).
+                        *newest_then = self.newest;
                     }
                     *seen = now;
                     for (k, s) in STAGES.iter().enumerate() {

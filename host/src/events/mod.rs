@@ -746,6 +746,23 @@ mod tests {
         getting_up(&mut ev, &mut out, 4, 3_500_000);
         assert_eq!(bed_exits(&out), [4], "{out:#?}");
 
+        // The new track often starts before the occupant's is lost (here 0.1 s after its last
+        // update, which its coasting state goes on reporting): it takes the bed over once the
+        // occupant has been unseen long enough.
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        lying(&mut ev, &mut out);
+        let last_us = 89 * 33_333;
+        for i in 0..45i64 {
+            let t = last_us + 100_000 + i * 33_333;
+            if t < last_us + 600_000 {
+                out.extend(ev.update(&posed(1, last_us, [1.2, 0.7], 0.7)));
+            }
+            out.extend(ev.update(&posed(4, t, [1.2, 1.3 + 0.02 * i as f64], 1.62)));
+            out.extend(ev.update(&posed(3, t, [1.2, 1.4], 1.62)));
+        }
+        assert_eq!(bed_exits(&out), [4], "{out:#?}");
+
         // Without a new track the visitor at the bedside, tracked all along, never takes over.
         let mut ev = Events::new(&test_site());
         let mut out = Vec::new();
