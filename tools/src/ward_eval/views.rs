@@ -31,6 +31,13 @@ pub struct ViewJoint {
     pub visible: bool,
     /// The model's confidence, 0-255.
     pub confidence: u8,
+    /// The unit's score of the person's region (`protocol::Person::score`): lower for a
+    /// small region or one its image's border cuts.
+    pub score: u8,
+    /// Whether the unit placed any joint the host uses (seen, or given a confidence) outside
+    /// its image: what the host discounts a view for by itself (`FusionConfig::edge_gain`,
+    /// `truncation_gain`).
+    pub view_outside: bool,
     /// Where in the image the unit placed it: 0 at the centre, 1 on the border, more outside
     /// (as the host's fusion computes it, `host::fusion::image_edge`).
     pub edge: f64,
@@ -90,13 +97,20 @@ pub fn rows(
         .atan2(f64::from(torso[2]))
         .to_degrees();
     let torso_height_m = seen[Joint::Torso.index()][2];
+    let point = |j: usize| {
+        Point3::new(
+            f64::from(cam[j][0]),
+            f64::from(cam[j][1]),
+            f64::from(cam[j][2]),
+        )
+    };
+    let view_outside = (0..JOINT_COUNT).any(|j| {
+        let used = person.visible.bits() & (1 << j) != 0 || person.confidence[j] > 0;
+        used && host::fusion::image_edge(&k, &point(j)) > 1.0
+    });
     (0..JOINT_COUNT)
         .map(move |j| {
-            let c = Point3::new(
-                f64::from(cam[j][0]),
-                f64::from(cam[j][1]),
-                f64::from(cam[j][2]),
-            );
+            let c = point(j);
             let e = (0..3)
                 .map(|a| (seen[j][a] - truth.joints[j][a]).powi(2))
                 .sum::<f64>()
@@ -109,6 +123,8 @@ pub fn rows(
                 joint: j,
                 visible: person.visible.bits() & (1 << j) != 0,
                 confidence: person.confidence[j],
+                score: person.score,
+                view_outside,
                 edge: host::fusion::image_edge(&k, &c),
                 range_m: c.coords.norm(),
                 off_axis_deg: off_axis[j],
@@ -226,13 +242,13 @@ pub fn write_csv(
     if header {
         writeln!(
             out,
-            "scenario,unit,actor,action,views,joint,visible,confidence,edge,range_m,off_axis_deg,person_off_axis_deg,torso_height_m,err_m,sides_swapped"
+            "scenario,unit,actor,action,views,joint,visible,confidence,score,view_outside,edge,range_m,off_axis_deg,person_off_axis_deg,torso_height_m,err_m,sides_swapped"
         )?;
     }
     for r in rows {
         writeln!(
             out,
-            "{scenario},{},{},{},{},{},{},{},{:.4},{:.4},{:.2},{:.2},{:.3},{:.4},{}",
+            "{scenario},{},{},{},{},{},{},{},{},{},{:.4},{:.4},{:.2},{:.2},{:.3},{:.4},{}",
             r.unit,
             r.actor,
             r.action,
@@ -240,6 +256,8 @@ pub fn write_csv(
             r.joint,
             u8::from(r.visible),
             r.confidence,
+            r.score,
+            u8::from(r.view_outside),
             r.edge,
             r.range_m,
             r.off_axis_deg,
@@ -287,6 +305,8 @@ mod tests {
                 joint: j,
                 visible,
                 confidence: 200,
+                score: 255,
+                view_outside: false,
                 edge: 0.3,
                 range_m: 2.0,
                 off_axis_deg: at,
