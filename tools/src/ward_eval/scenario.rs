@@ -252,6 +252,16 @@ impl Timeline {
         self.push(len, Doing::Walk { from, to })
     }
 
+    /// Walks from `from` to `to` round the ward's beds ([`round_the_beds`]).
+    fn walk_round(&mut self, w: &Ward, from: Point3<f32>, to: Point3<f32>) -> &mut Self {
+        let mut at = from;
+        for p in round_the_beds(w, from, to) {
+            self.walk(at, p);
+            at = p;
+        }
+        self
+    }
+
     /// Walks from `from` to the ward's chair, sits on it for `secs` and stands up beside it.
     fn sit_on_chair(&mut self, from: Point3<f32>, secs: f32) -> &mut Self {
         let (chair, by) = (fp(CHAIR[0], CHAIR[1]), fp(BY_CHAIR[0], BY_CHAIR[1]));
@@ -367,6 +377,100 @@ fn in_room(rng: &mut ChaCha8Rng, w: &Ward, margin: f32) -> Point3<f32> {
         rng.random_range(a.x + margin..b.x - margin),
         rng.random_range(a.z + margin..b.z - margin),
     )
+}
+
+/// Every bed's outline as `[min x, max x, min z, max z]`, grown by `m` on every side.
+fn bed_boxes(w: &Ward, m: f32) -> Vec<[f32; 4]> {
+    w.beds
+        .iter()
+        .map(|outline| {
+            let b = outline
+                .iter()
+                .fold([f32::MAX, f32::MIN, f32::MAX, f32::MIN], |b, c| {
+                    [
+                        b[0].min(c[0]),
+                        b[1].max(c[0]),
+                        b[2].min(c[1]),
+                        b[3].max(c[1]),
+                    ]
+                });
+            [b[0] - m, b[1] + m, b[2] - m, b[3] + m]
+        })
+        .collect()
+}
+
+/// Whether the floor segment `a`-`b` passes through box `r` (`[min x, max x, min z, max z]`).
+fn crosses(a: Point3<f32>, b: Point3<f32>, r: [f32; 4]) -> bool {
+    // Clip the segment against the box's slabs (Liang-Barsky).
+    let (mut t0, mut t1) = (0.0f32, 1.0f32);
+    for (p, d, lo, hi) in [(a.x, b.x - a.x, r[0], r[1]), (a.z, b.z - a.z, r[2], r[3])] {
+        if d.abs() < 1e-6 {
+            if p < lo || p > hi {
+                return false;
+            }
+            continue;
+        }
+        let (u, v) = ((lo - p) / d, (hi - p) / d);
+        t0 = t0.max(u.min(v));
+        t1 = t1.min(u.max(v));
+        if t0 > t1 {
+            return false;
+        }
+    }
+    true
+}
+
+/// The way from `from` to `to` that walks round every bed, not through it (nor through the
+/// patient in it): the points to walk to in turn, `to` last. A straight line that would cross
+/// a bed goes by the corners of the bed's outline grown by 0.45 m, the shorter way round.
+fn round_the_beds(w: &Ward, from: Point3<f32>, to: Point3<f32>) -> Vec<Point3<f32>> {
+    const CLEAR_M: f32 = 0.45;
+    for r in bed_boxes(w, CLEAR_M) {
+        if !crosses(from, to, bed_boxes_shrunk(r)) {
+            continue;
+        }
+        let corners = [
+            fp(r[0], r[2]),
+            fp(r[1], r[2]),
+            fp(r[1], r[3]),
+            fp(r[0], r[3]),
+        ];
+        let inner = bed_boxes_shrunk(r);
+        let clear = |a: Point3<f32>, b: Point3<f32>| !crosses(a, b, inner);
+        let mut best: Option<(f32, Vec<Point3<f32>>)> = None;
+        let mut consider = |way: Vec<Point3<f32>>| {
+            let mut at = from;
+            let mut len = 0.0;
+            for p in way.iter().chain(std::iter::once(&to)) {
+                if !clear(at, *p) {
+                    return;
+                }
+                len += (p - at).norm();
+                at = *p;
+            }
+            if best.as_ref().is_none_or(|(l, _)| len < *l) {
+                best = Some((len, way));
+            }
+        };
+        for i in 0..4 {
+            consider(vec![corners[i]]);
+            for j in [(i + 1) % 4, (i + 3) % 4] {
+                consider(vec![corners[i], corners[j]]);
+            }
+        }
+        if let Some((_, mut way)) = best {
+            way.push(to);
+            return way;
+        }
+    }
+    vec![to]
+}
+
+/// A grown bed box less a hair, so a way along its edge or by its corner does not count as
+/// crossing it.
+fn bed_boxes_shrunk(r: [f32; 4]) -> [f32; 4] {
+    let e = 0.01;
+    [r[0] + e, r[1] - e, r[2] + e, r[3] - e]
 }
 
 /// A floor point in the open part of the ward, clear of the bed and the chair.
@@ -1418,7 +1522,7 @@ fn quiet_cast(
                 // Staff tend the patient: reach, bend over the bed, crouch for something
                 // dropped, reach again.
                 let face = facing(bedside, bed.lie.0);
-                v.walk(door, bedside).push(
+                v.walk_round(base, door, bedside).push(
                     rng.random_range(10.0..40.0),
                     hold(Action::ReachForward, bedside, face),
                 );
@@ -1436,14 +1540,14 @@ fn quiet_cast(
                     rng.random_range(5.0..20.0),
                     hold(Action::ReachForward, bedside, face),
                 );
-                v.walk(bedside, door);
+                v.walk_round(base, bedside, door);
                 "staff"
             }
             1 => {
                 // A visitor sits on the chair, then stands about and leaves.
                 let spot = open_floor(rng, base);
                 v.sit_on_chair(door, rng.random_range(30.0..150.0))
-                    .walk(by_chair, spot);
+                    .walk_round(base, by_chair, spot);
                 let act = [
                     Action::Standing,
                     Action::PhoneAtEar,
@@ -1454,7 +1558,7 @@ fn quiet_cast(
                     rng.random_range(5.0..30.0),
                     hold(act, spot, facing(spot, bed.lie.0)),
                 )
-                .walk(spot, door);
+                .walk_round(base, spot, door);
                 "visitor"
             }
             _ => {
@@ -1470,11 +1574,11 @@ fn quiet_cast(
                         Action::ReachSide,
                     ][rng.random_range(0..5)];
                     let h = facing(at, spot);
-                    v.walk(at, spot)
+                    v.walk_round(base, at, spot)
                         .push(rng.random_range(2.0..8.0), hold(act, spot, h));
                     at = spot;
                 }
-                v.walk(at, door);
+                v.walk_round(base, at, door);
                 "passer"
             }
         };
@@ -1909,6 +2013,28 @@ mod tests {
             }
             let seen = (0..s.world.units.len()).map(|i| joints_in_view(&s, 0, 3.0, i));
             assert_eq!(seen.max(), Some(15), "{}", s.name);
+        }
+    }
+
+    #[test]
+    fn nobody_but_the_patient_walks_through_the_bed_in_the_quiet_hours() {
+        // Visitors, staff and passers-by walk round the bed (and the patient in it), as people
+        // do; a way straight through it would put them on top of the patient.
+        for seed in 1..=30 {
+            let s = Scenario::quiet(seed, 600.0).unwrap();
+            let bed = bed_boxes(&s.world, 0.0)[0];
+            for k in 0..1200 {
+                let t = Ward::EMPTY_S + k as f32 * 0.5;
+                for g in s.world.truth_at(t).iter().filter(|g| g.actor != 0) {
+                    let p = g.joints[joint::TORSO];
+                    let inside = p.x > bed[0] && p.x < bed[1] && p.z > bed[2] && p.z < bed[3];
+                    assert!(
+                        !inside,
+                        "{}: actor {} in the bed at {t} s ({p:?})",
+                        s.name, g.actor
+                    );
+                }
+            }
         }
     }
 }
