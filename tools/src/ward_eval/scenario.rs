@@ -493,20 +493,9 @@ fn open_floor_within(rng: &mut ChaCha8Rng, w: &Ward, margin: f32, room: f32) -> 
 /// Whether floor point `p` is 0.6 m + `room` from every bed and 0.9 m + `room` from the
 /// chair.
 fn clear_of_bed_and_chair(w: &Ward, p: Point3<f32>, room: f32) -> bool {
-    let m = 0.6 + room;
-    let in_bed = w.beds.iter().any(|outline| {
-        let bed = outline
-            .iter()
-            .fold([f32::MAX, f32::MIN, f32::MAX, f32::MIN], |b, c| {
-                [
-                    b[0].min(c[0]),
-                    b[1].max(c[0]),
-                    b[2].min(c[1]),
-                    b[3].max(c[1]),
-                ]
-            });
-        p.x > bed[0] - m && p.x < bed[1] + m && p.z > bed[2] - m && p.z < bed[3] + m
-    });
+    let in_bed = bed_boxes(w, 0.6 + room)
+        .iter()
+        .any(|b| p.x > b[0] && p.x < b[1] && p.z > b[2] && p.z < b[3]);
     let by_chair = (p.x - CHAIR[0]).hypot(p.z - CHAIR[1]) < 0.9 + room;
     !in_bed && !by_chair
 }
