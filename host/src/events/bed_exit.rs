@@ -25,6 +25,12 @@
 //! [`HANDOVER_WITHIN_US`]. The new track often starts before the occupant's is even lost, so
 //! it may take the bed over at any of its updates in that time, not only at its first. A
 //! visitor tracked before the occupant vanished never takes it over.
+//!
+//! Tracks can also swap: the occupant's track takes someone standing by the bed and another
+//! track takes the patient still lying in it. The occupant is then out of bed at once, every
+//! stage at the same moment, which a patient getting up seldom is. Such an exit must hold
+//! [`AT_ONCE_HOLD_US`] before it alarms, and if meanwhile another track is measured lying in
+//! the bed, the bed passes to that track instead.
 
 use nalgebra::Point2;
 use protocol::{Joint, JOINT_COUNT};
@@ -42,6 +48,9 @@ const EVIDENCE_BEFORE_US: i64 = 3_000_000;
 pub const HANDOVER_AFTER_US: i64 = 300_000;
 /// ... and no longer than this, us.
 pub const HANDOVER_WITHIN_US: i64 = 5_000_000;
+
+/// An exit whose every stage began at the same moment holds this long before it alarms, us.
+pub const AT_ONCE_HOLD_US: i64 = 1_000_000;
 
 const STAGES: [BedStage; 3] = [BedStage::Movement, BedStage::Rising, BedStage::OutOfBed];
 
@@ -65,6 +74,9 @@ enum Phase {
         /// the bed over.
         #[serde(default)]
         newest_then: TrackId,
+        /// Another track last measured lying in the bed, and when.
+        #[serde(default)]
+        other_lying: Option<(TrackId, i64)>,
     },
 }
 
@@ -178,6 +190,7 @@ impl Beds {
                                     lying_since: Some(since),
                                     seen: now,
                                     newest_then: self.newest,
+                                    other_lying: None,
                                 };
                             }
                         }
@@ -194,7 +207,11 @@ impl Beds {
                     lying_since,
                     seen,
                     newest_then,
+                    other_lying,
                 } => {
+                    if *occupant != t.id && p.lying_in_bed {
+                        *other_lying = Some((t.id, now));
+                    }
                     if *occupant != t.id {
                         // A track first seen since the occupant's last update, at the bed,
                         // the occupant gone meanwhile.
@@ -233,6 +250,24 @@ impl Beds {
                         .rev()
                         .find(|(k, _)| reached[*k].is_some())
                         .map(|(_, s)| *s);
+                    let at_once = reached[0].is_some() && reached.iter().all(|r| *r == reached[0]);
+                    if !*alerted && top.is_some_and(|s| s >= want) && at_once {
+                        let from = reached[0].unwrap_or(now);
+                        if let Some((other, at)) = other_lying.filter(|(_, at)| *at > from) {
+                            // The patient lies in the bed under another track: the tracks
+                            // swapped, and the bed goes with the patient.
+                            *occupant = other;
+                            *since = [None; 3];
+                            *reached = [None; 3];
+                            *lying_since = Some(at);
+                            *seen = at;
+                            *other_lying = None;
+                            continue;
+                        }
+                        if now - from < AT_ONCE_HOLD_US {
+                            continue;
+                        }
+                    }
                     if !*alerted && top.is_some_and(|s| s >= want) {
                         *alerted = true;
                         let stages: Vec<(BedStage, i64)> = STAGES

@@ -781,6 +781,64 @@ mod tests {
     }
 
     #[test]
+    fn tracks_that_swap_at_the_bedside_raise_no_bed_exit_and_the_bed_goes_with_the_patient() {
+        // bed-1 of the example site is x 0.2..2.2, y 0.2..1.2. The patient lies in it 3 s
+        // (track 1), a visitor stands 0.4 m from its side (track 3: out of bed, were they
+        // its occupant). Then the tracks swap: track 1 has
+        // the visitor standing there, track 3 the patient lying in the bed.
+        let swap = |ev: &mut Events, out: &mut Vec<Event>| {
+            for i in 0..90i64 {
+                let t = i * 33_333;
+                out.extend(ev.update(&posed(1, t, [1.2, 0.7], 0.7)));
+                out.extend(ev.update(&posed(3, t, [1.2, 1.6], 1.62)));
+            }
+            for i in 90..180i64 {
+                let t = i * 33_333;
+                out.extend(ev.update(&posed(1, t, [1.2, 1.6], 1.62)));
+                out.extend(ev.update(&posed(3, t, [1.2, 0.7], 0.7)));
+            }
+        };
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        swap(&mut ev, &mut out);
+        assert!(bed_exits(&out).is_empty(), "{out:#?}");
+        // The patient, now track 3, gets up: that is the bed's exit.
+        for i in 180..270i64 {
+            let t = i * 33_333;
+            let y = (0.7 + 0.02 * (i - 180) as f64).min(1.8);
+            out.extend(ev.update(&posed(3, t, [1.2, y], 1.62)));
+        }
+        assert_eq!(bed_exits(&out), [3], "{out:#?}");
+
+        // Out of bed at once with nobody left lying in it is an exit, raised after the
+        // longer hold.
+        let mut ev = Events::new(&test_site());
+        let mut out = Vec::new();
+        let mut raised_at = None;
+        for i in 0..180i64 {
+            let t = i * 33_333;
+            let (p, head) = if i < 90 {
+                ([1.2, 0.7], 0.7)
+            } else {
+                ([1.2, 1.7], 1.62)
+            };
+            let got = ev.update(&posed(1, t, p, head));
+            if raised_at.is_none() && !bed_exits(&got).is_empty() {
+                raised_at = Some(t);
+            }
+            out.extend(got);
+        }
+        assert_eq!(bed_exits(&out), [1], "{out:#?}");
+        let up = 90 * 33_333;
+        let at = raised_at.unwrap();
+        assert!(
+            (up + bed_exit::AT_ONCE_HOLD_US..up + bed_exit::AT_ONCE_HOLD_US + 200_000)
+                .contains(&at),
+            "raised at {at} us, out of bed at {up} us"
+        );
+    }
+
+    #[test]
     fn one_fall_seen_as_two_tracks_raises_one_alarm_and_another_persons_fall_its_own() {
         // Standing 1 s, down in 0.3 s, then still: what a fall looks like to the detector.
         let fall = |ev: &mut Events, out: &mut Vec<Event>, id: TrackId, p: [f64; 2], from: i64| {
