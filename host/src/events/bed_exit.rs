@@ -209,10 +209,10 @@ impl Beds {
                     newest_then,
                     other_lying,
                 } => {
-                    if *occupant != t.id && p.lying_in_bed {
-                        *other_lying = Some((t.id, now));
-                    }
                     if *occupant != t.id {
+                        if p.lying_in_bed {
+                            *other_lying = Some((t.id, now));
+                        }
                         // A track first seen since the occupant's last update, at the bed,
                         // the occupant gone meanwhile.
                         let unseen = now - *seen;

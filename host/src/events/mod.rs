@@ -784,8 +784,8 @@ mod tests {
     fn tracks_that_swap_at_the_bedside_raise_no_bed_exit_and_the_bed_goes_with_the_patient() {
         // bed-1 of the example site is x 0.2..2.2, y 0.2..1.2. The patient lies in it 3 s
         // (track 1), a visitor stands 0.4 m from its side (track 3: out of bed, were they
-        // its occupant). Then the tracks swap: track 1 has
-        // the visitor standing there, track 3 the patient lying in the bed.
+        // its occupant). Then the tracks swap: track 1 has the visitor standing there, track 3
+        // the patient lying in the bed.
         let swap = |ev: &mut Events, out: &mut Vec<Event>| {
             for i in 0..90i64 {
                 let t = i * 33_333;

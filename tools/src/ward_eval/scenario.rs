@@ -426,7 +426,8 @@ fn crosses(a: Point3<f32>, b: Point3<f32>, r: [f32; 4]) -> bool {
 fn round_the_beds(w: &Ward, from: Point3<f32>, to: Point3<f32>) -> Vec<Point3<f32>> {
     const CLEAR_M: f32 = 0.45;
     for r in bed_boxes(w, CLEAR_M) {
-        if !crosses(from, to, bed_boxes_shrunk(r)) {
+        let inner = shrunk(r);
+        if !crosses(from, to, inner) {
             continue;
         }
         let corners = [
@@ -435,7 +436,6 @@ fn round_the_beds(w: &Ward, from: Point3<f32>, to: Point3<f32>) -> Vec<Point3<f3
             fp(r[1], r[3]),
             fp(r[0], r[3]),
         ];
-        let inner = bed_boxes_shrunk(r);
         let clear = |a: Point3<f32>, b: Point3<f32>| !crosses(a, b, inner);
         let mut best: Option<(f32, Vec<Point3<f32>>)> = None;
         let mut consider = |way: Vec<Point3<f32>>| {
@@ -468,7 +468,7 @@ fn round_the_beds(w: &Ward, from: Point3<f32>, to: Point3<f32>) -> Vec<Point3<f3
 
 /// A grown bed box less a hair, so a way along its edge or by its corner does not count as
 /// crossing it.
-fn bed_boxes_shrunk(r: [f32; 4]) -> [f32; 4] {
+fn shrunk(r: [f32; 4]) -> [f32; 4] {
     let e = 0.01;
     [r[0] + e, r[1] - e, r[2] + e, r[3] - e]
 }

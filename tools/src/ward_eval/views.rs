@@ -104,9 +104,10 @@ pub fn rows(
             f64::from(cam[j][2]),
         )
     };
+    let edge: [f64; JOINT_COUNT] = std::array::from_fn(|j| host::fusion::image_edge(&k, &point(j)));
     let view_outside = (0..JOINT_COUNT).any(|j| {
         let used = person.visible.bits() & (1 << j) != 0 || person.confidence[j] > 0;
-        used && host::fusion::image_edge(&k, &point(j)) > 1.0
+        used && edge[j] > 1.0
     });
     (0..JOINT_COUNT)
         .map(move |j| {
@@ -125,7 +126,7 @@ pub fn rows(
                 confidence: person.confidence[j],
                 score: person.score,
                 view_outside,
-                edge: host::fusion::image_edge(&k, &c),
+                edge: edge[j],
                 range_m: c.coords.norm(),
                 off_axis_deg: off_axis[j],
                 person_off_axis_deg,
