@@ -21,7 +21,9 @@
 //!    than a track's state is moved forward along the track's velocity instead of rewinding.
 //! 4. Bone lengths are learnt per track and enforced softly after each update, moving each end
 //!    of a bone in proportion to its uncertainty.
-//! 5. Lifecycle: tentative until enough hits, confirmed, lost when unseen, deleted later. Two
+//! 5. Lifecycle: tentative until enough hits, confirmed, lost when unseen, deleted later;
+//!    a track lost at a door into a room no unit sees (a site's `bathroom` zone) is away and
+//!    kept far longer, for the person who comes back out of that door. Two
 //!    tracks that sit on one spot without ever being seen apart by one view are one person
 //!    seen twice (the duplicate-at-the-camera-boundary failure of earlier systems) and are
 //!    merged into the older id.
@@ -32,11 +34,11 @@ pub mod view_error;
 
 use std::collections::HashMap;
 
-use nalgebra::{Isometry3, Point3};
+use nalgebra::{Isometry3, Point2, Point3};
 use protocol::{Joint, UnitId, VisibilityMask, BONES, JOINT_COUNT};
 
 use crate::ingest::ViewFrame;
-use crate::site::Site;
+use crate::site::{point_in_polygon, Site, ZoneKind};
 use kalman::JointFilter;
 use view_error::{off_axis_deg, ViewErrorModel};
 
@@ -112,6 +114,9 @@ pub struct FusionConfig {
     pub lost_after_us: i64,
     /// A track not updated for this long is deleted, us.
     pub delete_after_us: i64,
+    /// ... unless it was lost at a door into a room no unit sees (a `bathroom` zone): then it
+    /// is away, kept this long for whoever comes out of that door next, us.
+    pub away_hold_us: i64,
     /// Two tracks closer than this (ground plane) are merge candidates, m.
     pub merge_m: f64,
     /// ... and are merged after staying that close for this long, us.
@@ -165,6 +170,16 @@ pub struct FusionConfig {
     /// A walking track whose left and right make it face backwards for this long has them the
     /// wrong way round and exchanges them, us.
     pub backwards_hold_us: i64,
+    /// A track lost while walking may take back someone first seen ahead on its way, up to
+    /// this far per second unseen beyond `gate_m` (the gap between two units' views), m/s ...
+    pub handoff_mps: f64,
+    /// ... within this of its line of walk, m ...
+    pub handoff_m: f64,
+    /// ... for this long after its last update, us; a confirmed track no view updated for
+    /// `handoff_idle_us` may, before it is lost.
+    pub handoff_within_us: i64,
+    /// See `handoff_within_us`, us.
+    pub handoff_idle_us: i64,
 }
 
 impl Default for FusionConfig {
@@ -179,6 +194,7 @@ impl Default for FusionConfig {
             tentative_timeout_us: 1_200_000,
             lost_after_us: 600_000,
             delete_after_us: 8_000_000,
+            away_hold_us: 3_600_000_000,
             merge_m: 0.3,
             merge_hold_us: 300_000,
             low_head_m: 0.8,
@@ -198,6 +214,10 @@ impl Default for FusionConfig {
             mirror_ratio: 0.5,
             walking_mps: 0.6,
             backwards_hold_us: 1_000_000,
+            handoff_mps: 2.0,
+            handoff_m: 0.5,
+            handoff_within_us: 2_000_000,
+            handoff_idle_us: 200_000,
         }
     }
 }
@@ -364,6 +384,11 @@ impl Track {
         [s[0] / n, s[1] / n]
     }
 
+    /// Where on the floor the track was last placed (its body core, without its motion).
+    fn resting(&self) -> [f64; 2] {
+        self.centroid_over(u16::MAX, 0.0)
+    }
+
     fn snapshot(&self, cfg: &FusionConfig) -> TrackSnapshot {
         let mut joints = [[0.0; 3]; JOINT_COUNT];
         let mut sigma = [0.0; JOINT_COUNT];
@@ -420,6 +445,8 @@ impl FusionState {
 pub struct Fusion {
     cfg: FusionConfig,
     units: HashMap<UnitId, UnitView>,
+    /// Floor outlines of the site's doors into rooms no unit sees (its `bathroom` zones).
+    away_doors: Vec<Vec<Point2<f64>>>,
     tracks: Vec<Track>,
     next_id: TrackId,
     /// Newest capture time fused so far.
@@ -440,6 +467,7 @@ impl Fusion {
         Fusion {
             cfg,
             units: Self::views(site),
+            away_doors: Self::away_doors(site),
             tracks: Vec::new(),
             next_id: 1,
             now_us: i64::MIN,
@@ -464,6 +492,21 @@ impl Fusion {
                 )
             })
             .collect()
+    }
+
+    fn away_doors(site: &Site) -> Vec<Vec<Point2<f64>>> {
+        site.zones
+            .iter()
+            .filter(|z| z.kind == ZoneKind::Bathroom)
+            .map(|z| z.polygon.clone())
+            .collect()
+    }
+
+    /// Which away door (index into `away_doors`) a lost track at floor point `p` went
+    /// through, if any.
+    fn away_door_at(&self, p: [f64; 2]) -> Option<usize> {
+        let p = Point2::new(p[0], p[1]);
+        self.away_doors.iter().position(|d| point_in_polygon(d, p))
     }
 
     /// What to save.
@@ -498,6 +541,7 @@ impl Fusion {
     /// of a unit the site no longer places are dropped from now on.
     pub fn reload(&mut self, site: &Site) {
         self.units = Self::views(site);
+        self.away_doors = Self::away_doors(site);
     }
 
     /// The configuration.
@@ -640,9 +684,11 @@ impl Fusion {
     /// been them: one that left the views and came back (to the bed from beyond a unit's
     /// image). While lost a track's person may have stopped or turned back, so its motion
     /// counts only up to being lost (by its speed it would have walked on metres). Its reach
-    /// does not grow while lost: people crossing a room or an aisle would take each other's
-    /// ids. Only people the association left without a track get here, so a lost track takes
-    /// no one a live track took.
+    /// grows only straight ahead of a track that was walking, and only for a while (someone
+    /// crossing the gap between two units' views, whose track no view updates meanwhile):
+    /// people crossing a room or an aisle would take each other's ids. Only people the
+    /// association left without a track get here, so a lost track takes no one a live track
+    /// took.
     fn recover_lost(&self, assignment: &mut [Option<usize>], capture: &[TrackId], t: i64) {
         let cfg = &self.cfg;
         let lost_after_s = cfg.lost_after_us as f64 / 1e6;
@@ -653,7 +699,9 @@ impl Fusion {
             let o = &self.obs[i];
             let mut best: Option<(f64, usize)> = None;
             for (k, tr) in self.tracks.iter().enumerate() {
-                if tr.state != TrackState::Lost
+                let idle = t - tr.last_update_us;
+                let coasting = tr.state == TrackState::Confirmed && idle >= cfg.handoff_idle_us;
+                if !(tr.state == TrackState::Lost || coasting)
                     || capture.contains(&tr.id)
                     || assignment.contains(&Some(k))
                 {
@@ -661,8 +709,32 @@ impl Fusion {
                 }
                 let dt = ((t - tr.t_us) as f64 / 1e6).max(0.0);
                 let c = tr.centroid_over(o.core_mask, dt.min(lost_after_s));
-                let d = (c[0] - o.centroid[0]).hypot(c[1] - o.centroid[1]);
-                if d <= cfg.gate_m && best.is_none_or(|(bd, _)| d < bd) {
+                let mut d = (c[0] - o.centroid[0]).hypot(c[1] - o.centroid[1]);
+                // Someone walking out of one unit's view shows in the next one's further on
+                // their way, past where their speed (lagging behind them at the view's edge,
+                // where views count for little) would carry the track.
+                let v = tr.joints[Joint::Torso.index()].vel;
+                let speed = v[0].hypot(v[1]);
+                if coasting {
+                    d = f64::INFINITY;
+                }
+                if speed >= cfg.walking_mps && idle <= cfg.handoff_within_us {
+                    let (ux, uy) = (v[0] / speed, v[1] / speed);
+                    let (ex, ey) = (o.centroid[0] - c[0], o.centroid[1] - c[1]);
+                    let along = ex * ux + ey * uy;
+                    let reach = cfg.gate_m + cfg.handoff_mps * dt;
+                    if along > 0.0 && along <= reach {
+                        let across = (ex * uy - ey * ux).abs();
+                        if across <= cfg.handoff_m {
+                            d = d.min(across);
+                        }
+                    }
+                }
+                // Whoever first shows at the door an away track went through is taken to be
+                // them coming back out.
+                let door = self.away_door_at(tr.resting());
+                let back_out = door.is_some() && self.away_door_at(o.centroid) == door;
+                if (d <= cfg.gate_m || back_out) && best.is_none_or(|(bd, _)| d < bd) {
                     best = Some((d, k));
                 }
             }
@@ -750,7 +822,12 @@ impl Fusion {
     /// Time-driven lifecycle changes at `self.now_us`.
     fn maintain(&mut self, changes: &mut Vec<Lifecycle>) {
         let now = self.now_us;
-        for tr in &mut self.tracks {
+        let away: Vec<bool> = self
+            .tracks
+            .iter()
+            .map(|tr| tr.state == TrackState::Lost && self.away_door_at(tr.resting()).is_some())
+            .collect();
+        for (k, tr) in self.tracks.iter_mut().enumerate() {
             let idle = now - tr.last_update_us;
             match tr.state {
                 TrackState::Tentative
@@ -764,7 +841,10 @@ impl Fusion {
                     tr.state = TrackState::Lost;
                     changes.push(Lifecycle::Lost(tr.id));
                 }
-                TrackState::Lost if idle > self.cfg.delete_after_us => {
+                TrackState::Lost
+                    if idle > self.cfg.away_hold_us
+                        || (idle > self.cfg.delete_after_us && !away[k]) =>
+                {
                     tr.state = TrackState::Deleted;
                     changes.push(Lifecycle::Deleted(tr.id));
                 }

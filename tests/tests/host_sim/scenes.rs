@@ -7,8 +7,8 @@ use std::net::SocketAddr;
 
 use host::fusion::{Fusion, FusionConfig, Lifecycle, TrackState};
 use host::ingest::{Ingest, IngestConfig, Outcome, Outgoing, ViewFrame};
-use host::site::Site;
-use nalgebra::Point3;
+use host::site::{Site, Zone, ZoneKind, ZoneRules};
+use nalgebra::{Point2, Point3};
 use protocol::{Intrinsics, Joint, Joints, Person, Skeletons, UnitId, VisibilityMask, JOINT_COUNT};
 use tools::sim::score::mpjpe;
 use tools::sim::{site_for, SimHost, SimUnit, SimUnitConfig, Walker, World};
@@ -776,6 +776,125 @@ fn a_person_back_in_view_after_a_few_seconds_near_where_they_left_keeps_their_tr
     let changes = run([0.3, 2.0]);
     assert!(changes.contains(&Lifecycle::Created(2)), "{changes:?}");
     assert!(!changes.contains(&Lifecycle::Recovered(1)), "{changes:?}");
+}
+
+#[test]
+fn a_patient_back_from_the_bathroom_keeps_their_track_and_no_one_else_takes_it() {
+    // Someone walks to a door into a room no unit sees, stands at it a second and is gone
+    // for 30 s (far past the 8 s a lost track is kept). Where the site marks the floor before
+    // that door as a `bathroom`, whoever shows there next is them coming out; someone first
+    // seen elsewhere is someone else, and without the zone the one coming out is new.
+    let unit = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
+    let door = Zone {
+        name: "bathroom-door".to_string(),
+        kind: ZoneKind::Bathroom,
+        polygon: [[2.7, 1.5], [3.4, 1.5], [3.4, 2.5], [2.7, 2.5]]
+            .iter()
+            .map(|p| Point2::new(p[0], p[1]))
+            .collect(),
+        rules: ZoneRules::default(),
+    };
+    let run = |marked: bool, back_at: [f64; 2]| {
+        let mut site = site_of(std::slice::from_ref(&unit));
+        if marked {
+            site.zones.push(door.clone());
+        }
+        let mut f = Fusion::new(&site, FusionConfig::default());
+        let mut changes = Vec::new();
+        let mut seq = 0u32;
+        let mut frame = |t: i64, at: Option<[f64; 2]>| {
+            let mut people = heapless::Vec::new();
+            if let Some(at) = at {
+                people
+                    .push(person(0, &standing_camera_joints(&unit, at, 0.0), &[]))
+                    .unwrap();
+            }
+            seq += 1;
+            changes.extend(f.update(&view_frame(unit.id, seq, t, people)).changes);
+        };
+        // Walking +x to the door for 1.5 s, standing at it 1 s, then 30 s gone.
+        for k in 0..45i64 {
+            frame(1_000_000 + k * 33_333, Some([1.5 + k as f64 * 0.0333, 2.0]));
+        }
+        for k in 45..75i64 {
+            frame(1_000_000 + k * 33_333, Some([3.0, 2.0]));
+        }
+        let gone_us = 1_000_000 + 75 * 33_333;
+        for k in 0..900i64 {
+            frame(gone_us + k * 33_333, None);
+        }
+        for k in 0..30i64 {
+            frame(gone_us + 30_000_000 + k * 33_333, Some(back_at));
+        }
+        changes
+    };
+    let changes = run(true, [3.1, 2.3]);
+    assert!(
+        changes.contains(&Lifecycle::Lost(1)) && changes.contains(&Lifecycle::Recovered(1)),
+        "{changes:?}"
+    );
+    assert!(!changes.contains(&Lifecycle::Deleted(1)), "{changes:?}");
+    assert!(!changes.contains(&Lifecycle::Created(2)), "{changes:?}");
+    let changes = run(true, [0.8, 2.0]);
+    assert!(changes.contains(&Lifecycle::Created(2)), "{changes:?}");
+    assert!(!changes.contains(&Lifecycle::Recovered(1)), "{changes:?}");
+    let changes = run(false, [3.1, 2.3]);
+    assert!(changes.contains(&Lifecycle::Deleted(1)), "{changes:?}");
+    assert!(changes.contains(&Lifecycle::Created(2)), "{changes:?}");
+}
+
+#[test]
+fn someone_walking_across_the_gap_between_two_views_keeps_their_track() {
+    // Two units whose views leave a 2.4 m gap between them: someone walking +x at 0.8 m/s
+    // hurries across it at 1.6 m/s and shows in the second view 1.2 m past where their lost
+    // track's speed carries it. They keep their track; someone first seen beside their way,
+    // or behind it, is someone else.
+    let units = [
+        SimUnitConfig::new(1, [1.5, 2.0, 2.8]),
+        SimUnitConfig::new(2, [6.0, 2.0, 2.8]),
+    ];
+    let site = site_of(&units);
+    let run = |appears_at: Option<[f64; 2]>| {
+        let mut f = Fusion::new(&site, FusionConfig::default());
+        let mut changes = Vec::new();
+        let mut seq = [0u32; 2];
+        for k in 0..150i64 {
+            let t = 1_000_000 + k * 33_333;
+            let s = k as f64 / 30.0;
+            let x = if s <= 2.625 {
+                0.5 + 0.8 * s
+            } else {
+                2.6 + 1.6 * (s - 2.625)
+            };
+            let at = match appears_at {
+                Some(p) if x >= 5.0 => p,
+                _ => [x, 2.0],
+            };
+            for (u, unit) in units.iter().enumerate() {
+                let seen = if u == 0 { x <= 2.6 } else { x >= 5.0 };
+                let mut people = heapless::Vec::new();
+                if seen {
+                    people
+                        .push(person(0, &standing_camera_joints(unit, at, 0.0), &[]))
+                        .unwrap();
+                }
+                seq[u] += 1;
+                let frame = view_frame(unit.id, seq[u], t + u as i64 * 10_000, people);
+                changes.extend(f.update(&frame).changes);
+            }
+        }
+        changes
+    };
+    let changes = run(None);
+    assert!(changes.contains(&Lifecycle::Lost(1)), "{changes:?}");
+    assert!(!changes.contains(&Lifecycle::Created(2)), "{changes:?}");
+    for elsewhere in [[3.8, 3.2], [1.8, 2.0]] {
+        let changes = run(Some(elsewhere));
+        assert!(
+            changes.contains(&Lifecycle::Created(2)),
+            "{elsewhere:?}: {changes:?}"
+        );
+    }
 }
 
 /// The same skeleton with left and right exchanged (the model's mistake seen from above).

@@ -109,6 +109,16 @@ pub fn site_toml(ward: &Ward, units: usize, bed_exit: &str) -> String {
             polygon(&outline)
         );
     }
+    for (i, door) in ward.bathroom_doors.iter().enumerate() {
+        let outline: Vec<[f32; 2]> = door.iter().map(|p| host_floor(p[0], p[1])).collect();
+        let _ = writeln!(
+            s,
+            "[[zone]]\nname = \"bathroom-door-{}\"\nkind = \"bathroom\"\npolygon = {}\n\
+             # A door into a room no unit sees: whoever comes out is who went in.\n",
+            i + 1,
+            polygon(&outline)
+        );
+    }
     let door = [
         host_floor(0.0, 0.0),
         host_floor(1.2, 0.0),

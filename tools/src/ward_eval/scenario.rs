@@ -678,6 +678,7 @@ fn aisle(standard: Ward) -> Ward {
         furniture,
         beds: Vec::new(),
         mats: Vec::new(),
+        bathroom_doors: Vec::new(),
         actors: Vec::new(),
         ..standard
     }
@@ -705,9 +706,8 @@ fn units_in_a_row(rng: &mut ChaCha8Rng, count: usize, room: &Room) -> Result<Vec
         .collect()
 }
 
-/// The bathroom's door, on the ward's right-hand wall (world +x) in its far corner: the
-/// floor point just inside it.
-const BATHROOM_DOOR: [f32; 2] = [6.55, 5.05];
+/// The bathroom's door (the site marks the floor before it).
+const BATHROOM_DOOR: [f32; 2] = Ward::BATHROOM_DOOR;
 /// Where someone coming out of the bathroom may slip, in the corner by its door.
 const BY_BATHROOM: [f32; 2] = [6.0, 4.6];
 

@@ -225,6 +225,10 @@ pub struct Ward {
     /// Floor outlines of the exercise mats the site marks (world x, z, corners in order):
     /// lying down on one on purpose is no fall.
     pub mats: Vec<[[f32; 2]; 4]>,
+    /// Floor outlines in front of doors into rooms no unit watches (world x, z, corners in
+    /// order): the site marks them `bathroom`, and whoever comes out is taken to be who went
+    /// in.
+    pub bathroom_doors: Vec<[[f32; 2]; 4]>,
     /// Camera-to-world poses of the ceiling units.
     pub units: Vec<Isometry3<f32>>,
     /// The people.
@@ -265,6 +269,22 @@ impl Ward {
     pub const PERIOD_S: f32 = 60.0;
     /// Height of the ceiling units above the floor, metres.
     pub const UNIT_HEIGHT: f32 = 2.9;
+
+    /// The floor point just inside the bathroom's door, on the ward's right-hand wall (world
+    /// +x) in its far corner.
+    pub const BATHROOM_DOOR: [f32; 2] = [6.55, 5.05];
+
+    /// The floor in front of the bathroom's door that the site marks: the threshold and a
+    /// step into the room.
+    fn bathroom_door_zone() -> [[f32; 2]; 4] {
+        let [x, z] = Self::BATHROOM_DOOR;
+        [
+            [x - 0.45, z - 0.45],
+            [x + 0.25, z - 0.45],
+            [x + 0.25, z + 0.45],
+            [x - 0.45, z + 0.45],
+        ]
+    }
 
     /// The ward of the demo.
     ///
@@ -477,6 +497,7 @@ impl Ward {
             furniture,
             beds: vec![bed_outline],
             mats: Vec::new(),
+            bathroom_doors: vec![Self::bathroom_door_zone()],
             units,
             actors,
             period_s: Self::PERIOD_S,
@@ -544,6 +565,7 @@ impl Ward {
             furniture: Vec::new(),
             beds: Vec::new(),
             mats: Vec::new(),
+            bathroom_doors: Vec::new(),
             units,
             actors,
             period_s: Self::PERIOD_S,
