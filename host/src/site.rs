@@ -320,6 +320,8 @@ pub enum ZoneKind {
     Bed,
     Chair,
     Door,
+    /// The floor before a door into a room no unit sees: a track lost here is away, kept
+    /// for whoever comes out of that door next (`fusion::FusionConfig::away_hold_us`).
     Bathroom,
     Aisle,
     Shelf,
