@@ -279,9 +279,15 @@ impl Falls {
     }
 
     /// Track `to` (its head at `head_m`) is `from` again: a fall under way or raised carries
-    /// over to it if it is down too.
+    /// over to it if it is down too, unless `to` has one of its own.
     pub fn take_over(&mut self, from: TrackId, to: TrackId, head_m: f64) {
         if head_m > self.cfg.recover_head_above_m {
+            return;
+        }
+        if matches!(
+            self.phases.get(&to),
+            Some(Phase::Dropped { .. } | Phase::Fallen { .. })
+        ) {
             return;
         }
         if let Some(p @ (Phase::Dropped { .. } | Phase::Fallen { .. })) = self.phases.get(&from) {

@@ -511,13 +511,22 @@ impl Events {
                     continue;
                 }
                 Lifecycle::Deleted(id) => (id, Forget::Deleted { at_us: u.time_us }),
-                Lifecycle::Merged { from, into } => (
-                    from,
-                    Forget::Merged {
-                        into,
-                        at_us: u.time_us,
-                    },
-                ),
+                Lifecycle::Merged { from, into } => {
+                    // The survivor is the same person: a fall the merged track saw goes on.
+                    let head_m = self
+                        .histories
+                        .get(&into)
+                        .and_then(|h| h.last())
+                        .map_or(f64::INFINITY, |s| s.head_m);
+                    self.falls.take_over(from, into, head_m);
+                    (
+                        from,
+                        Forget::Merged {
+                            into,
+                            at_us: u.time_us,
+                        },
+                    )
+                }
                 _ => continue,
             };
             let h = self.histories.remove(&id).unwrap_or_default();

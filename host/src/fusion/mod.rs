@@ -126,8 +126,12 @@ pub struct FusionConfig {
     /// ... are merge candidates this far apart, m: views of a body lying on the floor
     /// disagree most on where it is (0.35 m between two pairs of units in the suite's falls).
     pub merge_low_m: f64,
-    /// Two tracks matched by one view frame within this long are known to be two people, us.
+    /// Two tracks matched by one view frame within this long are known to be two people, us
+    /// ...
     pub apart_memory_us: i64,
+    /// ... unless their body cores coincide, within this on average, m (two bodies cannot
+    /// fill one space; people side by side are 0.3 m or more apart).
+    pub coincide_m: f64,
     /// What a view's joints are worth: their error by joint, visibility and the person's
     /// angle off the unit's optical axis, measured in the ward suite.
     pub view_error: ViewErrorModel,
@@ -200,6 +204,7 @@ impl Default for FusionConfig {
             low_head_m: 0.8,
             merge_low_m: 0.7,
             apart_memory_us: 2_000_000,
+            coincide_m: 0.15,
             view_error: ViewErrorModel::default(),
             q_core: 1.0,
             q_mid: 8.0,
@@ -882,7 +887,11 @@ impl Fusion {
                     .apart
                     .iter()
                     .any(|(id, at)| *id == other.id && t - at <= self.cfg.apart_memory_us);
-                if d2 <= merge2 && !apart {
+                // Two bodies cannot fill one space: a track whose core coincides with where
+                // another's was last placed is that person, even if a view once split them (a
+                // falling person's region cut in two, one part's track left behind).
+                let coincide = || core_distance(&self.tracks[k], other) <= self.cfg.coincide_m;
+                if d2 <= merge2 && (!apart || coincide()) {
                     close = Some(o);
                     break;
                 }
@@ -944,6 +953,15 @@ const CORE_MASK: u16 = {
     }
     m
 };
+
+/// Mean distance between the body-core joints of `a` and `b` as last placed, m.
+fn core_distance(a: &Track, b: &Track) -> f64 {
+    let sum: f64 = CORE
+        .iter()
+        .map(|j| dist(&a.joints[j.index()].pos, &b.joints[j.index()].pos))
+        .sum();
+    sum / CORE.len() as f64
+}
 
 fn note_apart(list: &mut Vec<(TrackId, i64)>, other: TrackId, t: i64) {
     match list.iter_mut().find(|(id, _)| *id == other) {

@@ -526,6 +526,53 @@ fn two_views_of_one_person_lying_on_the_floor_far_apart_become_one_track() {
 }
 
 #[test]
+fn a_track_split_off_a_fallen_person_merges_back_but_two_people_lying_side_by_side_stay_two() {
+    // One unit sees a person lying on the floor; for 0.3 s it cuts the region in two, one part
+    // 0.12 m from the other (a falling body's region cut at a depth step), so a second track
+    // begins and the two are known apart; then only the second part's skeleton comes. The
+    // track left behind sits where the live one is: one person, merged into the older id.
+    // Two people lying 0.4 m apart are two, though within the 0.7 m that lying tracks merge
+    // at when no view saw them apart.
+    let unit = SimUnitConfig::new(1, [2.0, 2.0, 2.8]);
+    let site = site_of(std::slice::from_ref(&unit));
+    let run = |offset: f64| {
+        let mut f = Fusion::new(&site, FusionConfig::default());
+        let mut changes = Vec::new();
+        let (a, b) = ([2.5, 2.2], [2.5 + offset, 2.2]);
+        for k in 0..90i64 {
+            let t = 1_000_000 + k * 33_333;
+            let mut people = heapless::Vec::new();
+            if k < 40 {
+                people
+                    .push(person(0, &lying_camera_joints(&unit, a), &[]))
+                    .unwrap();
+            }
+            if k >= 30 {
+                people
+                    .push(person(1, &lying_camera_joints(&unit, b), &[]))
+                    .unwrap();
+            }
+            changes.extend(f.update(&view_frame(unit.id, k as u32, t, people)).changes);
+        }
+        changes
+    };
+    let changes = run(0.12);
+    assert!(changes.contains(&Lifecycle::Created(2)), "{changes:?}");
+    assert!(
+        changes.contains(&Lifecycle::Merged { from: 2, into: 1 }),
+        "{changes:?}"
+    );
+    assert!(!changes.contains(&Lifecycle::Lost(1)), "{changes:?}");
+    let changes = run(0.4);
+    assert!(
+        !changes
+            .iter()
+            .any(|c| matches!(c, Lifecycle::Merged { .. })),
+        "{changes:?}"
+    );
+}
+
+#[test]
 fn six_people_under_one_unit_sent_as_two_frames_of_one_capture_are_six_tracks() {
     // A unit sees more people than one message holds: it sends 4 and then 2 with the same
     // capture time. Standing 0.45 m apart (inside the association gate), the second part's
