@@ -15,8 +15,6 @@
 //! fallen person's bent legs or an arm may be cut off the body the same way. A small region
 //! with no upright head next to a larger region joins it (a whole person lying down is
 //! larger than any such fragment, so a patient in bed stays apart from the nurse beside her).
-//! Thighs on a high bed stand as high as a low head; there the region joined must stand well
-//! above the fragment (a person sitting on the floor stands higher than any thigh).
 
 use crate::model::glimpse::Camera;
 
@@ -41,16 +39,6 @@ pub struct SplitConfig {
     /// How far apart in the image a fragment and its body may be, metres at the fragment's
     /// depth.
     pub fragment_reach: f32,
-    /// A small region standing up to this high above the background (past
-    /// `min_head_height`) is still a fragment if the region it would join, of any size, stands
-    /// `fragment_drop` higher: the thighs of someone seated on a bed's edge (a 0.55-0.65 m
-    /// mattress) stand 0.7-0.8 m above the floor; a person sitting on the floor, 0.85 m or
-    /// more. Metres.
-    pub max_fragment_top: f32,
-    /// See `max_fragment_top`, metres (a seated person's head stands 0.5 m or more above
-    /// their thighs; a view the image's border cuts may hold only their shoulders, 0.3 m or
-    /// more above them).
-    pub fragment_drop: f32,
 }
 
 impl Default for SplitConfig {
@@ -63,16 +51,13 @@ impl Default for SplitConfig {
             min_head_height: 0.7,
             max_fragment_area: 0.2,
             fragment_reach: 0.1,
-            max_fragment_top: 0.82,
-            fragment_drop: 0.3,
         }
     }
 }
 
 /// Regions of a labelled foreground (`labels` from [`super::components::label`], `n` of them),
 /// with each headless fragment joined to a larger region near it: a fragment is a region whose
-/// highest point stands less than `cfg.min_head_height` above the background (or less than
-/// `cfg.max_fragment_top`, `cfg.fragment_drop` below the region it joins) and whose surface
+/// highest point stands less than `cfg.min_head_height` above the background and whose surface
 /// area is under `cfg.max_fragment_area`; it joins the largest region that comes within
 /// `cfg.fragment_reach` of it in the image (a shin flat on the floor is no foreground, so a
 /// fallen person's raised knee can sit a few centimetres apart from the body). Returns the
@@ -114,10 +99,7 @@ pub fn merge_fragments(
     }
     // Smallest fragments first, each into the largest region near it (after earlier joins).
     let mut order: Vec<usize> = (0..n)
-        .filter(|&a| {
-            top[a] < cfg.min_head_height.max(cfg.max_fragment_top)
-                && area[a] <= cfg.max_fragment_area
-        })
+        .filter(|&a| top[a] < cfg.min_head_height && area[a] <= cfg.max_fragment_area)
         .collect();
     order.sort_by(|&a, &b| area[a].total_cmp(&area[b]));
     for a in order {
@@ -147,14 +129,7 @@ pub fn merge_fragments(
             }
         }
         if let Some(b) = best {
-            // A low fragment joins a larger body; a high one (thighs on a bed) a body whose
-            // head stands well above it, however much of that body the view holds.
-            let joins = if top[a] < cfg.min_head_height {
-                area[a] < area[b]
-            } else {
-                top[b] >= top[a] + cfg.fragment_drop
-            };
-            if root(&mut parent, a) == a && joins {
+            if root(&mut parent, a) == a && area[a] < area[b] {
                 parent[a] = b;
                 area[b] += area[a];
                 top[b] = top[b].max(top[a]);
@@ -443,27 +418,6 @@ mod tests {
         let (n, regions) = regions_of(&d, &bg, w, h, &cam);
         assert_eq!(n, 2, "the depth step cuts the thighs off");
         assert_eq!(regions.len(), 1);
-        // On a high bed's edge the thighs stand 0.75 m high, as high as a low head, and the
-        // view holds more of the legs than of the body.
-        let on_the_bed = [
-            (0.0, 0.0, 0.0, 0.0, 0.1, 1.25),
-            (0.0, 0.0, 0.0, 0.0, 0.16, 1.1),
-            (0.12, 0.6, -0.2, 0.2, 0.0, 0.75),
-        ];
-        let (d, bg, w, h, cam) = draw(&on_the_bed);
-        let (n, regions) = regions_of(&d, &bg, w, h, &cam);
-        assert_eq!(n, 2, "the depth step cuts the thighs off");
-        assert_eq!(regions.len(), 1);
-        // Someone sitting on the floor (head 0.88 m high) at a nurse's feet: two people.
-        let at_her_feet = [
-            (0.0, 0.0, 0.0, 0.0, 0.1, 1.6),
-            (0.0, 0.0, 0.0, 0.0, 0.24, 1.5),
-            (0.26, 0.0, 0.0, 0.0, 0.2, 0.88),
-        ];
-        let (d, bg, w, h, cam) = draw(&at_her_feet);
-        let (n, regions) = regions_of(&d, &bg, w, h, &cam);
-        assert_eq!(n, 2);
-        assert_eq!(regions.len(), 2);
         // A patient lying on a bed (0.75 m high, much larger than the nurse) beside a standing
         // nurse touching her: two people, neither joins the other.
         let ward = [
