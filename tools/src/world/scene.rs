@@ -89,6 +89,23 @@ pub struct PosedPerson {
 }
 
 impl Person {
+    /// Height the lowest point of the body rests at: the floor, or the mattress.
+    fn base(&self) -> f32 {
+        match self.support {
+            Support::Floor | Support::Seat => 0.0,
+            Support::Bed => self.bed_height,
+        }
+    }
+
+    /// How far the posed body is raised so that its lowest point rests on its support,
+    /// metres.
+    pub fn lift(&self) -> f32 {
+        let mut pose = self.pose;
+        pose.yaw += self.heading;
+        let local = Skeleton::pose(&self.body, &pose);
+        self.base() - min_y(&body_primitives(&self.body, &local, 1))
+    }
+
     /// Poses, grounds and places the person.
     pub fn posed(&self, instance: u8) -> PosedPerson {
         let mut pose = self.pose;
@@ -96,12 +113,7 @@ impl Person {
         pose.yaw = heading;
         let local = Skeleton::pose(&self.body, &pose);
         let local_prims = body_primitives(&self.body, &local, instance);
-        // Ground the lowest point of the body on its support.
-        let base = match self.support {
-            Support::Floor | Support::Seat => 0.0,
-            Support::Bed => self.bed_height,
-        };
-        let lift = base - min_y(&local_prims);
+        let lift = self.base() - min_y(&local_prims);
         let (s, c) = (self.heading.sin(), self.heading.cos());
         // The pose offset is in the person's heading frame: x to the right, z forward.
         let dx = pose.offset[0] * c + pose.offset[1] * s;

@@ -108,9 +108,9 @@ fn walking() -> Motion {
 
 impl ScriptedActor {
     /// The person at timeline time `t`, or `None` when absent. The first [`BLEND_S`] of a
-    /// stretch blends from where the previous one ended (pose, place and heading), so people
-    /// turn, sit down and stand up instead of jumping; getting out of bed is the exception
-    /// (lying and sitting rest on different supports), it happens in one step.
+    /// stretch blends from where the previous one ended (pose, place, heading and the height
+    /// the body is raised to), so people turn, sit down, sit up in bed and stand up instead
+    /// of jumping.
     pub fn person_at(&self, t: f32) -> Option<Person> {
         let k = self
             .stretches
@@ -127,21 +127,28 @@ impl ScriptedActor {
         let Some(before) = self.in_stretch(prev, prev.end - prev.start) else {
             return Some(here);
         };
-        if before.support == Support::Bed || here.support == Support::Bed {
-            return Some(here);
-        }
         let w = 0.5 - 0.5 * (PI * local / BLEND_S).cos();
         let (a, b) = (flatten_offset(before), flatten_offset(here));
         let mut turn = (b.heading - a.heading).rem_euclid(2.0 * PI);
         if turn > PI {
             turn -= 2.0 * PI;
         }
-        Some(Person {
+        let mut blend = Person {
             pose: Pose::lerp(&a.pose, &b.pose, w),
             anchor: a.anchor + (b.anchor - a.anchor) * w,
             heading: a.heading + turn * w,
             ..b
-        })
+        };
+        if a.support == Support::Bed || b.support == Support::Bed {
+            // Lying rests on the mattress, sitting on the bed's edge or standing on the
+            // floor: the body rises or sinks between the two heights, as the mattress
+            // would carry it, instead of grounding its lowest point on either.
+            let target = a.lift() + (b.lift() - a.lift()) * w;
+            blend.support = Support::Bed;
+            blend.bed_height = 0.0;
+            blend.bed_height = target - blend.lift();
+        }
+        Some(blend)
     }
 
     /// The person `local` seconds into stretch `s`, without blending.
@@ -793,6 +800,45 @@ mod tests {
         }
         // A ward without a bed has nothing to copy.
         assert!(Ward::crowd(2).unwrap().with_second_bed(shift).is_err());
+    }
+
+    #[test]
+    fn the_patient_sits_up_and_lies_down_in_bed_without_jumping() {
+        let w = ward();
+        let step = 0.05;
+        let mut before: Vec<GroundTruth> = Vec::new();
+        let mut sat_up = false;
+        for i in 0..(Ward::PERIOD_S / step) as usize {
+            let t = Ward::EMPTY_S + i as f32 * step;
+            let now = w.truth_at(t);
+            for p in &now {
+                let Some(q) = before.iter().find(|q| q.actor == p.actor) else {
+                    continue;
+                };
+                sat_up |= q.action == Action::LieBed && p.action == Action::SitBedEdge;
+                if ![q.action, p.action].contains(&Action::LieBed) {
+                    continue;
+                }
+                // A one-second blend of 0.5 m moves at most 4 cm a step.
+                for j in [joint::HEAD, joint::TORSO] {
+                    let d = (p.joints[j] - q.joints[j]).norm();
+                    assert!(
+                        d < 0.12,
+                        "actor {} joint {j} moved {d} m at {t} s ({:?} -> {:?})",
+                        p.actor,
+                        q.action,
+                        p.action
+                    );
+                }
+            }
+            let (scene, _) = w.scene_at(t);
+            for p in &scene.people {
+                let lowest = crate::world::surface::min_y(&p.primitives);
+                assert!(lowest > -0.01, "a body {lowest} m under the floor at {t} s");
+            }
+            before = now;
+        }
+        assert!(sat_up, "the ward's patient sits up from lying in bed");
     }
 
     #[test]
