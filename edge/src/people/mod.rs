@@ -6,14 +6,19 @@
 //! - [`background`]: the empty scene, learned at start-up or loaded from a file.
 //! - [`foreground`]: the nearer-than-background mask and its cleaning.
 //! - [`components`]: depth-aware connected components.
+//! - [`floor`]: the floor plane in the empty scene, for heights that a mattress must not fool.
 //! - [`split`]: one region per head, seen from above.
 
 pub mod background;
 pub mod components;
+pub mod floor;
 pub mod foreground;
 pub mod split;
 
+use std::sync::OnceLock;
+
 use background::{Background, BackgroundError};
+use floor::Floor;
 use foreground::Margin;
 use split::SplitConfig;
 
@@ -81,12 +86,30 @@ pub struct PeopleFinder {
     pub config: FinderConfig,
     /// The empty scene.
     pub background: Background,
+    /// The floor in `background`, fitted at the first frame (it needs the camera) and kept:
+    /// the background's slow adaptation moves furniture, not the floor.
+    floor: OnceLock<(Camera, Option<Floor>)>,
 }
 
 impl PeopleFinder {
     /// A finder against `background`.
     pub fn new(config: FinderConfig, background: Background) -> Self {
-        PeopleFinder { config, background }
+        PeopleFinder {
+            config,
+            background,
+            floor: OnceLock::new(),
+        }
+    }
+
+    /// The floor of the background seen through `camera`, if it holds one.
+    pub fn floor(&self, camera: &Camera) -> Option<Floor> {
+        let bg = &self.background;
+        let fit = || Floor::fit(&bg.depth, bg.width, camera);
+        match self.floor.get_or_init(|| (*camera, fit())) {
+            (c, f) if c == camera => *f,
+            // Another camera than the first frame's: fitted afresh, not kept.
+            _ => fit(),
+        }
     }
 
     /// The people in `depth` (metres, 0 = no reading), largest first.
@@ -123,7 +146,17 @@ impl PeopleFinder {
             }
         }
         let regions = match &c.split {
-            Some(s) => split::merge_fragments(&labels, n, depth, &bg.depth, width, camera, s),
+            Some(s) => {
+                let floor = self.floor(camera);
+                let view = split::View {
+                    depth,
+                    background: &bg.depth,
+                    width,
+                    camera,
+                    floor: floor.as_ref(),
+                };
+                split::merge_fragments(&labels, n, &view, s)
+            }
             None => {
                 let mut regions: Vec<Vec<usize>> = vec![Vec::new(); n];
                 for (p, &l) in labels.iter().enumerate() {

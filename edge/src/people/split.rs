@@ -15,7 +15,11 @@
 //! fallen person's bent legs or an arm may be cut off the body the same way. A small region
 //! with no upright head next to a larger region joins it (a whole person lying down is
 //! larger than any such fragment, so a patient in bed stays apart from the nurse beside her).
+//! Thighs on a high bed stand as high above the floor as a low head; there, with the floor
+//! known, the region joined must stand well above the fragment (a person sitting on the floor
+//! stands higher than any thigh, a patient sitting up in bed higher still).
 
+use super::floor::Floor;
 use crate::model::glimpse::Camera;
 
 /// Splitting parameters.
@@ -39,6 +43,18 @@ pub struct SplitConfig {
     /// How far apart in the image a fragment and its body may be, metres at the fragment's
     /// depth.
     pub fragment_reach: f32,
+    /// A small region standing up to this high above the floor and above the background
+    /// beneath it (past `min_head_height`) is still a fragment if the region it would join, of
+    /// any size, stands `fragment_drop` higher above the floor: the thighs of someone seated on
+    /// a bed's edge (a 0.55-0.65 m mattress) stand 0.7-0.8 m above the floor; a person sitting
+    /// on the floor, 0.85 m or more; a patient sitting up in bed, over 1.2 m. Needs the floor
+    /// ([`super::floor::Floor`]): above the background alone, a patient sitting up stands as
+    /// low over the mattress as thighs over the floor. Metres.
+    pub max_fragment_top: f32,
+    /// See `max_fragment_top`, metres (a seated person's head stands 0.5 m or more above
+    /// their thighs; a view the image's border cuts may hold only their shoulders, 0.3 m or
+    /// more above them).
+    pub fragment_drop: f32,
 }
 
 impl Default for SplitConfig {
@@ -51,13 +67,32 @@ impl Default for SplitConfig {
             min_head_height: 0.7,
             max_fragment_area: 0.2,
             fragment_reach: 0.1,
+            max_fragment_top: 0.82,
+            fragment_drop: 0.3,
         }
     }
 }
 
+/// What [`merge_fragments`] measures regions against.
+#[derive(Debug, Clone, Copy)]
+pub struct View<'a> {
+    /// The frame's depth, metres, row-major.
+    pub depth: &'a [f32],
+    /// The empty scene's depth, metres, 0 = unknown.
+    pub background: &'a [f32],
+    /// Image width, pixels.
+    pub width: usize,
+    /// The sensor.
+    pub camera: &'a Camera,
+    /// The floor, where the background holds one.
+    pub floor: Option<&'a Floor>,
+}
+
 /// Regions of a labelled foreground (`labels` from [`super::components::label`], `n` of them),
 /// with each headless fragment joined to a larger region near it: a fragment is a region whose
-/// highest point stands less than `cfg.min_head_height` above the background and whose surface
+/// highest point stands less than `cfg.min_head_height` above the background (or, with the
+/// `floor` known, less than `cfg.max_fragment_top` above it and the background and
+/// `cfg.fragment_drop` below the region it joins) and whose surface
 /// area is under `cfg.max_fragment_area`; it joins the largest region that comes within
 /// `cfg.fragment_reach` of it in the image (a shin flat on the floor is no foreground, so a
 /// fallen person's raised knee can sit a few centimetres apart from the body). Returns the
@@ -65,15 +100,29 @@ impl Default for SplitConfig {
 pub fn merge_fragments(
     labels: &[u32],
     n: usize,
-    depth: &[f32],
-    background: &[f32],
-    w: usize,
-    camera: &Camera,
+    view: &View,
     cfg: &SplitConfig,
 ) -> Vec<Vec<usize>> {
+    let View {
+        depth,
+        background,
+        width: w,
+        camera,
+        floor,
+    } = *view;
     let mut regions: Vec<Vec<usize>> = vec![Vec::new(); n];
     let mut area = vec![0f32; n];
     let mut top = vec![f32::NEG_INFINITY; n];
+    // Height above the floor; without a floor every region stands infinitely high, so only
+    // the low-fragment rule applies.
+    let mut above_floor = vec![
+        if floor.is_some() {
+            f32::NEG_INFINITY
+        } else {
+            f32::INFINITY
+        };
+        n
+    ];
     for (p, &l) in labels.iter().enumerate() {
         if l == u32::MAX || l as usize >= n {
             continue;
@@ -87,6 +136,10 @@ pub fn merge_fragments(
                 top[r] = top[r].max(b - z);
             }
         }
+        if let Some(f) = floor {
+            let q = camera.unproject((p % w) as f32, (p / w) as f32, z);
+            above_floor[r] = above_floor[r].max(f.height(q));
+        }
     }
     let h = labels.len() / w.max(1);
     let mut parent: Vec<usize> = (0..n).collect();
@@ -99,7 +152,11 @@ pub fn merge_fragments(
     }
     // Smallest fragments first, each into the largest region near it (after earlier joins).
     let mut order: Vec<usize> = (0..n)
-        .filter(|&a| top[a] < cfg.min_head_height && area[a] <= cfg.max_fragment_area)
+        .filter(|&a| {
+            let low = top[a] < cfg.min_head_height;
+            let high = top[a] < cfg.max_fragment_top && above_floor[a] < cfg.max_fragment_top;
+            (low || high) && area[a] <= cfg.max_fragment_area
+        })
         .collect();
     order.sort_by(|&a, &b| area[a].total_cmp(&area[b]));
     for a in order {
@@ -129,10 +186,18 @@ pub fn merge_fragments(
             }
         }
         if let Some(b) = best {
-            if root(&mut parent, a) == a && area[a] < area[b] {
+            // A low fragment joins a larger body; a high one (thighs on a bed) a body whose
+            // head stands well above it, however much of that body the view holds.
+            let joins = if top[a] < cfg.min_head_height {
+                area[a] < area[b]
+            } else {
+                above_floor[b] >= above_floor[a] + cfg.fragment_drop
+            };
+            if root(&mut parent, a) == a && joins {
                 parent[a] = b;
                 area[b] += area[a];
                 top[b] = top[b].max(top[a]);
+                above_floor[b] = above_floor[b].max(above_floor[a]);
             }
         }
     }
@@ -368,28 +433,64 @@ mod tests {
     fn draw(
         shapes: &[(f32, f32, f32, f32, f32, f32)],
     ) -> (Vec<f32>, Vec<f32>, usize, usize, Camera) {
+        draw_in(&[], shapes)
+    }
+
+    /// As [`draw`], in a room whose empty scene holds the `furniture` shapes.
+    fn draw_in(
+        furniture: &[(f32, f32, f32, f32, f32, f32)],
+        shapes: &[(f32, f32, f32, f32, f32, f32)],
+    ) -> (Vec<f32>, Vec<f32>, usize, usize, Camera) {
         let (w, h) = (160, 120);
         let cam = cam();
-        let floor = 2.9;
-        let mut d = vec![floor; w * h];
-        for v in 0..h {
-            for u in 0..w {
-                for &(x0, x1, y0, y1, r, height) in shapes {
-                    let z = floor - height;
-                    let p = cam.unproject(u as f32, v as f32, z);
-                    let inside = if r > 0.0 {
-                        ((p[0] - x0).powi(2) + (p[1] - y0).powi(2)).sqrt() < r
-                    } else {
-                        p[0] >= x0 && p[0] <= x1 && p[1] >= y0 && p[1] <= y1
-                    };
-                    if inside && z < d[v * w + u] {
-                        d[v * w + u] = z;
+        let paint = |d: &mut [f32], shapes: &[(f32, f32, f32, f32, f32, f32)]| {
+            for v in 0..h {
+                for u in 0..w {
+                    for &(x0, x1, y0, y1, r, height) in shapes {
+                        let z = FLOOR_M - height;
+                        let p = cam.unproject(u as f32, v as f32, z);
+                        let inside = if r > 0.0 {
+                            ((p[0] - x0).powi(2) + (p[1] - y0).powi(2)).sqrt() < r
+                        } else {
+                            p[0] >= x0 && p[0] <= x1 && p[1] >= y0 && p[1] <= y1
+                        };
+                        if inside && z < d[v * w + u] {
+                            d[v * w + u] = z;
+                        }
                     }
                 }
             }
-        }
-        (d, vec![floor; w * h], w, h, cam)
+        };
+        let mut bg = vec![FLOOR_M; w * h];
+        paint(&mut bg, furniture);
+        let mut d = bg.clone();
+        paint(&mut d, shapes);
+        (d, bg, w, h, cam)
     }
+
+    /// The floor of [`draw`]'s room.
+    const FLOOR_M: f32 = 2.9;
+
+    fn view<'a>(
+        depth: &'a [f32],
+        background: &'a [f32],
+        width: usize,
+        camera: &'a Camera,
+        floor: Option<&'a Floor>,
+    ) -> View<'a> {
+        View {
+            depth,
+            background,
+            width,
+            camera,
+            floor,
+        }
+    }
+
+    const ROOM_FLOOR: Floor = Floor {
+        normal: [0.0, 0.0, 1.0],
+        distance: FLOOR_M,
+    };
 
     fn regions_of(
         d: &[f32],
@@ -402,7 +503,12 @@ mod tests {
         let (labels, n) = super::super::components::label(&mask, d, w, h);
         (
             n,
-            merge_fragments(&labels, n, d, bg, w, cam, &SplitConfig::default()),
+            merge_fragments(
+                &labels,
+                n,
+                &view(d, bg, w, cam, Some(&ROOM_FLOOR)),
+                &SplitConfig::default(),
+            ),
         )
     }
 
@@ -418,6 +524,27 @@ mod tests {
         let (n, regions) = regions_of(&d, &bg, w, h, &cam);
         assert_eq!(n, 2, "the depth step cuts the thighs off");
         assert_eq!(regions.len(), 1);
+        // On a high bed's edge the thighs stand 0.75 m high, as high as a low head, and the
+        // view holds more of the legs than of the body.
+        let on_the_bed = [
+            (0.0, 0.0, 0.0, 0.0, 0.1, 1.25),
+            (0.0, 0.0, 0.0, 0.0, 0.16, 1.1),
+            (0.12, 0.6, -0.2, 0.2, 0.0, 0.75),
+        ];
+        let (d, bg, w, h, cam) = draw(&on_the_bed);
+        let (n, regions) = regions_of(&d, &bg, w, h, &cam);
+        assert_eq!(n, 2, "the depth step cuts the thighs off");
+        assert_eq!(regions.len(), 1);
+        // Someone sitting on the floor (head 0.88 m high) at a nurse's feet: two people.
+        let at_her_feet = [
+            (0.0, 0.0, 0.0, 0.0, 0.1, 1.6),
+            (0.0, 0.0, 0.0, 0.0, 0.24, 1.5),
+            (0.26, 0.0, 0.0, 0.0, 0.2, 0.88),
+        ];
+        let (d, bg, w, h, cam) = draw(&at_her_feet);
+        let (n, regions) = regions_of(&d, &bg, w, h, &cam);
+        assert_eq!(n, 2);
+        assert_eq!(regions.len(), 2);
         // A patient lying on a bed (0.75 m high, much larger than the nurse) beside a standing
         // nurse touching her: two people, neither joins the other.
         let ward = [
@@ -428,6 +555,36 @@ mod tests {
         let (d, bg, w, h, cam) = draw(&ward);
         let (n, regions) = regions_of(&d, &bg, w, h, &cam);
         assert_eq!(n, 2);
+        assert_eq!(regions.len(), 2);
+        // A patient sitting up in a 0.6 m bed (head 0.75 m above the mattress), a nurse
+        // standing beside her and touching her: two people. Above the mattress the patient
+        // stands as low as thighs above the floor; above the floor, well higher.
+        let bed = [(-0.3, 1.5, -0.45, 0.45, 0.0, 0.6)];
+        let sitting_up = [
+            (0.0, 0.0, 0.0, 0.0, 0.1, 1.35),
+            (0.0, 0.0, 0.0, 0.0, 0.16, 1.25),
+            (-0.4, 0.0, 0.0, 0.0, 0.1, 1.6),
+            (-0.4, 0.0, 0.0, 0.0, 0.24, 1.5),
+        ];
+        let (d, bg, w, h, cam) = draw_in(&bed, &sitting_up);
+        let (n, regions) = regions_of(&d, &bg, w, h, &cam);
+        assert_eq!(n, 2);
+        assert_eq!(
+            regions.len(),
+            2,
+            "the patient sitting up is no fragment of the nurse"
+        );
+        // The same thighs-on-a-bed's-edge as above, but with no floor known: they stay apart
+        // (only the low-fragment rule applies).
+        let (d, bg, w, h, cam) = draw(&on_the_bed);
+        let mask: Vec<bool> = d.iter().zip(&bg).map(|(z, b)| *z < b - 0.1).collect();
+        let (labels, n) = super::super::components::label(&mask, &d, w, h);
+        let regions = merge_fragments(
+            &labels,
+            n,
+            &view(&d, &bg, w, &cam, None),
+            &SplitConfig::default(),
+        );
         assert_eq!(regions.len(), 2);
         // Fallen on the floor: the body 0.25 m high and a raised knee 5 cm beyond its end (the
         // shin between is too low to be foreground): one person.
