@@ -102,6 +102,14 @@ pub struct FusionConfig {
     /// Standard deviation added to every association distance: how far apart two views'
     /// centroids of one person can be (calibration, model bias), m.
     pub assoc_floor_m: f64,
+    /// Largest standard deviation of a track's place that association allows for, m. A
+    /// track whose recent views all disagreed with it (down-weighted as a whole: arms
+    /// reaching into the image from someone outside it) knows its place ever less;
+    /// uncapped, its distance to anyone shrinks toward nothing and it takes the measurement
+    /// of a well-placed track nearer the person (a patient sitting up in bed, whose place
+    /// moves half a metre). About a body's width: past it, a track's spread no longer says
+    /// whom it may be.
+    pub assoc_track_sigma_cap_m: f64,
     /// A person with a lower score does not start a track (but may update one).
     pub new_track_min_score: u8,
     /// Usable joints a person needs to take part at all.
@@ -192,6 +200,7 @@ impl Default for FusionConfig {
             gate_m: 1.0,
             gate_chi2: 13.816,
             assoc_floor_m: 0.15,
+            assoc_track_sigma_cap_m: 0.3,
             new_track_min_score: 64,
             min_joints: 4,
             confirm_hits: 3,
@@ -606,6 +615,7 @@ impl Fusion {
         self.costs.resize(n * m, hungarian::FORBIDDEN);
         let floor2 = self.cfg.assoc_floor_m * self.cfg.assoc_floor_m;
         let gate2 = self.cfg.gate_m * self.cfg.gate_m;
+        let cap2 = self.cfg.assoc_track_sigma_cap_m * self.cfg.assoc_track_sigma_cap_m;
         // The tracks earlier parts of this same capture updated (a unit seeing more than 4
         // people); the unit's list is reused from frame to frame, not reallocated.
         let mut capture = match self.last_capture.remove(&frame.unit) {
@@ -628,7 +638,8 @@ impl Fusion {
                     continue;
                 }
                 let torso = &tr.joints[Joint::Torso.index()];
-                let var = torso.predicted_var(dt, self.cfg.q_core) + o.centroid_var + floor2;
+                let var =
+                    torso.predicted_var(dt, self.cfg.q_core).min(cap2) + o.centroid_var + floor2;
                 self.costs[i * m + k] = d2 / var;
             }
         }

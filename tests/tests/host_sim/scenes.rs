@@ -995,3 +995,87 @@ fn a_track_begun_with_left_and_right_exchanged_turns_them_while_walking() {
     assert!(e < 0.06, "{e}");
     assert!(f.stats().sides_exchanged > 10, "{:?}", f.stats());
 }
+
+#[test]
+fn a_track_that_has_lost_its_place_does_not_take_a_patient_sitting_up_from_their_own() {
+    // One unit. A patient lies still, hips at (1.6, 2.0), the body along +x. Someone standing
+    // beside the bed at (2.0, 3.35) is seen only from the shoulders up (their arms reach into
+    // the image): their track's torso is never measured and its place grows ever less certain.
+    // Then the other steps out of the image and the patient sits up on the bed's edge, their
+    // place moving 0.4 m toward the other's in one frame. The patient keeps their own track;
+    // with no cap on how uncertain a track's place may count, the other's track takes them.
+    let unit = SimUnitConfig::new(1, [2.0, 2.5, 2.8]);
+    let site = site_of(std::slice::from_ref(&unit));
+    let hidden = [
+        Joint::Torso,
+        Joint::RHip,
+        Joint::LHip,
+        Joint::RKnee,
+        Joint::LKnee,
+        Joint::RFoot,
+        Joint::LFoot,
+    ];
+    let (lying_at, beside, sitting_at) = ([1.6, 2.0], [2.0, 3.35], [2.05, 2.4]);
+    let run = |cfg: FusionConfig| {
+        let mut f = Fusion::new(&site, cfg);
+        let mut changes = Vec::new();
+        let mut lying_place = [0.0; 2];
+        for k in 0..60i64 {
+            let sat_up = k >= 40;
+            if k == 40 {
+                let tracks = f.tracks();
+                let patient = tracks
+                    .iter()
+                    .find(|t| t.id == 1)
+                    .expect("the patient's track");
+                let other = tracks
+                    .iter()
+                    .find(|t| t.id == 2)
+                    .expect("the other's track");
+                lying_place = patient.floor_position();
+                assert!(
+                    other.sigma_m[Joint::Torso.index()] > 0.5,
+                    "the other's place is uncertain: {:?}",
+                    other.sigma_m
+                );
+            }
+            let patient = if sat_up {
+                standing_camera_joints(&unit, sitting_at, 0.0)
+            } else {
+                lying_camera_joints(&unit, lying_at)
+            };
+            let mut people = heapless::Vec::new();
+            people.push(person(0, &patient, &[])).unwrap();
+            if !sat_up {
+                let other = standing_camera_joints(&unit, beside, 0.0);
+                people.push(person(1, &other, &hidden)).unwrap();
+            }
+            let frame = view_frame(unit.id, k as u32 + 1, 1_000_000 + k * 100_000, people);
+            changes.extend(f.update(&frame).changes);
+        }
+        let tracks = f.tracks();
+        let patient = tracks.iter().find(|t| t.id == 1).cloned();
+        (changes, patient, lying_place)
+    };
+    let (changes, patient, lying_place) = run(FusionConfig::default());
+    let patient = patient.expect("the patient's track");
+    let p = patient.floor_position();
+    let moved = ((p[0] - lying_place[0]).powi(2) + (p[1] - lying_place[1]).powi(2)).sqrt();
+    let off = ((p[0] - sitting_at[0]).powi(2) + (p[1] - sitting_at[1]).powi(2)).sqrt();
+    assert!(
+        moved > 0.3 && off < 0.15,
+        "patient's track at {p:?}, moved {moved}"
+    );
+    assert_eq!(patient.state, TrackState::Confirmed);
+    assert!(!changes.contains(&Lifecycle::Lost(1)), "{changes:?}");
+    let uncapped = FusionConfig {
+        assoc_track_sigma_cap_m: f64::INFINITY,
+        ..FusionConfig::default()
+    };
+    let (_, patient, _) = run(uncapped);
+    let stayed = patient.is_none_or(|t| {
+        let p = t.floor_position();
+        ((p[0] - sitting_at[0]).powi(2) + (p[1] - sitting_at[1]).powi(2)).sqrt() < 0.15
+    });
+    assert!(!stayed, "uncapped, the other track takes the patient");
+}
