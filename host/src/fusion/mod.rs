@@ -519,8 +519,7 @@ impl Fusion {
     /// Which away door (index into `away_doors`) a lost track at floor point `p` went
     /// through, if any.
     fn away_door_at(&self, p: [f64; 2]) -> Option<usize> {
-        let p = Point2::new(p[0], p[1]);
-        self.away_doors.iter().position(|d| point_in_polygon(d, p))
+        door_at(&self.away_doors, p)
     }
 
     /// What to save.
@@ -713,6 +712,7 @@ impl Fusion {
                 continue;
             }
             let o = &self.obs[i];
+            let door_here = self.away_door_at(o.centroid);
             let mut best: Option<(f64, usize)> = None;
             for (k, tr) in self.tracks.iter().enumerate() {
                 let idle = t - tr.last_update_us;
@@ -749,7 +749,7 @@ impl Fusion {
                 // Whoever first shows at the door an away track went through is taken to be
                 // them coming back out.
                 let door = self.away_door_at(tr.resting());
-                let back_out = door.is_some() && self.away_door_at(o.centroid) == door;
+                let back_out = door.is_some() && door_here == door;
                 if (d <= cfg.gate_m || back_out) && best.is_none_or(|(bd, _)| d < bd) {
                     best = Some((d, k));
                 }
@@ -838,12 +838,8 @@ impl Fusion {
     /// Time-driven lifecycle changes at `self.now_us`.
     fn maintain(&mut self, changes: &mut Vec<Lifecycle>) {
         let now = self.now_us;
-        let away: Vec<bool> = self
-            .tracks
-            .iter()
-            .map(|tr| tr.state == TrackState::Lost && self.away_door_at(tr.resting()).is_some())
-            .collect();
-        for (k, tr) in self.tracks.iter_mut().enumerate() {
+        let doors = &self.away_doors;
+        for tr in &mut self.tracks {
             let idle = now - tr.last_update_us;
             match tr.state {
                 TrackState::Tentative
@@ -859,7 +855,8 @@ impl Fusion {
                 }
                 TrackState::Lost
                     if idle > self.cfg.away_hold_us
-                        || (idle > self.cfg.delete_after_us && !away[k]) =>
+                        || (idle > self.cfg.delete_after_us
+                            && door_at(doors, tr.resting()).is_none()) =>
                 {
                     tr.state = TrackState::Deleted;
                     changes.push(Lifecycle::Deleted(tr.id));
@@ -964,6 +961,12 @@ const CORE_MASK: u16 = {
     }
     m
 };
+
+/// Which of `doors` (floor outlines) holds floor point `p`, if any.
+fn door_at(doors: &[Vec<Point2<f64>>], p: [f64; 2]) -> Option<usize> {
+    let p = Point2::new(p[0], p[1]);
+    doors.iter().position(|d| point_in_polygon(d, p))
+}
 
 /// Mean distance between the body-core joints of `a` and `b` as last placed, m.
 fn core_distance(a: &Track, b: &Track) -> f64 {

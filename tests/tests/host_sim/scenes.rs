@@ -343,6 +343,17 @@ fn view_frame(
     }
 }
 
+/// A frame of `unit` holding one person standing at floor point `at`, or nobody (`None`).
+fn standing_frame(unit: &SimUnitConfig, seq: u32, t: i64, at: Option<[f64; 2]>) -> ViewFrame {
+    let mut people = heapless::Vec::new();
+    if let Some(at) = at {
+        people
+            .push(person(0, &standing_camera_joints(unit, at, 0.0), &[]))
+            .unwrap();
+    }
+    view_frame(unit.id, seq, t, people)
+}
+
 /// Someone standing still at floor point `at`, world frame.
 fn standing_joints(at: [f64; 2]) -> [[f64; 3]; JOINT_COUNT] {
     Walker {
@@ -792,14 +803,8 @@ fn a_person_back_in_view_after_a_few_seconds_near_where_they_left_keeps_their_tr
         let mut seq = 0u32;
         // `None`: the unit's frame holds nobody (the person is beyond its image).
         let mut frame = |t: i64, at: Option<[f64; 2]>| {
-            let mut people = heapless::Vec::new();
-            if let Some(at) = at {
-                people
-                    .push(person(0, &standing_camera_joints(&unit, at, 0.0), &[]))
-                    .unwrap();
-            }
             seq += 1;
-            changes.extend(f.update(&view_frame(unit.id, seq, t, people)).changes);
+            changes.extend(f.update(&standing_frame(&unit, seq, t, at)).changes);
         };
         // Walking +x for 1.5 s, then gone from the view for 3 s.
         for k in 0..45i64 {
@@ -850,14 +855,8 @@ fn a_patient_back_from_the_bathroom_keeps_their_track_and_no_one_else_takes_it()
         let mut changes = Vec::new();
         let mut seq = 0u32;
         let mut frame = |t: i64, at: Option<[f64; 2]>| {
-            let mut people = heapless::Vec::new();
-            if let Some(at) = at {
-                people
-                    .push(person(0, &standing_camera_joints(&unit, at, 0.0), &[]))
-                    .unwrap();
-            }
             seq += 1;
-            changes.extend(f.update(&view_frame(unit.id, seq, t, people)).changes);
+            changes.extend(f.update(&standing_frame(&unit, seq, t, at)).changes);
         };
         // Walking +x to the door for 1.5 s, standing at it 1 s, then 30 s gone.
         for k in 0..45i64 {

@@ -143,7 +143,10 @@ impl ScriptedActor {
             // Lying rests on the mattress, sitting on the bed's edge or standing on the
             // floor: the body rises or sinks between the two heights, as the mattress
             // would carry it, instead of grounding its lowest point on either.
-            let target = a.lift() + (b.lift() - a.lift()) * w;
+            let from = a.lift();
+            let target = from + (b.lift() - from) * w;
+            // Resting on a "mattress" at height 0 the blend is raised by `-lowest point`;
+            // the mattress height that raises it to `target` is the difference.
             blend.support = Support::Bed;
             blend.bed_height = 0.0;
             blend.bed_height = target - blend.lift();
