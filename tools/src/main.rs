@@ -78,6 +78,10 @@ enum Command {
         /// `baselines`: training frames.
         #[arg(long, default_value_t = 100)]
         train_frames: usize,
+        /// `edge`: an earlier build's `tools` binary; its `bench edge` runs first in the same
+        /// command and each stage is printed as a ratio to it.
+        #[arg(long)]
+        against: Option<PathBuf>,
         /// `host`: units in the simulated site (a square grid, 3 m apart).
         #[arg(long, default_value_t = 64)]
         units: usize,
@@ -339,6 +343,7 @@ fn main() -> Result<()> {
             train_steps,
             paper,
             train_frames,
+            against,
             units,
             people,
             fps,
@@ -346,7 +351,7 @@ fn main() -> Result<()> {
             loopback,
         } => match what.as_str() {
             "model" => tools::bench::model::run(reps, train_steps, paper),
-            "edge" => tools::bench::edge::run(reps),
+            "edge" => tools::bench::edge::run(reps, against.as_deref()),
             "baselines" => tools::bench::baselines::run(train_frames, reps),
             "host" => tools::bench::host::run(tools::bench::host::HostBench {
                 units,

@@ -2,11 +2,16 @@
 //! (`RAYON_NUM_THREADS=1` for the one-core goal): USB decode (PS1080 packets of a QVGA 11-bit
 //! frame to millimetres), people finding, the pose model with T = 10 and T = 3 (as the units run
 //! the shipped weights) for one person, and encoding + sealing the `Skeletons` frame. Inputs are synthetic-world ceiling frames sent
-//! through the simulator's packetiser. Median of the repetitions.
+//! through the simulator's packetiser. Median of the repetitions. Then the pixel unpacker
+//! against C ([`super::unpack`]), and with `--against BIN` every stage as a ratio to an earlier
+//! build run first in the same command.
 
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::Command;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use candle_core::Device;
 use candle_nn::VarMap;
 use edge::model::config::Config;
@@ -42,12 +47,16 @@ fn time_ms(f: impl FnOnce()) -> f64 {
     t.elapsed().as_secs_f64() * 1000.0
 }
 
-/// Runs the benchmark with `reps` frames and prints a Markdown table.
+/// Runs the benchmark with `reps` frames and prints Markdown tables; with `against` (an
+/// earlier build's `tools` binary), runs that build's `bench edge` first and prints each stage's
+/// ratio to it.
 ///
 /// # Errors
 /// World, model or protocol errors.
-pub fn run(reps: usize) -> Result<()> {
+pub fn run(reps: usize, against: Option<&Path>) -> Result<()> {
     let reps = reps.max(3);
+    // The earlier build runs first, alone, with the same repetitions and environment.
+    let before = against.map(|bin| earlier_build(bin, reps)).transpose()?;
     // Quantised matmuls use candle's own pool (CANDLE_NUM_THREADS, default all cores): give it
     // rayon's count, as the edge binary does, so the rows compare like for like.
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
@@ -188,25 +197,133 @@ pub fn run(reps: usize) -> Result<()> {
 
     let (decode, people, seal) = (median(decode), median(people_ms), median(seal_ms));
     let threads = rayon::current_num_threads();
-    println!("edge path per frame, {threads} thread(s), median of {reps} frames ({found} people found, {bytes}-byte frame):");
-    println!("| stage | ms/frame |\n|---|---:|");
-    println!("| USB decode (QVGA 11-bit packets -> mm) | {decode:.2} |");
-    println!("| people finding | {people:.2} |");
+    // (stage, ms, note): the stage names are what `--against` matches an earlier build's rows by.
+    let mut rows: Vec<(String, f64, String)> = vec![
+        (
+            "USB decode (QVGA 11-bit packets -> mm)".into(),
+            decode,
+            String::new(),
+        ),
+        ("people finding".into(), people, String::new()),
+    ];
     for (t, name, ms) in &model_rows {
-        println!("| pose model, T = {t}, one person, dense+LSTM {name} | {ms:.2} |");
+        rows.push((
+            format!("pose model, T = {t}, one person, dense+LSTM {name}"),
+            *ms,
+            String::new(),
+        ));
     }
-    println!("| encode + seal Skeletons | {seal:.3} |");
+    rows.push(("encode + seal Skeletons".into(), seal, String::new()));
     for (t, name, ms) in &model_rows {
         let f32_ms = model_rows
             .iter()
             .find(|r| r.0 == *t)
             .map_or(f64::NAN, |r| r.2);
         let total = decode + people + ms + seal;
+        rows.push((
+            format!("total, T = {t}, {name}"),
+            total,
+            format!(
+                "{:.0} % of the 33.3 ms frame period; model {:.2}x of f32 at T = {t}",
+                100.0 * total / 33.333,
+                ms / f32_ms
+            ),
+        ));
+    }
+    println!("edge path per frame, {threads} thread(s), median of {reps} frames ({found} people found, {bytes}-byte frame):");
+    println!("| stage | ms/frame | |\n|---|---:|---|");
+    for (stage, ms, note) in &rows {
+        if stage.starts_with("total") {
+            println!("| **{stage}** | **{ms:.3}** | {note} |");
+        } else {
+            println!("| {stage} | {ms:.3} | {note} |");
+        }
+    }
+
+    let rounds = (reps * 10).max(50);
+    let unpack = super::unpack::measure(rounds)?;
+    super::unpack::print(&unpack, rounds);
+
+    if let Some(before) = before {
         println!(
-            "| **total, T = {t}, {name}** | **{total:.2}** ({:.0} % of the 33.3 ms frame period; model {:.2}x of f32 at T = {t}) |",
-            100.0 * total / 33.333,
-            ms / f32_ms
+            "\nagainst {} (run first, same command):",
+            against_name(against)
         );
+        println!("| stage | before ms | now ms | now / before |\n|---|---:|---:|---:|");
+        for (stage, ms, _) in &rows {
+            if let Some(b) = before.get(stage) {
+                println!("| {stage} | {b:.3} | {ms:.3} | {:.2} |", ms / b);
+            } else {
+                println!("| {stage} | - | {ms:.3} | - |");
+            }
+        }
     }
     Ok(())
+}
+
+fn against_name(bin: Option<&Path>) -> String {
+    bin.map_or_else(String::new, |b| b.display().to_string())
+}
+
+/// Runs `bin bench edge --reps N` and reads its stage rows (`| stage | ms | ...`, bold or not).
+fn earlier_build(bin: &Path, reps: usize) -> Result<HashMap<String, f64>> {
+    let out = Command::new(bin)
+        .args(["bench", "edge", "--reps", &reps.to_string()])
+        .output()
+        .with_context(|| format!("running {} bench edge", bin.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "{} bench edge failed: {}",
+        bin.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows = stage_rows(&String::from_utf8_lossy(&out.stdout));
+    anyhow::ensure!(
+        !rows.is_empty(),
+        "{} bench edge printed no stage rows",
+        bin.display()
+    );
+    Ok(rows)
+}
+
+/// The first table's rows: stage name -> milliseconds.
+fn stage_rows(text: &str) -> HashMap<String, f64> {
+    let mut rows = HashMap::new();
+    for line in text.lines() {
+        if line.is_empty() && !rows.is_empty() {
+            break;
+        }
+        let cells: Vec<&str> = line
+            .split('|')
+            .map(|c| c.trim().trim_matches('*'))
+            .collect();
+        if cells.len() < 3 {
+            continue;
+        }
+        let ms = cells[2]
+            .split_whitespace()
+            .next()
+            .and_then(|v| v.trim_matches('*').parse::<f64>().ok());
+        if let Some(ms) = ms {
+            rows.insert(cells[1].trim().to_string(), ms);
+        }
+    }
+    rows
+}
+
+#[cfg(test)]
+mod tests {
+    use super::stage_rows;
+
+    #[test]
+    fn an_earlier_builds_table_is_read_by_stage() {
+        let text = "edge path per frame, 1 thread(s):\n| stage | ms/frame |\n|---|---:|\n\
+            | USB decode (QVGA 11-bit packets -> mm) | 0.25 |\n\
+            | **total, T = 3, f32** | **19.70** (59 % of the 33.3 ms frame period) |\n\n\
+            | later table | 3.0 |\n";
+        let rows = stage_rows(text);
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows["USB decode (QVGA 11-bit packets -> mm)"], 0.25);
+        assert_eq!(rows["total, T = 3, f32"], 19.70);
+    }
 }

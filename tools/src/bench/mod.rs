@@ -1,7 +1,7 @@
 //! Benchmarks reported by `tools bench ...` (figures, never assertions).
 //!
 //! - [`model`]: the pose model's inference and training cost.
-//! - [`edge`]: the unit's path per frame, stage by stage.
+//! - [`edge`]: the unit's path per frame, stage by stage, and [`unpack`] (its pixel unpacker against C).
 //! - [`baselines`]: training and inference time of the tree baselines (RTW, forest).
 //! - [`host`]: the host's throughput and added latency on simulated units.
 
@@ -9,3 +9,4 @@ pub mod baselines;
 pub mod edge;
 pub mod host;
 pub mod model;
+pub mod unpack;

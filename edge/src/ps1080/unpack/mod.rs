@@ -5,6 +5,13 @@
 //! Every encoding carries shift (disparity) codes, not millimetres. Code
 //! [`NO_SHIFT`] (2047) means "no reading"; the 12- and 16-bit paths force every larger value to
 //! it, as the 11-bit path cannot express one.
+//!
+//! Whole groups go through a [`Kernel`] (SIMD where the CPU has it, `kernel`); the groups that
+//! straddle a packet boundary and the end of a frame through the per-group decoder here.
+
+mod kernel;
+
+pub use kernel::Kernel;
 
 use super::params::DepthFormat;
 
@@ -57,18 +64,36 @@ fn decode_group(format: DepthFormat, b: &[u8], px: &mut [u16; 8]) -> usize {
 #[derive(Debug, Clone)]
 pub struct Unpacker {
     format: DepthFormat,
+    kernel: Kernel,
     carry: [u8; 11],
     carry_len: usize,
 }
 
 impl Unpacker {
-    /// An unpacker for `format`.
+    /// An unpacker for `format` with the fastest kernel this CPU runs.
     pub fn new(format: DepthFormat) -> Self {
+        Self::with_kernel(format, Kernel::best())
+    }
+
+    /// An unpacker for `format` with `kernel` (the scalar one where the CPU lacks it); the
+    /// output is the same whichever runs.
+    pub fn with_kernel(format: DepthFormat, kernel: Kernel) -> Self {
+        let kernel = if kernel.available() {
+            kernel
+        } else {
+            Kernel::Scalar
+        };
         Self {
             format,
+            kernel,
             carry: [0; 11],
             carry_len: 0,
         }
+    }
+
+    /// The kernel that decodes whole groups.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
     }
 
     /// The format.
@@ -113,12 +138,28 @@ impl Unpacker {
             overflow += Self::emit(&px[..n], out, limit);
             self.carry_len = 0;
         }
-        let mut groups = data.chunks_exact(gb);
-        for g in &mut groups {
+        let (_, gp) = group(self.format);
+        let groups = data.len() / gb;
+        // The groups whose pixels all fit go straight into `out`'s spare room; at most one
+        // more straddles the limit, and the rest only count.
+        let room = limit.saturating_sub(out.len());
+        let fit = groups.min(room / gp);
+        out.reserve(fit * gp);
+        let start = out.len();
+        kernel::decode(
+            self.kernel,
+            self.format,
+            data,
+            out.spare_capacity_mut(),
+            fit,
+        );
+        // SAFETY: `kernel::decode` initialised the first `fit * gp` spare elements.
+        unsafe { out.set_len(start + fit * gp) };
+        for g in data[fit * gb..groups * gb].chunks_exact(gb) {
             let n = decode_group(self.format, g, &mut px);
             overflow += Self::emit(&px[..n], out, limit);
         }
-        let rest = groups.remainder();
+        let rest = &data[groups * gb..];
         self.carry[..rest.len()].copy_from_slice(rest);
         self.carry_len = rest.len();
         overflow
