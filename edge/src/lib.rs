@@ -14,8 +14,9 @@
 //!
 //! Modules along that path: [`source`] (the `DepthSource` trait, recordings and replays, the
 //! OpenNI2 backend behind the `openni2` feature), [`ps1080`] (the Xtion driver over
-//! `UsbTransport`, with `rusb` for real hardware), [`people`] (background, foreground, one
-//! region per person), [`model`] and [`baseline`] behind [`pose_model`] (the REF network or the
+//! `UsbTransport`, with `rusb` for real hardware), [`image`] (the one pinhole `Camera`, the
+//! `DepthImage` in metres every later stage reads, its `IntegralImage`), [`people`]
+//! (background, foreground, one `Region` per person), [`model`] and [`baseline`] behind [`pose_model`] (the REF network or the
 //! random tree walk), [`skeletons`] (one frame's people to a `Skeletons` message), [`session`]
 //! (the unit's side of the conversation with the host, sans I/O, sealing in the boot epoch
 //! that [`epoch`] persists), [`uplink`] (its socket) and [`pipeline`] (capture thread,
@@ -25,6 +26,7 @@
 pub mod baseline;
 pub mod config;
 pub mod epoch;
+pub mod image;
 pub mod model;
 pub mod people;
 pub mod pipeline;

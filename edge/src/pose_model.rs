@@ -10,11 +10,30 @@ use std::path::Path;
 use protocol::ModelFamily;
 
 use crate::baseline::rtw::RtwModel;
-use crate::baseline::PersonDepth;
+use crate::baseline::{BaselineError, PersonDepth};
+use crate::image::{DepthImage, ShapeError};
 use crate::model::config::JOINTS;
 use crate::model::estimator::{file_digest, Estimate, Estimator};
-use crate::model::glimpse::Camera;
-use crate::people::Person;
+use crate::model::weights::WeightsError;
+use crate::people::Region;
+
+/// Why a pose model could not be loaded or run.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ModelError {
+    /// The REF weights file is missing, truncated or not a model (named in the error).
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    /// A REF model's tensors failed on the frame.
+    #[error("REF model: {0}")]
+    Net(#[from] candle_core::Error),
+    /// A tree walk's file or input.
+    #[error("tree walk: {0}")]
+    TreeWalk(#[from] BaselineError),
+    /// An image whose pixels do not match its size.
+    #[error(transparent)]
+    Shape(#[from] ShapeError),
+}
 
 /// A model that turns the people found in a frame into joints.
 pub trait PoseModel: Send + Sync {
@@ -24,19 +43,15 @@ pub trait PoseModel: Send + Sync {
     /// A digest of the weights file (sent in `Hello`).
     fn weights_digest(&self) -> u32;
 
-    /// One estimate per person of `people`, in order, from `depth` (metres, row-major,
-    /// 0 = no reading) seen through `camera`.
+    /// One estimate per region of `regions` (people found in `image`), in order.
     ///
     /// # Errors
-    /// A frame of the wrong size or the model failing, in words.
+    /// [`ModelError`]: the model failing on the image.
     fn estimate_people(
         &self,
-        depth: &[f32],
-        width: usize,
-        height: usize,
-        camera: Camera,
-        people: &[Person],
-    ) -> Result<Vec<Estimate>, String>;
+        image: &DepthImage,
+        regions: &[Region],
+    ) -> Result<Vec<Estimate>, ModelError>;
 }
 
 impl PoseModel for Estimator {
@@ -50,15 +65,11 @@ impl PoseModel for Estimator {
 
     fn estimate_people(
         &self,
-        depth: &[f32],
-        width: usize,
-        height: usize,
-        camera: Camera,
-        people: &[Person],
-    ) -> Result<Vec<Estimate>, String> {
-        let centroids: Vec<[f32; 3]> = people.iter().map(|p| p.centroid).collect();
-        self.estimate(depth, width, height, camera, &centroids)
-            .map_err(|e| e.to_string())
+        image: &DepthImage,
+        regions: &[Region],
+    ) -> Result<Vec<Estimate>, ModelError> {
+        let centroids: Vec<[f32; 3]> = regions.iter().map(|p| p.centroid).collect();
+        Ok(self.estimate(image, &centroids)?)
     }
 }
 
@@ -75,8 +86,8 @@ impl TreeWalk {
     ///
     /// # Errors
     /// A missing, truncated or corrupt file, named.
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let model = RtwModel::load(path).map_err(|e| e.to_string())?;
+    pub fn load(path: &Path) -> Result<Self, BaselineError> {
+        let model = RtwModel::load(path)?;
         let digest = file_digest(path);
         Ok(TreeWalk { model, digest })
     }
@@ -93,14 +104,12 @@ impl PoseModel for TreeWalk {
 
     fn estimate_people(
         &self,
-        depth: &[f32],
-        width: usize,
-        height: usize,
-        _camera: Camera,
-        people: &[Person],
-    ) -> Result<Vec<Estimate>, String> {
+        image: &DepthImage,
+        regions: &[Region],
+    ) -> Result<Vec<Estimate>, ModelError> {
+        let (depth, width, height) = (image.metres(), image.width(), image.height());
         let mut mask = vec![false; depth.len()];
-        people
+        regions
             .iter()
             .map(|p| {
                 mask.iter_mut().for_each(|m| *m = false);
@@ -109,15 +118,14 @@ impl PoseModel for TreeWalk {
                         *m = true;
                     }
                 }
-                let img = PersonDepth::new(depth, width, height, |i| mask[i])
-                    .map_err(|e| e.to_string())?;
+                let img = PersonDepth::new(depth, width, height, |i| mask[i])?;
                 // The walk's seed from where the person is: the same frame gives the same
                 // answer, and neighbouring frames do not share their random steps.
                 let seed = p
                     .centroid
                     .iter()
                     .fold(0u64, |h, c| h.rotate_left(21) ^ u64::from(c.to_bits()));
-                let e = self.model.estimate(&img, seed).map_err(|e| e.to_string())?;
+                let e = self.model.estimate(&img, seed)?;
                 // A walk predicts no visibility: every joint is reported as seen.
                 Ok(Estimate {
                     joints: e.joints,
@@ -131,12 +139,12 @@ impl PoseModel for TreeWalk {
 /// Loads the model at `path` (see the module docs); `iterations` applies to REF only.
 ///
 /// # Errors
-/// The file missing or not a model of its kind, in words naming it.
-pub fn load(path: &Path, iterations: Option<usize>) -> Result<Box<dyn PoseModel>, String> {
+/// [`ModelError`]: the file missing or not a model of its kind, naming it.
+pub fn load(path: &Path, iterations: Option<usize>) -> Result<Box<dyn PoseModel>, ModelError> {
     if path.extension().is_some_and(|e| e == "rtw") {
         return Ok(Box::new(TreeWalk::load(path)?));
     }
-    let mut est = Estimator::load(path).map_err(|e| e.to_string())?;
+    let mut est = Estimator::load(path)?;
     if let Some(n) = iterations {
         est.set_iterations(n);
     }

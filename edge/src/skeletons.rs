@@ -11,9 +11,9 @@
 
 use protocol::{Intrinsics as WireIntrinsics, Joints, Person, VisibilityMask, JOINT_COUNT};
 
-use crate::model::glimpse::Camera;
+use crate::image::{Camera, DepthImage, ShapeError};
 use crate::people::background::{AdaptConfig, Background, BackgroundAdapter, BackgroundLearner};
-use crate::people::{FinderConfig, PeopleFinder};
+use crate::people::{FinderConfig, PeopleFinder, Region};
 use crate::pose_model::PoseModel;
 use crate::source::DepthFrame;
 
@@ -114,15 +114,16 @@ impl FrameProcessor {
         frame: &DepthFrame,
         capture_us: u64,
     ) -> Processed {
-        let (depth, w, h, camera) = to_model_resolution(frame);
-        self.intrinsics = WireIntrinsics {
-            fx: camera.fx,
-            fy: camera.fy,
-            cx: camera.cx,
-            cy: camera.cy,
-            width: w as u16,
-            height: h as u16,
+        let image = match to_model_resolution(frame) {
+            Ok(i) => i,
+            Err(e) => {
+                tracing::warn!("frame {}: {e}", frame.frame_number);
+                return Processed::Skipped;
+            }
         };
+        let (w, h) = (image.width(), image.height());
+        let depth = image.metres();
+        self.intrinsics = image.camera().to_wire(w, h);
         if self
             .finder
             .as_ref()
@@ -135,7 +136,7 @@ impl FrameProcessor {
             let l = self
                 .learner
                 .get_or_insert_with(|| BackgroundLearner::new(w, h));
-            if l.add(&depth, w, h).is_err() {
+            if l.add(depth, w, h).is_err() {
                 self.learner = None;
                 return Processed::Skipped;
             }
@@ -150,7 +151,7 @@ impl FrameProcessor {
             }
             return Processed::Learning;
         };
-        let people = match finder.find(&depth, w, h, &camera) {
+        let people = match finder.find(&image) {
             Ok(p) => p,
             Err(e) => {
                 tracing::warn!("people finding: {e}");
@@ -159,7 +160,7 @@ impl FrameProcessor {
         };
         if let Some(a) = self.adapter.as_mut() {
             let boxes: Vec<_> = people.iter().map(|p| p.bbox).collect();
-            let n = a.observe(&mut finder.background, &depth, &boxes, capture_us);
+            let n = a.observe(&mut finder.background, depth, &boxes, capture_us);
             if n > 0 {
                 tracing::debug!(pixels = n, "background adapted to a lasting change");
                 self.adapted += n;
@@ -179,7 +180,7 @@ impl FrameProcessor {
         }
         let people: Vec<_> = people.into_iter().take(self.cfg.max_people).collect();
         let centroids: Vec<[f32; 3]> = people.iter().map(|p| p.centroid).collect();
-        let estimates = match model.estimate_people(&depth, w, h, camera, &people) {
+        let estimates = match model.estimate_people(&image, &people) {
             Ok(e) => e,
             Err(e) => {
                 tracing::error!("pose model: {e}");
@@ -218,7 +219,7 @@ const CUT_SCORE_SHARE: f32 = 0.4;
 /// How certainly region `p` of a `w` x `h` frame is one whole person ([`Person::score`]): a
 /// head and shoulders from above is about 0.1 m^2, so smaller regions are less certainly a
 /// person, and a region the border cuts is only part of one.
-fn person_score(p: &crate::people::Person, w: usize, h: usize) -> u8 {
+fn person_score(p: &Region, w: usize, h: usize) -> u8 {
     let (u0, v0, u1, v1) = p.bbox;
     let m = CUT_MARGIN_PX;
     let cut = u0 < m || v0 < m || u1 + m >= w || v1 + m >= h;
@@ -272,9 +273,9 @@ impl Indexer {
 
 /// Halves a VGA frame to the QVGA the model was trained on (every other pixel; no depth is
 /// blended across edges).
-fn to_model_resolution(f: &DepthFrame) -> (Vec<f32>, usize, usize, Camera) {
-    let k = f.intrinsics;
-    if f.width >= 640 {
+fn to_model_resolution(f: &DepthFrame) -> Result<DepthImage, ShapeError> {
+    let k = f.camera;
+    let (metres, w, h, camera) = if f.width >= 640 {
         let (w, h) = (f.width / 2, f.height / 2);
         let mut d = vec![0f32; w * h];
         for v in 0..h {
@@ -290,14 +291,9 @@ fn to_model_resolution(f: &DepthFrame) -> (Vec<f32>, usize, usize, Camera) {
         };
         (d, w, h, cam)
     } else {
-        let cam = Camera {
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-        };
-        (f.to_metres(), f.width, f.height, cam)
-    }
+        (f.to_metres(), f.width, f.height, k)
+    };
+    DepthImage::new(metres, w, h, camera)
 }
 
 #[cfg(test)]
@@ -306,7 +302,7 @@ mod tests {
 
     #[test]
     fn a_region_the_image_border_cuts_scores_lower() {
-        let region = |bbox, area| crate::people::Person {
+        let region = |bbox, area| Region {
             pixels: Vec::new(),
             centroid: [0.0, 0.0, 2.0],
             area,

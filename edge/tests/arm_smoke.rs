@@ -10,8 +10,9 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use edge::image::Camera;
+use edge::image::IntegralImage;
 use edge::model::config::{Config, JOINTS};
-use edge::model::glimpse::{Camera, DepthFrame};
 use edge::model::input::Pose;
 use edge::model::ref_net::RefNet;
 use edge::model::refine::refine;
@@ -82,7 +83,7 @@ fn standing() -> Pose {
 }
 
 /// A person-like blob 1.5 m below a ceiling sensor over a floor at 3 m.
-fn frame() -> DepthFrame {
+fn frame() -> IntegralImage {
     let (w, h) = (320, 240);
     let mut d = vec![3.0f32; w * h];
     for v in 0..h {
@@ -97,7 +98,7 @@ fn frame() -> DepthFrame {
             }
         }
     }
-    DepthFrame::new(&d, w, h, Camera::ITOP).unwrap()
+    IntegralImage::new(&d, w, h, Camera::ITOP).unwrap()
 }
 
 fn run(path: &Path) -> Pose {

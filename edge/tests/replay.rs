@@ -21,22 +21,23 @@ use crate::common;
 
 use common::Ward;
 use edge::epoch::EpochFile;
+use edge::image::Camera;
+use edge::image::DepthImage;
 use edge::model::config::JOINTS;
 use edge::model::estimator::Estimate;
-use edge::model::glimpse::Camera;
-use edge::people::Person;
+use edge::people::Region;
 use edge::pipeline::{run, PipelineConfig};
-use edge::pose_model::PoseModel;
+use edge::pose_model::{ModelError, PoseModel};
 use edge::source::recording::{
     record, record_len, RecordLimit, RecordingHeader, RecordingWriter, HEADER_LEN,
 };
 use edge::source::replay::{Pace, ReplayConfig, ReplaySource};
-use edge::source::{DepthFrame, DepthSource, Intrinsics, SourceError};
+use edge::source::{DepthFrame, DepthSource, SourceError};
 use protocol::{open_frame, Direction, ModelFamily, Peer, UnitId, UnitKey, Uplink};
 
 const W: usize = 32;
 const H: usize = 24;
-const K: Intrinsics = Intrinsics {
+const K: Camera = Camera {
     fx: 28.5,
     fy: 28.25,
     cx: 15.5,
@@ -75,7 +76,7 @@ impl DepthSource for Known {
             width: W,
             height: H,
             depth_mm: (0..W * H).map(|i| pixel(k, i)).collect(),
-            intrinsics: K,
+            camera: K,
             device_time_us: Known::time(k),
             received: Instant::now(),
             frame_number: Known::number(k),
@@ -122,7 +123,7 @@ fn a_recording_replays_identical_pixels_times_numbers_and_intrinsics() {
     assert_eq!(r.format(), (W, H, K));
     for k in 0..6 {
         let f = r.next_frame().unwrap();
-        assert_eq!((f.width, f.height, f.intrinsics), (W, H, K));
+        assert_eq!((f.width, f.height, f.camera), (W, H, K));
         assert_eq!(f.device_time_us, Known::time(k));
         assert_eq!(f.frame_number, Known::number(k));
         let want: Vec<u16> = (0..W * H).map(|i| pixel(k, i)).collect();
@@ -160,7 +161,7 @@ fn the_writer_refuses_a_frame_of_another_stream() {
         RecordingHeader {
             width: W,
             height: H,
-            intrinsics: K,
+            camera: K,
         },
     )
     .unwrap();
@@ -169,9 +170,9 @@ fn the_writer_refuses_a_frame_of_another_stream() {
     let e = w.write_frame(&f).unwrap_err().to_string();
     assert!(e.contains("frame 0") && e.contains("expected 32x24"), "{e}");
     f.width = W;
-    f.intrinsics.fx = 1.0;
+    f.camera.fx = 1.0;
     let e = w.write_frame(&f).unwrap_err().to_string();
-    assert!(e.contains("intrinsics"), "{e}");
+    assert!(e.contains("camera"), "{e}");
 }
 
 #[test]
@@ -322,12 +323,9 @@ impl PoseModel for AtCentroid {
     }
     fn estimate_people(
         &self,
-        _depth: &[f32],
-        _width: usize,
-        _height: usize,
-        _camera: Camera,
-        people: &[Person],
-    ) -> Result<Vec<Estimate>, String> {
+        _image: &DepthImage,
+        people: &[Region],
+    ) -> Result<Vec<Estimate>, ModelError> {
         Ok(people
             .iter()
             .map(|p| Estimate {
@@ -441,8 +439,8 @@ fn edge_record_writes_what_the_replay_reads() {
     for _ in 0..3 {
         let (x, y) = (a.next_frame().unwrap(), b.next_frame().unwrap());
         assert_eq!(
-            (x.depth_mm, x.device_time_us, x.frame_number, x.intrinsics),
-            (y.depth_mm, y.device_time_us, y.frame_number, y.intrinsics)
+            (x.depth_mm, x.device_time_us, x.frame_number, x.camera),
+            (y.depth_mm, y.device_time_us, y.frame_number, y.camera)
         );
     }
     assert!(matches!(b.next_frame(), Err(SourceError::Ended)));
@@ -543,7 +541,7 @@ fn sensor_pacing_survives_device_times_that_jump_or_go_back() {
         RecordingHeader {
             width: W,
             height: H,
-            intrinsics: K,
+            camera: K,
         },
     )
     .unwrap();
@@ -639,7 +637,7 @@ fn scene(n: u64, boxes: &[(std::ops::Range<usize>, std::ops::Range<usize>, u16)]
         width: 320,
         height: 240,
         depth_mm,
-        intrinsics: common::WARD_K,
+        camera: common::WARD_K,
         device_time_us: n * 100_000,
         received: Instant::now(),
         frame_number: n,

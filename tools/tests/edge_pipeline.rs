@@ -26,7 +26,7 @@ use edge::model::estimator::Estimator;
 use edge::model::ref_net::RefNet;
 use edge::model::weights::ModelMeta;
 use edge::pipeline::{run, PipelineConfig};
-use edge::ps1080::device::intrinsics_of;
+use edge::ps1080::device::camera_of;
 use edge::ps1080::{DepthConstants, Xtion, XtionConfig};
 use protocol::{
     open_frame, Direction, Downlink, Peer, Sealer, TimeRequest, UnitId, UnitKey, Uplink,
@@ -68,19 +68,12 @@ fn model(dir: &std::path::Path) -> Estimator {
 /// A still ceiling scene with at least one person, drawn for the simulator's intrinsics;
 /// returns the spec, the sensor and the people's true torsos (camera frame).
 fn scene(sim: &SimConfig) -> (SceneSpec, Sensor, Vec<[f32; 3]>) {
-    let k = intrinsics_of(
+    let k = camera_of(
         &DepthConstants::from_device(&sim.fixed, sim.const_shift),
         320,
     );
     let mut cfg = SceneConfig::new(View::Top);
-    cfg.intrinsics = Intrinsics {
-        width: 320,
-        height: 240,
-        fx: k.fx,
-        fy: k.fy,
-        cx: k.cx,
-        cy: k.cy,
-    };
+    cfg.intrinsics = Intrinsics::new(320, 240, k);
     let sensor = Sensor::new(SensorParams::default());
     for seed in 0.. {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -6,8 +6,9 @@
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use edge::image::Camera;
+use edge::image::IntegralImage;
 use edge::model::config::{Config, JOINTS};
-use edge::model::glimpse::{Camera, DepthFrame};
 use edge::model::input::Pose;
 use edge::model::loss::{loss, LossConfig};
 use edge::model::ref_net::RefNet;
@@ -81,11 +82,11 @@ fn the_edge_model_overfits_a_handful_of_samples() {
         pose([-0.25, -0.05, -0.3], 0.2),
         pose([0.1, 0.0, 0.5], 0.7),
     ];
-    let frames: Vec<DepthFrame> = truths
+    let frames: Vec<IntegralImage> = truths
         .iter()
-        .map(|p| DepthFrame::new(&draw(p), 320, 240, Camera::ITOP).unwrap())
+        .map(|p| IntegralImage::new(&draw(p), 320, 240, Camera::ITOP).unwrap())
         .collect();
-    let frame_refs: Vec<&DepthFrame> = frames.iter().collect();
+    let frame_refs: Vec<&IntegralImage> = frames.iter().collect();
     // Start from the mean pose moved to each person's torso, 10 cm off in depth.
     let mut mean = [[0f32; 3]; JOINTS];
     for p in &truths {

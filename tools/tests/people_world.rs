@@ -4,6 +4,7 @@
 //! models: rev 1 (synthetic-v2's, every surface white) and rev 2 (heavier noise,
 //! and the scene dressed, so dark hair and clothes lose readings).
 
+use edge::image::DepthImage;
 use edge::people::background::BackgroundLearner;
 use edge::people::{FinderConfig, PeopleFinder};
 use rand::SeedableRng;
@@ -39,7 +40,7 @@ fn run(view: View, config: FinderConfig, frames: u64, params: SensorParams) -> T
         let scene = spec.scene_at(0.0);
         let cam = spec.camera;
         let k = cam.intrinsics;
-        let camera = k.model_camera();
+        let camera = k.pinhole;
         // The empty room, seen 10 times through independent sensor noise.
         let mut empty = scene.clone();
         empty.people.clear();
@@ -61,7 +62,8 @@ fn run(view: View, config: FinderConfig, frames: u64, params: SensorParams) -> T
         let depth = sensor
             .apply_with_reflectance(&k, &r.depth, Some(&r.reflectance), 5)
             .unwrap();
-        let people = finder.find(&depth, k.width, k.height, &camera).unwrap();
+        let image = DepthImage::new(depth.clone(), k.width, k.height, camera).unwrap();
+        let people = finder.find(&image).unwrap();
         // Ground truth: each person with a reasonable share of the image (a body, not a sliver
         // at the edge): at least 0.08 m^2 of readable surface.
         let mut matched = vec![false; people.len()];
@@ -71,7 +73,7 @@ fn run(view: View, config: FinderConfig, frames: u64, params: SensorParams) -> T
                 .collect();
             let area: f32 = px
                 .iter()
-                .map(|&q| (depth[q] / k.fx) * (depth[q] / k.fy))
+                .map(|&q| (depth[q] / k.pinhole.fx) * (depth[q] / k.pinhole.fy))
                 .sum();
             if area < 0.08 {
                 continue;

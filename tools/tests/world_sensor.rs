@@ -161,7 +161,7 @@ fn projector_shadow_band_lies_beside_the_edge_away_from_the_projector() {
         .filter(|&c| r.depth[row * k.width + c] < 2.0)
         .collect();
     let (left, right) = (cols[0], cols[cols.len() - 1]);
-    let want = k.fx * 0.075 * (1.0 / 1.49 - 1.0 / 3.0);
+    let want = k.pinhole.fx * 0.075 * (1.0 / 1.49 - 1.0 / 3.0);
     for baseline in [0.075f32, -0.075] {
         let sensor = Sensor::new(SensorParams {
             baseline,

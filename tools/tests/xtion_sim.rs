@@ -81,7 +81,7 @@ fn open_reads_the_device_and_sends_the_stream_sequence() {
     assert_eq!(info.fixed.dcmos_emitter_distance(), 7.5);
     assert_eq!((info.alt_setting, info.depth_endpoint), (0, 0x81));
     assert_eq!(info.ticks_per_us, 60.0);
-    let k = x.intrinsics().expect("open");
+    let k = x.camera().expect("open");
     assert!((k.fx - 285.171).abs() < 1e-3);
     // The soft reset went out (and was not answered), and the stream settings in order.
     assert!(sim.request_log().contains(&Opcode::SET_MODE));

@@ -21,7 +21,7 @@ use std::path::Path;
 
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
-use crate::model::glimpse::Camera;
+use crate::image::Camera;
 
 /// What background and missing depth read as, metres.
 pub const BACKGROUND: f32 = 100.0;

@@ -21,8 +21,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{read_model_file, write_model_file, BaselineError, PersonDepth, Tree};
+use crate::image::Camera;
 use crate::model::config::JOINTS;
-use crate::model::glimpse::Camera;
 use crate::model::input::Pose;
 
 /// Magic of `.rtw` files.

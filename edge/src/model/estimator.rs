@@ -9,11 +9,11 @@ use std::path::Path;
 use candle_core::{Device, Tensor};
 
 use super::config::JOINTS;
-use super::glimpse::{Camera, DepthFrame};
 use super::input::Pose;
 use super::ref_net::{visibility, RefNet};
 use super::refine::{place_mean_pose, refine_for};
 use super::weights::{self, ModelMeta, WeightsError};
+use crate::image::{DepthImage, IntegralImage};
 
 /// One person's estimate.
 #[derive(Debug, Clone, PartialEq)]
@@ -93,24 +93,20 @@ impl Estimator {
     }
 
     /// Estimates the pose of each person whose foreground centroid is in `centroids`, in
-    /// `depth` (metres, row-major, 0 = no reading) seen through `camera`.
+    /// `image`.
     ///
     /// # Errors
-    /// A frame of the wrong size or a tensor error (named).
+    /// A tensor error (named).
     pub fn estimate(
         &self,
-        depth: &[f32],
-        width: usize,
-        height: usize,
-        camera: Camera,
+        image: &DepthImage,
         centroids: &[[f32; 3]],
     ) -> candle_core::Result<Vec<Estimate>> {
         if centroids.is_empty() {
             return Ok(Vec::new());
         }
-        let frame =
-            DepthFrame::new(depth, width, height, camera).map_err(candle_core::Error::Msg)?;
-        let frames: Vec<&DepthFrame> = centroids.iter().map(|_| &frame).collect();
+        let frame = IntegralImage::of(image);
+        let frames: Vec<&IntegralImage> = centroids.iter().map(|_| &frame).collect();
         let init: Vec<Pose> = centroids
             .iter()
             .map(|&c| place_mean_pose(&self.meta.mean_pose, c))

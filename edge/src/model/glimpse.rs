@@ -14,41 +14,7 @@
 //! pixels in its footprint, and its depth is the mean over valid pixels only (0 where none).
 //! Depth is expressed relative to the joint's depth and clipped to +-`depth_range` metres.
 
-/// Pinhole intrinsics of a depth image, pixels (u = column right, v = row down; Y is up).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Camera {
-    /// Focal length along columns.
-    pub fx: f32,
-    /// Focal length along rows.
-    pub fy: f32,
-    /// Principal point column.
-    pub cx: f32,
-    /// Principal point row.
-    pub cy: f32,
-}
-
-impl Camera {
-    /// The ITOP convention at 320 x 240: f = 1 / 0.0035, principal point (160, 120).
-    pub const ITOP: Camera = Camera {
-        fx: 285.714_3,
-        fy: 285.714_3,
-        cx: 160.0,
-        cy: 120.0,
-    };
-
-    /// Image coordinates (u, v) of a camera-frame point (X right, Y up, Z forward, metres).
-    pub fn project(&self, p: [f32; 3]) -> (f32, f32) {
-        (
-            self.cx + self.fx * p[0] / p[2],
-            self.cy - self.fy * p[1] / p[2],
-        )
-    }
-
-    /// The camera-frame point at pixel (u, v) and depth z.
-    pub fn unproject(&self, u: f32, v: f32, z: f32) -> [f32; 3] {
-        [(u - self.cx) * z / self.fx, (self.cy - v) * z / self.fy, z]
-    }
-}
+use crate::image::IntegralImage;
 
 /// Size and resolution profile of a glimpse.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -129,99 +95,17 @@ impl GlimpseSpec {
     }
 }
 
-/// A depth image prepared for many glimpses: integral images of valid depth and of the count of
-/// valid pixels.
-pub struct DepthFrame {
-    width: usize,
-    height: usize,
-    camera: Camera,
-    /// (height + 1) x (width + 1) prefix sums of valid depth, metres.
-    sum: Vec<f64>,
-    /// (height + 1) x (width + 1) prefix counts of valid pixels.
-    count: Vec<u32>,
-}
-
-impl DepthFrame {
-    /// Prepares `depth` (row-major, metres, 0 or non-finite = no reading).
-    ///
-    /// # Errors
-    /// A message if `depth.len() != width * height`.
-    pub fn new(depth: &[f32], width: usize, height: usize, camera: Camera) -> Result<Self, String> {
-        if depth.len() != width * height {
-            return Err(format!(
-                "depth image has {} pixels, expected {width} x {height} = {}",
-                depth.len(),
-                width * height
-            ));
-        }
-        let stride = width + 1;
-        let mut sum = vec![0f64; stride * (height + 1)];
-        let mut count = vec![0u32; stride * (height + 1)];
-        for v in 0..height {
-            let (mut row_sum, mut row_count) = (0f64, 0u32);
-            for u in 0..width {
-                let z = depth[v * width + u];
-                if z > 0.0 && z.is_finite() {
-                    row_sum += f64::from(z);
-                    row_count += 1;
-                }
-                let at = (v + 1) * stride + u + 1;
-                sum[at] = sum[at - stride] + row_sum;
-                count[at] = count[at - stride] + row_count;
-            }
-        }
-        Ok(DepthFrame {
-            width,
-            height,
-            camera,
-            sum,
-            count,
-        })
-    }
-
-    /// The camera of this frame.
-    pub fn camera(&self) -> Camera {
-        self.camera
-    }
-
-    /// Image width and height.
-    pub fn size(&self) -> (usize, usize) {
-        (self.width, self.height)
-    }
-
-    /// Sum of valid depth and count of valid pixels in columns [u0, u1) x rows [v0, v1),
-    /// clipped to the image.
-    fn box_stats(&self, u0: i64, u1: i64, v0: i64, v1: i64) -> (f64, u32) {
-        let clip = |x: i64, n: usize| x.clamp(0, n as i64) as usize;
-        let (u0, u1) = (clip(u0, self.width), clip(u1, self.width));
-        let (v0, v1) = (clip(v0, self.height), clip(v1, self.height));
-        if u0 >= u1 || v0 >= v1 {
-            return (0.0, 0);
-        }
-        let s = self.width + 1;
-        let at = |u: usize, v: usize| v * s + u;
-        let sum = self.sum[at(u1, v1)] - self.sum[at(u0, v1)] - self.sum[at(u1, v0)]
-            + self.sum[at(u0, v0)];
-        let cnt = self.count[at(u1, v1)] + self.count[at(u0, v0)]
-            - self.count[at(u0, v1)]
-            - self.count[at(u1, v0)];
-        (sum, cnt)
-    }
-
+/// Glimpse sampling from an image's integral image.
+impl IntegralImage {
     /// The whole image box-averaged to `g x g`, depth relative to `ref_z` clipped to
     /// +-`range` (0 where no pixel is valid), row-major.
     pub fn downsample(&self, g: usize, ref_z: f32, range: f32) -> Vec<f32> {
+        let (width, height) = self.size();
         let mut out = vec![0f32; g * g];
         for (i, row) in out.chunks_mut(g).enumerate() {
-            let (v0, v1) = (
-                (i * self.height / g) as i64,
-                ((i + 1) * self.height / g) as i64,
-            );
+            let (v0, v1) = ((i * height / g) as i64, ((i + 1) * height / g) as i64);
             for (j, o) in row.iter_mut().enumerate() {
-                let (u0, u1) = (
-                    (j * self.width / g) as i64,
-                    ((j + 1) * self.width / g) as i64,
-                );
+                let (u0, u1) = ((j * width / g) as i64, ((j + 1) * width / g) as i64);
                 let (s, n) = self.box_stats(u0, u1, v0, v1);
                 if n > 0 {
                     *o = ((s / f64::from(n)) as f32 - ref_z).clamp(-range, range);
@@ -263,8 +147,9 @@ impl DepthFrame {
         };
         let x = if joint[0].is_finite() { joint[0] } else { 0.0 };
         let y = if joint[1].is_finite() { joint[1] } else { 0.0 };
-        let (uc, vc) = self.camera.project([x, y, z]);
-        let (kx, ky) = (self.camera.fx / z, self.camera.fy / z);
+        let camera = self.camera();
+        let (uc, vc) = camera.project([x, y, z]);
+        let (kx, ky) = (camera.fx / z, camera.fy / z);
         // Footprint edges in image pixels, shared by every row / column.
         let cols: Vec<(i64, i64)> = (0..g)
             .map(|j| {
@@ -314,6 +199,7 @@ fn pixel_span(lo: f32, hi: f32) -> (i64, i64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::image::Camera;
 
     const SPEC: GlimpseSpec = GlimpseSpec {
         size: 32,
@@ -342,7 +228,7 @@ mod tests {
     }
 
     /// A flat wall at 3 m with a 4 x 4 blob 0.2 m in front of it at pixel (200, 80).
-    fn blob_frame() -> (Vec<f32>, DepthFrame) {
+    fn blob_frame() -> (Vec<f32>, IntegralImage) {
         let (w, h) = (320, 240);
         let mut d = vec![3.0f32; w * h];
         for v in 78..82 {
@@ -350,7 +236,7 @@ mod tests {
                 d[v * w + u] = 2.8;
             }
         }
-        let f = DepthFrame::new(&d, w, h, Camera::ITOP).unwrap();
+        let f = IntegralImage::new(&d, w, h, Camera::ITOP).unwrap();
         (d, f)
     }
 
@@ -392,7 +278,7 @@ mod tests {
                 d[v * w + u] = 0.0;
             }
         }
-        let f = DepthFrame::new(&d, w, h, Camera::ITOP).unwrap();
+        let f = IntegralImage::new(&d, w, h, Camera::ITOP).unwrap();
         let mut depth = vec![9.0; 32 * 32];
         let mut valid = vec![9.0; 32 * 32];
         f.glimpse(&SPEC, [0.0, 0.0, 2.0], &mut depth, &mut valid)
@@ -405,7 +291,7 @@ mod tests {
             assert!(depth[i * 32 + 29].abs() < 1e-6);
         }
         // Depth is clipped to the range.
-        let far = DepthFrame::new(&vec![6.0f32; w * h], w, h, Camera::ITOP).unwrap();
+        let far = IntegralImage::new(&vec![6.0f32; w * h], w, h, Camera::ITOP).unwrap();
         far.glimpse(&SPEC, [0.0, 0.0, 2.0], &mut depth, &mut valid)
             .unwrap();
         let seen = depth.iter().zip(&valid).filter(|(_, &v)| v > 0.0);
@@ -429,7 +315,7 @@ mod tests {
         assert!(f
             .glimpse(&SPEC, [0.0, 0.0, 2.0], &mut depth[..10], &mut valid)
             .is_err());
-        assert!(DepthFrame::new(&[1.0; 10], 4, 4, Camera::ITOP).is_err());
+        assert!(IntegralImage::new(&[1.0; 10], 4, 4, Camera::ITOP).is_err());
         let bad = GlimpseSpec { size: 30, ..SPEC };
         assert!(bad.validate().unwrap_err().contains("multiple"));
     }

@@ -14,7 +14,7 @@
 use candle_core::{Device, Result, Tensor};
 
 use super::config::{Config, JOINTS};
-use super::glimpse::DepthFrame;
+use crate::image::IntegralImage;
 
 /// A skeleton: J joints, camera frame, metres.
 pub type Pose = [[f32; 3]; JOINTS];
@@ -29,7 +29,7 @@ fn column(r: f32, valid: f32, range: f32, out: &mut [f32]) {
     }
 }
 
-fn same_batch(frames: &[&DepthFrame], poses: &[Pose]) -> Result<()> {
+fn same_batch(frames: &[&IntegralImage], poses: &[Pose]) -> Result<()> {
     if frames.len() != poses.len() {
         candle_core::bail!(
             "input: {} frames but {} pose estimates",
@@ -46,7 +46,7 @@ fn same_batch(frames: &[&DepthFrame], poses: &[Pose]) -> Result<()> {
 /// Mismatched lengths of `frames` and `poses`, or glimpse errors (named in the message).
 pub fn glimpse_inputs(
     cfg: &Config,
-    frames: &[&DepthFrame],
+    frames: &[&IntegralImage],
     poses: &[Pose],
     device: &Device,
 ) -> Result<(Tensor, Tensor)> {
@@ -93,7 +93,7 @@ pub fn glimpse_inputs(
 /// Mismatched lengths of `frames` and `poses`.
 pub fn heatmap_inputs(
     cfg: &Config,
-    frames: &[&DepthFrame],
+    frames: &[&IntegralImage],
     poses: &[Pose],
     device: &Device,
 ) -> Result<Tensor> {

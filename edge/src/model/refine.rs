@@ -9,9 +9,9 @@
 use candle_core::{Device, Result, Tensor};
 
 use super::config::{InputKind, JOINTS};
-use super::glimpse::DepthFrame;
 use super::input::{glimpse_inputs, heatmap_inputs, Pose};
 use super::ref_net::{apply_feedback, gate, visibility, RefNet, StepOutput};
+use crate::image::IntegralImage;
 
 /// Everything one refinement produced.
 pub struct Refinement {
@@ -47,7 +47,7 @@ fn from_poses(poses: &[Pose], device: &Device) -> Result<Tensor> {
 /// Mismatched batch sizes, tensor errors.
 pub fn refine(
     net: &RefNet,
-    frames: &[&DepthFrame],
+    frames: &[&IntegralImage],
     init: &[Pose],
     device: &Device,
 ) -> Result<Refinement> {
@@ -67,7 +67,7 @@ pub fn refine(
 /// Mismatched batch sizes, tensor errors.
 pub fn refine_for(
     net: &RefNet,
-    frames: &[&DepthFrame],
+    frames: &[&IntegralImage],
     init: &[Pose],
     device: &Device,
     iterations: usize,
@@ -116,12 +116,12 @@ pub fn place_mean_pose(mean_offsets: &Pose, centroid: [f32; 3]) -> Pose {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::image::Camera;
     use crate::model::config::Config;
-    use crate::model::glimpse::Camera;
     use candle_core::DType;
     use candle_nn::{VarBuilder, VarMap};
 
-    fn wall_frame() -> DepthFrame {
+    fn wall_frame() -> IntegralImage {
         let (w, h) = (320, 240);
         let mut d = vec![3.0f32; w * h];
         for v in 60..200 {
@@ -129,7 +129,7 @@ mod tests {
                 d[v * w + u] = 2.6;
             }
         }
-        DepthFrame::new(&d, w, h, Camera::ITOP).unwrap()
+        IntegralImage::new(&d, w, h, Camera::ITOP).unwrap()
     }
 
     fn standing() -> Pose {

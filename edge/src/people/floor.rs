@@ -8,7 +8,7 @@
 //! readings beyond it (a mattress or a table top has the floor beyond it; the floor has nothing
 //! beyond it but a doorway or a window).
 
-use crate::model::glimpse::Camera;
+use crate::image::Camera;
 
 /// A plane `n . p = d` in the camera frame (`n` unit length, pointing away from the sensor,
 /// `d` the sensor's distance from it).

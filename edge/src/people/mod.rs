@@ -22,7 +22,7 @@ use floor::Floor;
 use foreground::Margin;
 use split::SplitConfig;
 
-use crate::model::glimpse::Camera;
+use crate::image::{Camera, DepthImage};
 
 /// What the finder looks for.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -66,9 +66,9 @@ impl FinderConfig {
     }
 }
 
-/// One person found in a frame.
+/// The region of one person found in a frame: where the pose model places its start.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Person {
+pub struct Region {
     /// Row-major pixel indices of the person's points.
     pub pixels: Vec<usize>,
     /// Centroid of their points, camera frame, metres.
@@ -112,24 +112,20 @@ impl PeopleFinder {
         }
     }
 
-    /// The people in `depth` (metres, 0 = no reading), largest first.
+    /// The region of each person in `image`, largest first.
     ///
     /// # Errors
-    /// [`BackgroundError::Size`] if the frame's size differs from the background's.
-    pub fn find(
-        &self,
-        depth: &[f32],
-        width: usize,
-        height: usize,
-        camera: &Camera,
-    ) -> Result<Vec<Person>, BackgroundError> {
+    /// [`BackgroundError::Size`] if the image's size differs from the background's.
+    pub fn find(&self, image: &DepthImage) -> Result<Vec<Region>, BackgroundError> {
+        let (depth, width, height) = (image.metres(), image.width(), image.height());
+        let camera = &image.camera();
         let bg = &self.background;
-        if width != bg.width || height != bg.height || depth.len() != width * height {
+        if width != bg.width || height != bg.height {
             return Err(BackgroundError::Size {
                 w: bg.width,
                 h: bg.height,
                 got_w: width,
-                got_h: depth.len() / width.max(1),
+                got_h: height,
             });
         }
         let c = &self.config;
@@ -186,7 +182,7 @@ impl PeopleFinder {
                 if area < c.min_area {
                     continue;
                 }
-                people.push(person(px, area, depth, width, camera));
+                people.push(to_region(px, area, depth, width, camera));
             }
         }
         people.sort_by(|a, b| b.area.total_cmp(&a.area));
@@ -194,7 +190,7 @@ impl PeopleFinder {
     }
 }
 
-fn person(pixels: Vec<usize>, area: f32, depth: &[f32], w: usize, camera: &Camera) -> Person {
+fn to_region(pixels: Vec<usize>, area: f32, depth: &[f32], w: usize, camera: &Camera) -> Region {
     let mut sum = [0f64; 3];
     let mut bbox = (usize::MAX, usize::MAX, 0, 0);
     for &p in &pixels {
@@ -206,7 +202,7 @@ fn person(pixels: Vec<usize>, area: f32, depth: &[f32], w: usize, camera: &Camer
         bbox = (bbox.0.min(u), bbox.1.min(v), bbox.2.max(u), bbox.3.max(v));
     }
     let n = pixels.len().max(1) as f64;
-    Person {
+    Region {
         centroid: sum.map(|s| (s / n) as f32),
         area,
         bbox,

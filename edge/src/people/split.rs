@@ -20,7 +20,7 @@
 //! stands higher than any thigh, a patient sitting up in bed higher still).
 
 use super::floor::Floor;
-use crate::model::glimpse::Camera;
+use crate::image::Camera;
 
 /// Splitting parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -37,7 +37,8 @@ use super::shift::{DepthConstants, ShiftTable};
 use super::usb::{
     UsbConnector, UsbError, UsbTransport, DEPTH_ENDPOINT, DEPTH_ENDPOINT_FW50, INTERFACE,
 };
-use crate::source::{DepthFrame, DepthSource, Intrinsics, SourceError};
+use crate::image::Camera;
+use crate::source::{DepthFrame, DepthSource, SourceError};
 
 /// Device ticks per microsecond assumed when the firmware does not report its clock: the
 /// PS1080 runs at 60 MHz.
@@ -230,7 +231,7 @@ struct Session<T: UsbTransport> {
     control: ControlChannel<T>,
     info: DeviceInfo,
     layout: FrameLayout,
-    intrinsics: Intrinsics,
+    camera: Camera,
     rx: Receiver<ReaderMsg>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
@@ -310,8 +311,8 @@ impl<C: UsbConnector> Xtion<C> {
     }
 
     /// The intrinsics frames carry, while the device is open.
-    pub fn intrinsics(&self) -> Option<Intrinsics> {
-        self.session.as_ref().map(|s| s.intrinsics)
+    pub fn camera(&self) -> Option<Camera> {
+        self.session.as_ref().map(|s| s.camera)
     }
 
     /// The frame layout of the running stream.
@@ -455,7 +456,7 @@ impl<C: UsbConnector> Xtion<C> {
         // Depth at 60 fps is referenced to VGA rather than SXGA pixels.
         let psf = if cfg.fps == 60 { 2 } else { 1 };
         let table = ShiftTable::new(constants.with_pixel_size_factor(psf));
-        let intrinsics = intrinsics_of(&constants, width);
+        let camera = camera_of(&constants, width);
         let (tx, rx) = sync_channel(cfg.queue_len.max(1));
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Mutex::new(ReaderStats::default()));
@@ -464,7 +465,7 @@ impl<C: UsbConnector> Xtion<C> {
             endpoint: depth_endpoint,
             layout,
             table,
-            intrinsics,
+            camera,
             ticks_per_us: f64::from(ticks_per_us),
             transfer_len: cfg.bulk_transfer_len,
             timeout: cfg.bulk_timeout,
@@ -477,7 +478,7 @@ impl<C: UsbConnector> Xtion<C> {
             control,
             info,
             layout,
-            intrinsics,
+            camera,
             rx,
             stop,
             thread: Some(thread),
@@ -562,10 +563,10 @@ fn step_name(p: Param) -> &'static str {
 /// principal point an uncalibrated OpenNI device is given (image centre, shifted by the depth
 /// image's offset of (5, 4) VGA pixels from the IR image).
 /// The image is 4:3, so the row of the centre is `3/8` of the width.
-pub fn intrinsics_of(k: &DepthConstants, width: usize) -> Intrinsics {
+pub fn camera_of(k: &DepthConstants, width: usize) -> Camera {
     let f = k.focal_length_px(width) as f32;
     let scale = width as f32 / 640.0;
-    Intrinsics {
+    Camera {
         fx: f,
         fy: f,
         cx: width as f32 / 2.0 - 0.5 - 5.0 * scale,
@@ -754,10 +755,10 @@ mod tests {
     #[test]
     fn intrinsics_match_the_ros_defaults() {
         let k = DepthConstants::from_device(&FixedParams::typical(1), 200);
-        let q = intrinsics_of(&k, 320);
+        let q = camera_of(&k, 320);
         assert!((q.fx - 285.171).abs() < 1e-3);
         assert_eq!((q.cx, q.cy), (157.0, 117.5));
-        let v = intrinsics_of(&k, 640);
+        let v = camera_of(&k, 640);
         assert!((v.fx - 570.342).abs() < 1e-3);
         assert_eq!((v.cx, v.cy), (314.5, 235.5));
     }

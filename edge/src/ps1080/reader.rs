@@ -16,7 +16,8 @@ use std::time::{Duration, Instant};
 use super::frame::{DepthStreamParser, FrameLayout, ShiftFrame, StreamStats};
 use super::shift::ShiftTable;
 use super::usb::{UsbError, UsbTransport};
-use crate::source::{DepthFrame, Intrinsics};
+use crate::image::Camera;
+use crate::source::DepthFrame;
 
 /// Consecutive failed transfers (other than timeouts) after which the reader gives up.
 const MAX_CONSECUTIVE_ERRORS: u32 = 50;
@@ -55,7 +56,7 @@ pub(crate) struct ReaderSetup<T> {
     pub endpoint: u8,
     pub layout: FrameLayout,
     pub table: ShiftTable,
-    pub intrinsics: Intrinsics,
+    pub camera: Camera,
     /// Device ticks per microsecond.
     pub ticks_per_us: f64,
     pub transfer_len: usize,
@@ -162,7 +163,7 @@ fn run<T: UsbTransport>(s: ReaderSetup<T>) {
                 width: f.width,
                 height: f.height,
                 depth_mm,
-                intrinsics: s.intrinsics,
+                camera: s.camera,
                 device_time_us: (ticks as f64 / s.ticks_per_us) as u64,
                 received,
                 frame_number: f.index,

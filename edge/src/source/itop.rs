@@ -11,7 +11,7 @@
 //! expected. Nothing here panics on bad input.
 //!
 //! Camera: ITOP's depth maps are 320 x 240 with the principal point (160, 120) and a focal
-//! length of 1 / 0.0035 = 285.71 px ([`INTRINSICS`]); the files hold no timing, so a replay
+//! length of 1 / 0.0035 = 285.71 px ([`Camera::ITOP`]); the files hold no timing, so a replay
 //! spaces frames at 30 fps ([`FRAME_INTERVAL_US`]).
 
 use std::ops::Range;
@@ -23,8 +23,6 @@ use hdf5::types::{
 };
 use ndarray::{s, Array3};
 
-use super::Intrinsics;
-
 /// Depth-map width.
 pub const WIDTH: usize = 320;
 /// Depth-map height.
@@ -33,13 +31,6 @@ pub const HEIGHT: usize = 240;
 pub const PIXELS: usize = WIDTH * HEIGHT;
 /// Longest `id` string accepted, bytes.
 pub const MAX_ID_LEN: usize = 64;
-/// ITOP's camera at 320 x 240.
-pub const INTRINSICS: Intrinsics = Intrinsics {
-    fx: 1.0 / 0.0035,
-    fy: 1.0 / 0.0035,
-    cx: 160.0,
-    cy: 120.0,
-};
 /// ITOP was captured at 30 fps; a replay stamps frame `i` with `i * 1e6 / 30` µs.
 pub const FRAME_INTERVAL_US: f64 = 1e6 / 30.0;
 

@@ -15,6 +15,8 @@
 
 use std::time::{Duration, Instant};
 
+use crate::image::Camera;
+
 #[cfg(feature = "itop")]
 pub mod itop;
 #[cfg(feature = "openni2")]
@@ -25,19 +27,6 @@ pub mod replay;
 mod open;
 pub use open::open;
 
-/// Pinhole intrinsics of a depth image (pixels; u is the column, v the row).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Intrinsics {
-    /// Focal length along u.
-    pub fx: f32,
-    /// Focal length along v.
-    pub fy: f32,
-    /// Principal point column.
-    pub cx: f32,
-    /// Principal point row.
-    pub cy: f32,
-}
-
 /// One depth frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthFrame {
@@ -47,8 +36,8 @@ pub struct DepthFrame {
     pub height: usize,
     /// Row-major depth along the optical axis, millimetres; 0 = no reading.
     pub depth_mm: Vec<u16>,
-    /// The camera's intrinsics at this resolution.
-    pub intrinsics: Intrinsics,
+    /// The camera at this resolution.
+    pub camera: Camera,
     /// Device clock at the end of the frame, microseconds since the stream started counting
     /// (unwrapped to 64 bits).
     pub device_time_us: u64,
@@ -135,7 +124,7 @@ mod tests {
             width: 3,
             height: 2,
             depth_mm: vec![0, 1000, 2500, 3, 4, 65535],
-            intrinsics: Intrinsics {
+            camera: Camera {
                 fx: 1.0,
                 fy: 1.0,
                 cx: 1.0,

@@ -17,7 +17,7 @@
 //! Frames: DEPTH_1_MM (or DEPTH_100_UM, converted to mm) at the configured resolution and
 //! rate; `device_time_us` is OpenNI2's timestamp (µs, counted from the stream's first frame by
 //! PrimeSense's driver, see `docs/vendor-driver.md`), `frame_number` its frame index.
-//! Intrinsics come from the stream's fields of view: fx = (w / 2) / tan(hfov / 2), fy likewise
+//! Camera come from the stream's fields of view: fx = (w / 2) / tan(hfov / 2), fy likewise
 //! with the vertical one, principal point at the image centre.
 //!
 //! Errors: no frame within the configured wait is [`SourceError::Timeout`]; a device that
@@ -34,7 +34,8 @@ use std::ptr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use super::{DepthFrame, DepthSource, Intrinsics, SourceError};
+use super::{DepthFrame, DepthSource, SourceError};
+use crate::image::Camera;
 
 /// How long closing a recording waits after stopping its stream: one frame period (33 ms)
 /// and the player's 10 ms idle sleep, with margin.
@@ -298,7 +299,7 @@ struct Session {
     stream: ffi::Handle,
     callbacks: ffi::Handle,
     flags: Box<Flags>,
-    intrinsics: Intrinsics,
+    camera: Camera,
     mode: (usize, usize),
     /// Frames in a `.oni` recording (`None` for a live device).
     file_frames: Option<u64>,
@@ -352,7 +353,7 @@ impl Session {
                 stream: ptr::null_mut(),
                 callbacks: ptr::null_mut(),
                 flags: Box::default(),
-                intrinsics: Intrinsics {
+                camera: Camera {
                     fx: 1.0,
                     fy: 1.0,
                     cx: 0.0,
@@ -469,7 +470,7 @@ impl Session {
             let vfov: f32 =
                 self.stream_property(ffi::ONI_STREAM_PROPERTY_VERTICAL_FOV, "vfov", target)?;
             self.mode = (w, h);
-            self.intrinsics = intrinsics_from_fov(w, h, hfov, vfov).ok_or_else(|| {
+            self.camera = camera_from_fov(w, h, hfov, vfov).ok_or_else(|| {
                 SourceError::Device(
                     format!(
                         "{target}: fields of view {hfov} x {vfov} rad at {w}x{h}; expected \
@@ -559,17 +560,17 @@ impl Session {
             self.last_index = Some(index);
         }
         self.delivered += 1;
-        let intrinsics = if (width, height) == self.mode {
-            self.intrinsics
+        let camera = if (width, height) == self.mode {
+            self.camera
         } else {
             // A mode change by someone else: scale to the frame (same fields of view).
             let (sx, sy) = (
                 width as f32 / self.mode.0.max(1) as f32,
                 height as f32 / self.mode.1.max(1) as f32,
             );
-            Intrinsics {
-                fx: self.intrinsics.fx * sx,
-                fy: self.intrinsics.fy * sy,
+            Camera {
+                fx: self.camera.fx * sx,
+                fy: self.camera.fy * sy,
                 cx: width as f32 / 2.0,
                 cy: height as f32 / 2.0,
             }
@@ -578,7 +579,7 @@ impl Session {
             width,
             height,
             depth_mm,
-            intrinsics,
+            camera,
             device_time_us: time,
             received,
             frame_number: index,
@@ -641,12 +642,12 @@ unsafe fn copy_depth(f: &ffi::OniFrame) -> Result<Copied, SourceError> {
 
 /// Pinhole intrinsics of a `w` x `h` image with fields of view `hfov` x `vfov` (radians),
 /// principal point at the centre; `None` for angles outside (0, pi) or an empty image.
-pub fn intrinsics_from_fov(w: usize, h: usize, hfov: f32, vfov: f32) -> Option<Intrinsics> {
+pub fn camera_from_fov(w: usize, h: usize, hfov: f32, vfov: f32) -> Option<Camera> {
     let ok = |a: f32| a.is_finite() && a > 0.0 && a < std::f32::consts::PI;
     if w == 0 || h == 0 || !ok(hfov) || !ok(vfov) {
         return None;
     }
-    Some(Intrinsics {
+    Some(Camera {
         fx: (w as f32 / 2.0) / (hfov / 2.0).tan(),
         fy: (h as f32 / 2.0) / (vfov / 2.0).tan(),
         cx: w as f32 / 2.0,
@@ -715,8 +716,8 @@ impl OpenNi2Source {
     }
 
     /// The intrinsics of the stream's video mode.
-    pub fn intrinsics(&self) -> Option<Intrinsics> {
-        self.open.as_ref().map(|o| o.intrinsics)
+    pub fn camera(&self) -> Option<Camera> {
+        self.open.as_ref().map(|o| o.camera)
     }
 
     /// Records the depth stream to an OpenNI2 `.oni` file while `frames` frames are read
@@ -797,15 +798,15 @@ mod tests {
         // PS1080 at QVGA: fx = fy = 285.17 px, i.e. hfov = 2 atan(160 / 285.17).
         let hfov = 2.0 * (160.0f32 / 285.17).atan();
         let vfov = 2.0 * (120.0f32 / 285.17).atan();
-        let k = intrinsics_from_fov(320, 240, hfov, vfov).unwrap();
+        let k = camera_from_fov(320, 240, hfov, vfov).unwrap();
         assert!(
             (k.fx - 285.17).abs() < 1e-2 && (k.fy - 285.17).abs() < 1e-2,
             "{k:?}"
         );
         assert_eq!((k.cx, k.cy), (160.0, 120.0));
-        assert!(intrinsics_from_fov(320, 240, 0.0, vfov).is_none());
-        assert!(intrinsics_from_fov(320, 240, f32::NAN, vfov).is_none());
-        assert!(intrinsics_from_fov(0, 240, hfov, vfov).is_none());
+        assert!(camera_from_fov(320, 240, 0.0, vfov).is_none());
+        assert!(camera_from_fov(320, 240, f32::NAN, vfov).is_none());
+        assert!(camera_from_fov(0, 240, hfov, vfov).is_none());
     }
 
     #[test]

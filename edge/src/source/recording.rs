@@ -44,7 +44,8 @@ use std::io::{BufReader, BufWriter, ErrorKind, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use super::{DepthFrame, DepthSource, Intrinsics, SourceError};
+use super::{DepthFrame, DepthSource, SourceError};
+use crate::image::Camera;
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"CPDEPTH\0";
@@ -99,7 +100,7 @@ pub struct RecordingHeader {
     /// Rows.
     pub height: usize,
     /// The camera's intrinsics at this resolution.
-    pub intrinsics: Intrinsics,
+    pub camera: Camera,
 }
 
 impl RecordingHeader {
@@ -111,7 +112,7 @@ impl RecordingHeader {
         // Sizes are checked to fit 1..=MAX_SIDE before a header is built.
         b[12..14].copy_from_slice(&(self.width as u16).to_le_bytes());
         b[14..16].copy_from_slice(&(self.height as u16).to_le_bytes());
-        let k = self.intrinsics;
+        let k = self.camera;
         for (i, v) in [k.fx, k.fy, k.cx, k.cy].into_iter().enumerate() {
             b[16 + 4 * i..20 + 4 * i].copy_from_slice(&v.to_le_bytes());
         }
@@ -214,13 +215,13 @@ impl RecordingWriter {
                 ),
             ));
         }
-        if f.intrinsics != h.intrinsics {
+        if f.camera != h.camera {
             return Err(RecordingError::new(
                 &self.path,
                 i,
                 format!(
-                    "intrinsics {:?}; expected the recording's {:?}",
-                    f.intrinsics, h.intrinsics
+                    "camera {:?}; expected the recording's {:?}",
+                    f.camera, h.camera
                 ),
             ));
         }
@@ -322,7 +323,7 @@ pub fn record(
                 RecordingHeader {
                     width: f.width,
                     height: f.height,
-                    intrinsics: f.intrinsics,
+                    camera: f.camera,
                 },
             )?),
         };
@@ -414,20 +415,20 @@ impl RecordingReader {
         }
         let (width, height) = (usize::from(u16_at(&b, 12)), usize::from(u16_at(&b, 14)));
         check_size(path, width, height)?;
-        let intrinsics = Intrinsics {
+        let camera = Camera {
             fx: f32_at(&b, 16),
             fy: f32_at(&b, 20),
             cx: f32_at(&b, 24),
             cy: f32_at(&b, 28),
         };
-        if [intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy]
+        if [camera.fx, camera.fy, camera.cx, camera.cy]
             .iter()
             .any(|v| !v.is_finite())
-            || intrinsics.fx <= 0.0
-            || intrinsics.fy <= 0.0
+            || camera.fx <= 0.0
+            || camera.fy <= 0.0
         {
             return Err(err(format!(
-                "intrinsics {intrinsics:?}; expected finite values and positive focal lengths"
+                "camera {camera:?}; expected finite values and positive focal lengths"
             )));
         }
         let mut r = Self {
@@ -436,7 +437,7 @@ impl RecordingReader {
             header: RecordingHeader {
                 width,
                 height,
-                intrinsics,
+                camera,
             },
             header_len: u64::from(header_len),
             next_index: 0,
@@ -544,7 +545,7 @@ mod tests {
         RecordingHeader {
             width: 4,
             height: 3,
-            intrinsics: Intrinsics {
+            camera: Camera {
                 fx: 285.5,
                 fy: 285.25,
                 cx: 2.0,
@@ -575,7 +576,7 @@ mod tests {
             width: 4,
             height: 3,
             depth_mm: (0..12).map(|i| i * 1000 + 7).collect(),
-            intrinsics: header().intrinsics,
+            camera: header().camera,
             device_time_us: 0x0102_0304_0506_0708,
             received: Instant::now(),
             frame_number: 42,

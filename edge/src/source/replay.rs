@@ -34,7 +34,8 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use super::recording::RecordingReader;
-use super::{DepthFrame, DepthSource, Intrinsics, SourceError};
+use super::{DepthFrame, DepthSource, SourceError};
+use crate::image::Camera;
 
 /// How fast a replay delivers frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -118,18 +119,14 @@ impl Reader {
         )))
     }
 
-    fn size(&self) -> (usize, usize, Intrinsics) {
+    fn size(&self) -> (usize, usize, Camera) {
         match self {
             Reader::Recording(r) => {
                 let h = r.header();
-                (h.width, h.height, h.intrinsics)
+                (h.width, h.height, h.camera)
             }
             #[cfg(feature = "itop")]
-            Reader::Itop(_) => (
-                super::itop::WIDTH,
-                super::itop::HEIGHT,
-                super::itop::INTRINSICS,
-            ),
+            Reader::Itop(_) => (super::itop::WIDTH, super::itop::HEIGHT, Camera::ITOP),
         }
     }
 
@@ -228,7 +225,7 @@ pub struct ReplaySource {
     reader: Reader,
     width: usize,
     height: usize,
-    intrinsics: Intrinsics,
+    camera: Camera,
     /// Added to the stored (time, number) so both keep increasing across loop seams.
     offset: (u64, u64),
     /// The last frame delivered, after offsets: (time, number), and the interval before it.
@@ -261,13 +258,13 @@ impl ReplaySource {
     /// [`SourceError::Device`] naming the file and what was expected.
     pub fn open(cfg: ReplayConfig) -> Result<Self, SourceError> {
         let reader = Reader::open(&cfg.path)?;
-        let (width, height, intrinsics) = reader.size();
+        let (width, height, camera) = reader.size();
         Ok(Self {
             cfg,
             reader,
             width,
             height,
-            intrinsics,
+            camera,
             offset: (0, 0),
             last: None,
             interval_us: (1e6 / 30.0) as u64,
@@ -279,8 +276,8 @@ impl ReplaySource {
     }
 
     /// Frame size and intrinsics of the file.
-    pub fn format(&self) -> (usize, usize, Intrinsics) {
-        (self.width, self.height, self.intrinsics)
+    pub fn format(&self) -> (usize, usize, Camera) {
+        (self.width, self.height, self.camera)
     }
 
     /// The next stored frame, looping if configured; `None` at the end.
@@ -367,7 +364,7 @@ impl DepthSource for ReplaySource {
             width: self.width,
             height: self.height,
             depth_mm: raw.depth_mm,
-            intrinsics: self.intrinsics,
+            camera: self.camera,
             device_time_us: t,
             received: Instant::now(),
             frame_number: n,

@@ -2,7 +2,8 @@
 
 use std::time::Instant;
 
-use edge::source::{DepthFrame, DepthSource, Intrinsics, SourceError};
+use edge::image::Camera;
+use edge::source::{DepthFrame, DepthSource, SourceError};
 
 /// An empty floor 2.9 m below the camera for `empty` frames, then a 1.5 m tall box (a person
 /// seen from above: its top 1.4 m from the camera, 0.34 x 0.34 m) around the image centre.
@@ -16,7 +17,7 @@ pub struct Ward {
 }
 
 /// The intrinsics of its 320 x 240 frames.
-pub const WARD_K: Intrinsics = Intrinsics {
+pub const WARD_K: Camera = Camera {
     fx: 285.71,
     fy: 285.71,
     cx: 160.0,
@@ -45,7 +46,7 @@ impl DepthSource for Ward {
             width: 320,
             height: 240,
             depth_mm,
-            intrinsics: WARD_K,
+            camera: WARD_K,
             device_time_us: n * 33_333,
             received: Instant::now(),
             frame_number: n,

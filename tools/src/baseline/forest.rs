@@ -29,8 +29,8 @@
 use std::path::Path;
 
 use edge::baseline::{read_model_file, write_model_file, BaselineError, PersonDepth, Tree};
+use edge::image::Camera;
 use edge::model::config::JOINTS;
-use edge::model::glimpse::Camera;
 use edge::model::input::Pose;
 use rand::seq::index::sample;
 use rand::SeedableRng;

@@ -21,8 +21,8 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use edge::baseline::{BaselineError, PersonDepth};
+use edge::image::Camera;
 use edge::model::config::JOINTS;
-use edge::model::glimpse::Camera;
 use edge::model::input::Pose;
 
 use crate::dataset::itop::{ItopFrame, ItopReader};

@@ -13,8 +13,8 @@
 
 use edge::baseline::rtw::{DirectionLeaf, RtwModel, WalkParams};
 use edge::baseline::Tree;
+use edge::image::Camera;
 use edge::model::config::JOINTS;
-use edge::model::glimpse::Camera;
 use rand::seq::index::sample;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -6,8 +6,8 @@ use std::path::Path;
 
 use edge::baseline::rtw::RtwModel;
 use edge::baseline::{encode_model, BaselineError};
+use edge::image::{Camera, DepthImage};
 use edge::model::config::JOINTS;
-use edge::model::glimpse::Camera;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -329,14 +329,17 @@ fn the_unit_runs_a_saved_tree_walk_as_its_pose_model() {
             f.segmentation[k] >= 0
         })
         .unwrap();
-        let person = edge::people::Person {
+        let person = edge::people::Region {
             centroid: pd.centroid(&Camera::ITOP),
             area: 0.1,
             bbox: (0, 0, 0, 0),
             pixels,
         };
         let est = model
-            .estimate_people(&f.depth, WIDTH, PIXELS / WIDTH, Camera::ITOP, &[person])
+            .estimate_people(
+                &DepthImage::new(f.depth.clone(), WIDTH, PIXELS / WIDTH, Camera::ITOP).unwrap(),
+                &[person],
+            )
             .unwrap();
         assert_eq!(est.len(), 1);
         assert_eq!(est[0].visibility, [1.0; JOINTS]);
@@ -352,5 +355,5 @@ fn the_unit_runs_a_saved_tree_walk_as_its_pose_model() {
     let err = edge::pose_model::load(&dir.path().join("none.rtw"), None)
         .err()
         .unwrap();
-    assert!(err.contains("none.rtw"), "{err}");
+    assert!(err.to_string().contains("none.rtw"), "{err}");
 }

@@ -18,7 +18,7 @@ use crate::baseline::{person_of, BaselineFrame};
 use crate::dataset::generate::{Generator, SetSpec};
 use crate::dataset::Split;
 use crate::world::camera::View;
-use edge::model::glimpse::Camera;
+use edge::image::Camera;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));

@@ -14,9 +14,9 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use candle_core::Device;
 use candle_nn::VarMap;
+use edge::image::{DepthImage, IntegralImage};
 use edge::model::config::Config;
 use edge::model::gguf::{self, Quant};
-use edge::model::glimpse::DepthFrame;
 use edge::model::ref_net::RefNet;
 use edge::model::refine::{place_mean_pose, refine_for};
 use edge::model::weights::ModelMeta;
@@ -80,10 +80,17 @@ pub fn run(reps: usize, against: Option<&Path>) -> Result<()> {
     }
     let finder = PeopleFinder::new(FinderConfig::ceiling(), learner.finish()?);
     let clean = render(&scene, &spec.camera)?.depth;
-    let frames: Vec<Vec<f32>> = (0..reps as u64)
-        .map(|i| sensor.apply(&k, &clean, i))
-        .collect::<Result<_, _>>()?;
-    let camera = k.model_camera();
+    let camera = k.pinhole;
+    let frames: Vec<DepthImage> = (0..reps as u64)
+        .map(|i| -> Result<DepthImage> {
+            Ok(DepthImage::new(
+                sensor.apply(&k, &clean, i)?,
+                k.width,
+                k.height,
+                camera,
+            )?)
+        })
+        .collect::<Result<_>>()?;
 
     // USB decode: the simulator's packets of each frame, parsed and converted to millimetres.
     let sim = SimConfig::fast();
@@ -105,7 +112,13 @@ pub fn run(reps: usize, against: Option<&Path>) -> Result<()> {
     let mut decode = Vec::new();
     let mut mm = Vec::new();
     for f in &frames {
-        stream.send_frame(&sim, f, &FaultConfig::default(), &mut rng, &mut stats);
+        stream.send_frame(
+            &sim,
+            f.metres(),
+            &FaultConfig::default(),
+            &mut rng,
+            &mut stats,
+        );
         let bytes: Vec<u8> = stream.out.drain(..).collect();
         let mut out = Vec::new();
         decode.push(time_ms(|| {
@@ -120,9 +133,7 @@ pub fn run(reps: usize, against: Option<&Path>) -> Result<()> {
     let mut found = 0;
     for f in &frames {
         people_ms.push(time_ms(|| {
-            found = finder
-                .find(f, k.width, k.height, &camera)
-                .map_or(0, |p| p.len());
+            found = finder.find(f).map_or(0, |p| p.len());
         }));
     }
 
@@ -131,7 +142,7 @@ pub fn run(reps: usize, against: Option<&Path>) -> Result<()> {
     let net = RefNet::new(&Config::edge(), seeded_var_builder(&vars, 1, &dev))?;
     let mut ws = WorldStream::new(cfg.clone(), sensor.clone(), 3, 0);
     let mean = mean_pose(&ws.next_batch(32)?);
-    let people = finder.find(&frames[0], k.width, k.height, &camera)?;
+    let people = finder.find(&frames[0])?;
     let centroid = people.first().map_or([0.0, 0.0, 2.0], |p| p.centroid);
     // The same weights quantised: saved, converted to GGUF and loaded as the unit does.
     let dir = tempfile::tempdir()?;
@@ -157,8 +168,7 @@ pub fn run(reps: usize, against: Option<&Path>) -> Result<()> {
         for (name, net) in &nets {
             let mut model_ms = Vec::new();
             for f in &frames {
-                let df =
-                    DepthFrame::new(f, k.width, k.height, camera).map_err(anyhow::Error::msg)?;
+                let df = IntegralImage::of(f);
                 let init = place_mean_pose(&mean, centroid);
                 let t = Instant::now();
                 let r = refine_for(net, &[&df], &[init], &dev, iterations)?;

@@ -9,8 +9,8 @@ use std::time::Instant;
 use anyhow::Result;
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
+use edge::image::IntegralImage;
 use edge::model::config::{Config, JOINTS};
-use edge::model::glimpse::DepthFrame;
 use edge::model::input::{glimpse_inputs, Pose};
 use edge::model::loss::{loss, LossConfig};
 use edge::model::ref_net::RefNet;
@@ -57,7 +57,7 @@ pub fn bench_preset(cfg: &Config, reps: usize, train_steps: usize) -> Result<Mod
     );
     let samples: Vec<TrainSample> = stream.next_batch(8)?;
     let mean = mean_pose(&samples);
-    let frames: Vec<DepthFrame> = samples
+    let frames: Vec<IntegralImage> = samples
         .iter()
         .map(TrainSample::frame)
         .collect::<Result<_, _>>()
@@ -86,7 +86,7 @@ pub fn bench_preset(cfg: &Config, reps: usize, train_steps: usize) -> Result<Mod
 
     let train_sps = if train_steps > 0 {
         let mut opt = Adam::new(&vars, AdamParams::default())?;
-        let refs: Vec<&DepthFrame> = frames.iter().collect();
+        let refs: Vec<&IntegralImage> = frames.iter().collect();
         let gt = Tensor::from_vec(
             samples
                 .iter()

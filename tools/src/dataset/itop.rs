@@ -643,7 +643,8 @@ pub fn write_set(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use edge::source::itop::{metres_to_mm, INTRINSICS};
+    use edge::image::Camera;
+    use edge::source::itop::metres_to_mm;
     use edge::source::replay::{Pace, ReplayConfig, ReplaySource};
     use edge::source::{DepthSource, SourceError};
 
@@ -686,7 +687,7 @@ mod tests {
             looping: false,
         })
         .unwrap();
-        assert_eq!(r.format(), (WIDTH, HEIGHT, INTRINSICS));
+        assert_eq!(r.format(), (WIDTH, HEIGHT, Camera::ITOP));
         for (k, f) in frames.iter().enumerate() {
             let got = r.next_frame().unwrap();
             assert_eq!((got.width, got.height), (WIDTH, HEIGHT));

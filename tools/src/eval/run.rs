@@ -16,8 +16,9 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
+use edge::image::Camera;
+use edge::image::IntegralImage;
 use edge::model::config::JOINTS;
-use edge::model::glimpse::{Camera, DepthFrame};
 use edge::model::input::Pose;
 use edge::model::refine::{place_mean_pose, refine};
 use edge::model::weights;
@@ -274,9 +275,9 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalReport> {
             truths.push(f.real_world_coordinates);
             visible.push(f.visible_joints);
             ids.push(f.id.clone());
-            frames.push(DepthFrame::new(&f.depth, w, 240, camera).map_err(anyhow::Error::msg)?);
+            frames.push(IntegralImage::new(&f.depth, w, 240, camera).map_err(anyhow::Error::msg)?);
         }
-        let refs: Vec<&DepthFrame> = frames.iter().collect();
+        let refs: Vec<&IntegralImage> = frames.iter().collect();
         let r = refine(&net, &refs, &init, &dev)?;
         for (t, p) in r.poses.iter().enumerate() {
             let v: Vec<Vec<Vec<f32>>> = p.to_vec3()?;

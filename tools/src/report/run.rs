@@ -19,7 +19,8 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use clap::Parser;
-use edge::model::glimpse::{Camera, DepthFrame};
+use edge::image::Camera;
+use edge::image::IntegralImage;
 use edge::model::input::Pose;
 use edge::model::refine::{place_mean_pose, refine};
 use edge::model::weights::{self, ModelMeta};
@@ -570,9 +571,9 @@ fn time_ref(model: &Path, inputs: &[(Vec<f32>, [f32; 3])]) -> Result<Speed> {
     let dev = Device::Cpu;
     let (meta, net) = weights::load_any(&ref_base(model), &dev)
         .with_context(|| format!("loading model {}", model.display()))?;
-    let frames: Vec<DepthFrame> = inputs
+    let frames: Vec<IntegralImage> = inputs
         .iter()
-        .map(|(d, _)| DepthFrame::new(d, 320, 240, Camera::ITOP).map_err(anyhow::Error::msg))
+        .map(|(d, _)| IntegralImage::new(d, 320, 240, Camera::ITOP).map_err(anyhow::Error::msg))
         .collect::<Result<_>>()?;
     let inits: Vec<Pose> = inputs
         .iter()

@@ -157,7 +157,7 @@ impl Transform {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use edge::model::glimpse::Camera;
+    use edge::image::Camera;
 
     /// A frame with a marked 3x3 block at each ground-truth joint.
     fn marked() -> TrainSample {

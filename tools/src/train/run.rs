@@ -14,8 +14,8 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
+use edge::image::IntegralImage;
 use edge::model::config::{Config, JOINTS};
-use edge::model::glimpse::DepthFrame;
 use edge::model::input::Pose;
 use edge::model::loss::{loss, LossConfig};
 use edge::model::ref_net::RefNet;
@@ -305,12 +305,12 @@ pub fn train(settings: TrainSettings, out: &Path) -> Result<PathBuf> {
                     .apply(s);
             }
         }
-        let frames: Vec<DepthFrame> = batch
+        let frames: Vec<IntegralImage> = batch
             .iter()
             .map(TrainSample::frame)
             .collect::<Result<_, _>>()
             .map_err(anyhow::Error::msg)?;
-        let frame_refs: Vec<&DepthFrame> = frames.iter().collect();
+        let frame_refs: Vec<&IntegralImage> = frames.iter().collect();
         let init: Vec<Pose> = batch
             .iter()
             .map(|s| place_mean_pose(&state.mean_pose, s.centroid))

@@ -1,8 +1,9 @@
 //! One training example as the model sees it: the sensor depth image, the person's foreground
 //! centroid (where the mean pose is placed), and the ground truth.
 
+use edge::image::IntegralImage;
+use edge::image::{Camera, ShapeError};
 use edge::model::config::JOINTS;
-use edge::model::glimpse::{Camera, DepthFrame};
 use edge::model::input::Pose;
 
 use crate::world::labels::ValidityRule;
@@ -34,8 +35,8 @@ impl TrainSample {
     ///
     /// # Errors
     /// A size mismatch (cannot happen for samples built here).
-    pub fn frame(&self) -> Result<DepthFrame, String> {
-        DepthFrame::new(&self.depth, self.width, self.height, self.camera)
+    pub fn frame(&self) -> Result<IntegralImage, ShapeError> {
+        IntegralImage::new(&self.depth, self.width, self.height, self.camera)
     }
 }
 
@@ -67,7 +68,7 @@ pub fn from_world(s: &Sample) -> Option<TrainSample> {
         return None;
     }
     let k = s.camera.intrinsics;
-    let camera = k.model_camera();
+    let camera = k.pinhole;
     let subject = s.scene.people.first()?.instance;
     let centroid = foreground_centroid(&s.depth, k.width, &camera, |i| {
         s.render.instance.get(i) == Some(&subject)

@@ -75,14 +75,7 @@ pub fn rows(
     host_to_camera: &nalgebra::Isometry3<f64>,
 ) -> Vec<ViewJoint> {
     let k = Intrinsics::itop();
-    let k = protocol::Intrinsics {
-        fx: k.fx,
-        fy: k.fy,
-        cx: k.cx,
-        cy: k.cy,
-        width: k.width as u16,
-        height: k.height as u16,
-    };
+    let k = k.pinhole.to_wire(k.width, k.height);
     let sides_swapped = mpjpe(&swap_sides(seen), &truth.joints) < mpjpe(seen, &truth.joints);
     let cam = person.joints.to_metres();
     let action = action_name(truth.action);

@@ -12,23 +12,20 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 
+pub use edge::image::Camera as Pinhole;
+
 use super::WorldError;
 
-/// Pinhole intrinsics of a depth image.
+/// A depth image's size and its pinhole: the unit's own [`Pinhole`] (`edge::image::Camera`),
+/// so the world renders through the very projection the unit unprojects with.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Intrinsics {
     /// Image width in pixels (columns).
     pub width: usize,
     /// Image height in pixels (rows).
     pub height: usize,
-    /// Focal length along u, pixels.
-    pub fx: f32,
-    /// Focal length along v, pixels.
-    pub fy: f32,
-    /// Principal point column.
-    pub cx: f32,
-    /// Principal point row.
-    pub cy: f32,
+    /// Focal lengths and principal point, pixels.
+    pub pinhole: Pinhole,
 }
 
 /// ITOP focal length at 320x240: `1 / 0.0035` pixels.
@@ -37,52 +34,45 @@ pub const ITOP_FOCAL: f32 = 1.0 / 0.0035;
 pub const PS1080_FOCAL_VGA: f32 = 570.342_2;
 
 impl Intrinsics {
-    /// The same pinhole as the pose model's camera type (which carries no image size).
-    pub fn model_camera(&self) -> edge::model::glimpse::Camera {
-        edge::model::glimpse::Camera {
-            fx: self.fx,
-            fy: self.fy,
-            cx: self.cx,
-            cy: self.cy,
+    /// A `width` x `height` image through `pinhole`.
+    pub fn new(width: usize, height: usize, pinhole: Pinhole) -> Self {
+        Self {
+            width,
+            height,
+            pinhole,
         }
     }
 
     /// The ITOP convention: 320x240, f = 285.714, principal point (160, 120).
     pub fn itop() -> Self {
-        Self {
-            width: 320,
-            height: 240,
-            fx: ITOP_FOCAL,
-            fy: ITOP_FOCAL,
-            cx: 160.0,
-            cy: 120.0,
-        }
+        Self::new(320, 240, Pinhole::ITOP)
     }
 
     /// The PS1080 native depth mode: 640x480, f = 570.34, principal point (320, 240).
     pub fn ps1080_vga() -> Self {
-        Self {
-            width: 640,
-            height: 480,
-            fx: PS1080_FOCAL_VGA,
-            fy: PS1080_FOCAL_VGA,
-            cx: 320.0,
-            cy: 240.0,
-        }
+        Self::new(
+            640,
+            480,
+            Pinhole {
+                fx: PS1080_FOCAL_VGA,
+                fy: PS1080_FOCAL_VGA,
+                cx: 320.0,
+                cy: 240.0,
+            },
+        )
     }
 
     /// Checks that the intrinsics describe a usable image.
     pub fn validate(&self) -> Result<(), WorldError> {
-        let finite = [self.fx, self.fy, self.cx, self.cy]
-            .iter()
-            .all(|v| v.is_finite());
+        let Pinhole { fx, fy, cx, cy } = self.pinhole;
+        let finite = [fx, fy, cx, cy].iter().all(|v| v.is_finite());
         if self.width == 0
             || self.height == 0
             || self.width > 8192
             || self.height > 8192
             || !finite
-            || self.fx <= 0.0
-            || self.fy <= 0.0
+            || fx <= 0.0
+            || fy <= 0.0
         {
             return Err(WorldError::BadCamera(format!("{self:?}")));
         }
@@ -100,12 +90,13 @@ impl Intrinsics {
         if p.z <= 1e-6 || !p.z.is_finite() {
             return None;
         }
-        Some((self.cx + self.fx * p.x / p.z, self.cy - self.fy * p.y / p.z))
+        Some(self.pinhole.project([p.x, p.y, p.z]))
     }
 
     /// Back-projects pixel coordinates at depth `z` into the camera frame.
     pub fn unproject(&self, u: f32, v: f32, z: f32) -> Point3<f32> {
-        Point3::new((u - self.cx) * z / self.fx, (self.cy - v) * z / self.fy, z)
+        let [x, y, z] = self.pinhole.unproject(u, v, z);
+        Point3::new(x, y, z)
     }
 
     /// Ray direction through the centre of pixel (col, row), scaled so that its Z is 1
@@ -114,11 +105,8 @@ impl Intrinsics {
     /// Pixel centres sit at integer coordinates, as in ITOP's point clouds
     /// (`X = (u - 160) Z 0.0035` with u the column index).
     pub fn pixel_ray(&self, col: usize, row: usize) -> Vector3<f32> {
-        Vector3::new(
-            (col as f32 - self.cx) / self.fx,
-            (self.cy - row as f32) / self.fy,
-            1.0,
-        )
+        let [x, y, z] = self.pinhole.unproject(col as f32, row as f32, 1.0);
+        Vector3::new(x, y, z)
     }
 
     /// The pixel (col, row) whose centre is nearest to (u, v), if inside the image.
@@ -358,7 +346,7 @@ mod tests {
     #[test]
     fn bad_intrinsics_are_rejected() {
         let mut k = Intrinsics::itop();
-        k.fx = f32::NAN;
+        k.pinhole.fx = f32::NAN;
         assert!(k.validate().is_err());
         k = Intrinsics::itop();
         k.width = 0;

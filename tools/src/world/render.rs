@@ -85,8 +85,8 @@ fn image_bounds(
             if i & 2 == 0 { lo.y } else { hi.y },
             if i & 4 == 0 { lo.z } else { hi.z },
         );
-        let u = k.cx + k.fx * p.x / p.z;
-        let v = k.cy - k.fy * p.y / p.z;
+        let u = k.pinhole.cx + k.pinhole.fx * p.x / p.z;
+        let v = k.pinhole.cy - k.pinhole.fy * p.y / p.z;
         umin = umin.min(u);
         umax = umax.max(u);
         vmin = vmin.min(v);
@@ -238,8 +238,12 @@ pub fn render(scene: &Scene, camera: &Camera) -> Result<Render, WorldError> {
         .iter()
         .map(|p| p.joints.map(|j| to_cam * j))
         .collect();
-    let xs: Vec<f32> = (0..k.width).map(|c| (c as f32 - k.cx) / k.fx).collect();
-    let ys: Vec<f32> = (0..k.height).map(|r| (k.cy - r as f32) / k.fy).collect();
+    let xs: Vec<f32> = (0..k.width)
+        .map(|c| (c as f32 - k.pinhole.cx) / k.pinhole.fx)
+        .collect();
+    let ys: Vec<f32> = (0..k.height)
+        .map(|r| (k.pinhole.cy - r as f32) / k.pinhole.fy)
+        .collect();
 
     let to_world = camera.camera_to_world;
     let head_only = parts(&[joint::HEAD]);
@@ -371,7 +375,7 @@ mod tests {
         assert!((centre - 5.0).abs() < 1e-4, "{centre}");
         // Bottom rows see the floor, closer than the wall: depth = 1.5 / tan(angle below).
         let row = 239usize;
-        let y = (120.0 - row as f32) / cam.intrinsics.fy;
+        let y = (120.0 - row as f32) / cam.intrinsics.pinhole.fy;
         let want = 1.5 / -y;
         let got = r.depth[row * 320 + 160];
         assert!((got - want).abs() < 1e-3, "{got} vs {want}");

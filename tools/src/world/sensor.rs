@@ -434,7 +434,7 @@ impl Sensor {
         if b == 0.0 {
             return mask;
         }
-        let shift = k.fx * b;
+        let shift = k.pinhole.fx * b;
         for r in 0..h {
             let row = &depth[r * w..(r + 1) * w];
             let m = &mut mask[r * w..(r + 1) * w];
@@ -559,7 +559,7 @@ impl Sensor {
             near_edges(&clean, w, h, p.edge_jump, reach)
         });
         let need_geometry = dark || p.slant_noise > 0.0;
-        let proj_shift = k.fx * p.baseline;
+        let proj_shift = k.pinhole.fx * p.baseline;
         let mut out = vec![0.0f32; w * h];
         out.par_chunks_mut(w).enumerate().for_each(|(r, row_out)| {
             let mut rng = ChaCha8Rng::seed_from_u64(row_seed);
@@ -612,8 +612,8 @@ impl Sensor {
                     let (a, b, up, dn) = (at(r, c - 1), at(r, c + 1), at(r - 1, c), at(r + 1, c));
                     if a > 0.0 && b > 0.0 && up > 0.0 && dn > 0.0 {
                         let z0 = clean[i];
-                        let gx = (b - a).abs() * 0.5 * k.fx / z0;
-                        let gyv = (dn - up).abs() * 0.5 * k.fy / z0;
+                        let gx = (b - a).abs() * 0.5 * k.pinhole.fx / z0;
+                        let gyv = (dn - up).abs() * 0.5 * k.pinhole.fy / z0;
                         let slope = gx.hypot(gyv);
                         // Only smooth slopes: depth edges are handled above.
                         if slope > tan_lim
@@ -654,8 +654,15 @@ impl Sensor {
                         );
                         // Surface normal from the depth gradient (derived from the camera
                         // model: n . ray = -Z after scaling), and the incidence angle's cosine.
-                        let (a, b) = ((c as f32 - k.cx) / k.fx, (k.cy - r as f32) / k.fy);
-                        let n = [k.fx * zu, -k.fy * zv, -k.fx * a * zu + k.fy * b * zv - z0];
+                        let (a, b) = (
+                            (c as f32 - k.pinhole.cx) / k.pinhole.fx,
+                            (k.pinhole.cy - r as f32) / k.pinhole.fy,
+                        );
+                        let n = [
+                            k.pinhole.fx * zu,
+                            -k.pinhole.fy * zv,
+                            -k.pinhole.fx * a * zu + k.pinhole.fy * b * zv - z0,
+                        ];
                         let nn = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) * (a * a + b * b + 1.0);
                         let cos = (z0 / nn.sqrt()).min(1.0);
                         if dark {
@@ -681,7 +688,7 @@ impl Sensor {
                             gain *= (1.0 + p.dark_noise / sig.max(1e-3)).sqrt();
                         }
                         if p.slant_noise > 0.0 {
-                            gain *= 1.0 + p.slant_noise * (k.fx * zu / z0).abs().min(3.0);
+                            gain *= 1.0 + p.slant_noise * (k.pinhole.fx * zu / z0).abs().min(3.0);
                         }
                     }
                     // A poorly matched window is a noisier one.

@@ -6,7 +6,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use edge::ps1080::device::intrinsics_of;
+use edge::ps1080::device::camera_of;
 use edge::ps1080::{DepthConstants, FixedParams};
 
 use crate::world::camera::{Intrinsics, View};
@@ -19,15 +19,7 @@ use super::DepthScene;
 /// The image geometry of a simulated device at `width` x `height`: its own focal length and
 /// centre, as the driver derives them from the device's constants.
 pub fn device_intrinsics(c: &DepthConstants, width: usize, height: usize) -> Intrinsics {
-    let k = intrinsics_of(c, width);
-    Intrinsics {
-        width,
-        height,
-        fx: k.fx,
-        fy: k.fy,
-        cx: k.cx,
-        cy: k.cy,
-    }
+    Intrinsics::new(width, height, camera_of(c, width))
 }
 
 /// The sensor model `params` with a device's constants, so that it quantises depth as that

@@ -22,10 +22,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
+use edge::image::Camera;
 use edge::ps1080::{DepthConstants, ShiftTable};
 use edge::source::openni2::{OpenNi2Config, OpenNi2Source};
 use edge::source::recording::{RecordingHeader, RecordingReader, RecordingWriter, StoredFrame};
-use edge::source::{DepthFrame, DepthSource, Intrinsics, SourceError};
+use edge::source::{DepthFrame, DepthSource, SourceError};
 use tools::xtion_sim::SimConfig;
 
 use common::{profile_dir, shim_path, PS1080_DRIVER};
@@ -119,7 +120,7 @@ fn write_all(path: &Path, frames: &[DepthFrame]) {
         RecordingHeader {
             width: f.width,
             height: f.height,
-            intrinsics: f.intrinsics,
+            camera: f.camera,
         },
     )
     .expect("create");
@@ -233,12 +234,12 @@ fn the_unit_streams_the_simulated_xtion_through_openni2_and_replays_an_oni_recor
     assert_eq!(live.len(), LIVE_FRAMES);
     assert_eq!((h.width, h.height), (320, 240));
     let fx = k.focal_length_px(320);
-    let Intrinsics {
+    let Camera {
         fx: gx,
         fy: gy,
         cx,
         cy,
-    } = h.intrinsics;
+    } = h.camera;
     let (gx, gy) = (f64::from(gx), f64::from(gy));
     assert!(
         (gx - fx).abs() < 0.05 && (gy - fx).abs() < 0.05,
@@ -280,10 +281,7 @@ fn the_unit_streams_the_simulated_xtion_through_openni2_and_replays_an_oni_recor
     let (_, recorded) = read_all(&dir.join("oni-live.cpdepth"));
     let (hp, played) = read_all(&dir.join("oni-replay.cpdepth"));
     assert_eq!(recorded.len(), ONI_FRAMES);
-    assert_eq!(
-        hp.intrinsics, h.intrinsics,
-        "the .oni keeps the fields of view"
-    );
+    assert_eq!(hp.camera, h.camera, "the .oni keeps the fields of view");
     assert!(
         !played.is_empty() && played.len() <= recorded.len(),
         "{} frames played of {} recorded",
