@@ -82,6 +82,10 @@ enum Command {
         /// command and each stage is printed as a ratio to it.
         #[arg(long)]
         against: Option<PathBuf>,
+        /// `edge`: write the bench's frames as a unit recording here (the input of
+        /// `edge/examples/unit_cost.rs`, tools/arm-cost) and stop.
+        #[arg(long)]
+        write_recording: Option<PathBuf>,
         /// `host`: units in the simulated site (a square grid, 3 m apart).
         #[arg(long, default_value_t = 64)]
         units: usize,
@@ -344,6 +348,7 @@ fn main() -> Result<()> {
             paper,
             train_frames,
             against,
+            write_recording,
             units,
             people,
             fps,
@@ -351,7 +356,7 @@ fn main() -> Result<()> {
             loopback,
         } => match what.as_str() {
             "model" => tools::bench::model::run(reps, train_steps, paper),
-            "edge" => tools::bench::edge::run(reps, against.as_deref()),
+            "edge" => tools::bench::edge::run(reps, against.as_deref(), write_recording.as_deref()),
             "baselines" => tools::bench::baselines::run(train_frames, reps),
             "host" => tools::bench::host::run(tools::bench::host::HostBench {
                 units,

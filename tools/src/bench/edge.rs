@@ -53,7 +53,7 @@ fn time_ms(f: impl FnOnce()) -> f64 {
 ///
 /// # Errors
 /// World, model or protocol errors.
-pub fn run(reps: usize, against: Option<&Path>) -> Result<()> {
+pub fn run(reps: usize, against: Option<&Path>, write_recording: Option<&Path>) -> Result<()> {
     let reps = reps.max(3);
     // The earlier build runs first, alone, with the same repetitions and environment.
     let before = against.map(|bin| earlier_build(bin, reps)).transpose()?;
@@ -74,9 +74,12 @@ pub fn run(reps: usize, against: Option<&Path>) -> Result<()> {
     let mut empty = scene.clone();
     empty.people.clear();
     let bg_depth = render(&empty, &spec.camera)?.depth;
+    let empty_frames: Vec<Vec<f32>> = (0..EMPTY_FRAMES)
+        .map(|n| sensor.apply(&k, &bg_depth, 100 + n))
+        .collect::<Result<_, _>>()?;
     let mut learner = BackgroundLearner::new(k.width, k.height);
-    for n in 0..10 {
-        learner.add(&sensor.apply(&k, &bg_depth, 100 + n)?, k.width, k.height)?;
+    for f in &empty_frames {
+        learner.add(f, k.width, k.height)?;
     }
     let finder = PeopleFinder::new(FinderConfig::ceiling(), learner.finish()?);
     let clean = render(&scene, &spec.camera)?.depth;
@@ -91,6 +94,18 @@ pub fn run(reps: usize, against: Option<&Path>) -> Result<()> {
             )?)
         })
         .collect::<Result<_>>()?;
+    if let Some(path) = write_recording {
+        let all = empty_frames
+            .iter()
+            .map(Vec::as_slice)
+            .chain(frames.iter().map(DepthImage::metres));
+        write_frames(path, k.width, k.height, camera, all)?;
+        println!(
+            "wrote {} ({EMPTY_FRAMES} empty frames, then {reps} with people)",
+            path.display()
+        );
+        return Ok(());
+    }
 
     // USB decode: the simulator's packets of each frame, parsed and converted to millimetres.
     let sim = SimConfig::fast();
@@ -268,6 +283,44 @@ pub fn run(reps: usize, against: Option<&Path>) -> Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+/// Frames of the empty room the background is learned from.
+pub const EMPTY_FRAMES: u64 = 10;
+
+/// Writes millimetre frames as a unit recording (`.cpdepth`).
+fn write_frames<'a>(
+    path: &Path,
+    width: usize,
+    height: usize,
+    camera: edge::image::Camera,
+    frames: impl Iterator<Item = &'a [f32]>,
+) -> Result<()> {
+    use edge::source::recording::{RecordingHeader, RecordingWriter};
+    let header = RecordingHeader {
+        width,
+        height,
+        camera,
+    };
+    let mut w = RecordingWriter::create(path, header)?;
+    let now = Instant::now();
+    for (i, f) in frames.enumerate() {
+        let frame = edge::source::DepthFrame {
+            width,
+            height,
+            depth_mm: f
+                .iter()
+                .map(|&z| (z * 1000.0).round().clamp(0.0, 65535.0) as u16)
+                .collect(),
+            camera,
+            device_time_us: i as u64 * 33_333,
+            received: now,
+            frame_number: i as u64,
+        };
+        w.write_frame(&frame)?;
+    }
+    w.finish()?;
     Ok(())
 }
 
