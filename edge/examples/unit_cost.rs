@@ -149,7 +149,12 @@ fn run() -> Result<(), String> {
     let mut id = 10;
     for path in &args[4..] {
         let mut est = Estimator::load(Path::new(path)).map_err(|e| format!("{path}: {e}"))?;
-        for t in [10, 3] {
+        // T = 10 as the paper runs it and 3 as the shipped units do; a model trained for fewer
+        // iterations runs at most those (the estimator clamps), so each T is run once.
+        let trained = est.meta().config.effective_iterations();
+        let mut ts: Vec<usize> = [10, 3].iter().map(|&t| t.min(trained)).collect();
+        ts.dedup();
+        for t in ts {
             est.set_iterations(t);
             // Warm: first-call allocations outside the count.
             est.estimate(people[0], &centroids[..1])
