@@ -53,28 +53,7 @@ fn main() -> ExitCode {
     }
 }
 
-/// Under qemu, arithmetic on subnormal floats leaves the host FPU's fast path for software
-/// floating point, thousands of times slower; flushing them to zero (FPCR.FZ) keeps the
-/// emulation fast. The instructions executed are the same either way (the counts are the
-/// point), and the results differ only below 1.2e-38.
-#[cfg(target_arch = "aarch64")]
-fn flush_subnormals() {
-    let mut fpcr: u64;
-    // SAFETY: reads and writes the floating-point control register of this thread only.
-    unsafe {
-        std::arch::asm!("mrs {0}, fpcr", out(reg) fpcr);
-        fpcr |= 1 << 24;
-        std::arch::asm!("msr fpcr, {0}", in(reg) fpcr);
-    }
-}
-
-#[cfg(not(target_arch = "aarch64"))]
-fn flush_subnormals() {}
-
 fn run() -> Result<(), String> {
-    if std::env::var_os("UNIT_COST_FLUSH_SUBNORMALS").is_some() {
-        flush_subnormals();
-    }
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 4 {
         return Err("usage: unit_cost RECORDING EMPTY_FRAMES REPS [MODEL...]".into());
