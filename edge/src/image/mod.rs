@@ -58,17 +58,6 @@ impl Camera {
     }
 }
 
-impl From<protocol::Intrinsics> for Camera {
-    fn from(k: protocol::Intrinsics) -> Self {
-        Self {
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-        }
-    }
-}
-
 /// A depth image in metres along the optical axis, row-major; 0 (or not finite) = no reading.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthImage {
@@ -129,26 +118,10 @@ impl DepthImage {
     pub fn metres(&self) -> &[f32] {
         &self.metres
     }
-
-    /// The pixels, giving the buffer back.
-    pub fn into_metres(self) -> Vec<f32> {
-        self.metres
-    }
-
-    /// Depth at (u, v), metres; 0 outside the image.
-    pub fn at(&self, u: usize, v: usize) -> f32 {
-        if u >= self.width || v >= self.height {
-            return 0.0;
-        }
-        self.metres[v * self.width + u]
-    }
 }
 
 /// Checks that `pixels == width * height`.
-///
-/// # Errors
-/// [`ShapeError`] naming both.
-pub fn check_shape(pixels: usize, width: usize, height: usize) -> Result<(), ShapeError> {
+fn check_shape(pixels: usize, width: usize, height: usize) -> Result<(), ShapeError> {
     if width.checked_mul(height) == Some(pixels) {
         Ok(())
     } else {

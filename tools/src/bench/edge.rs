@@ -56,7 +56,9 @@ fn time_ms(f: impl FnOnce()) -> f64 {
 pub fn run(reps: usize, against: Option<&Path>, write_recording: Option<&Path>) -> Result<()> {
     let reps = reps.max(3);
     // The earlier build runs first, alone, with the same repetitions and environment.
-    let before = against.map(|bin| earlier_build(bin, reps)).transpose()?;
+    let before = against
+        .map(|bin| earlier_build(bin, reps).map(|rows| (bin, rows)))
+        .transpose()?;
     // Quantised matmuls use candle's own pool (CANDLE_NUM_THREADS, default all cores): give it
     // rayon's count, as the edge binary does, so the rows compare like for like.
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
@@ -269,11 +271,8 @@ pub fn run(reps: usize, against: Option<&Path>, write_recording: Option<&Path>) 
     let unpack = super::unpack::measure(rounds)?;
     super::unpack::print(&unpack, rounds);
 
-    if let Some(before) = before {
-        println!(
-            "\nagainst {} (run first, same command):",
-            against_name(against)
-        );
+    if let Some((bin, before)) = before {
+        println!("\nagainst {} (run first, same command):", bin.display());
         println!("| stage | before ms | now ms | now / before |\n|---|---:|---:|---:|");
         for (stage, ms, _) in &rows {
             if let Some(b) = before.get(stage) {
@@ -322,10 +321,6 @@ fn write_frames<'a>(
     }
     w.finish()?;
     Ok(())
-}
-
-fn against_name(bin: Option<&Path>) -> String {
-    bin.map_or_else(String::new, |b| b.display().to_string())
 }
 
 /// Runs `bin bench edge --reps N` and reads its stage rows (`| stage | ms | ...`, bold or not).
