@@ -13,6 +13,7 @@ use candle_nn::{VarBuilder, VarMap};
 use edge::image::Camera;
 use edge::image::IntegralImage;
 use edge::model::config::{Config, JOINTS};
+use edge::model::engine::Scratch;
 use edge::model::input::Pose;
 use edge::model::ref_net::RefNet;
 use edge::model::refine::refine;
@@ -153,5 +154,71 @@ fn inference_matches_the_x86_golden_values() {
         for (got, want) in pose.iter().flatten().zip(&want) {
             assert!((got - want).abs() <= *tol, "{name}: {got} vs golden {want}");
         }
+    }
+}
+
+/// The unit's engine on the same models: the golden joints of the candle network, f32 within
+/// 0.5 mm; quantised within 5 mm of candle's quantised products, which also round the
+/// activations to 8 bits where the engine keeps them f32 (on this model, whose joints move
+/// by metres, the engine's f32 is 0.0007 mm from the golden values, Q8_0 3.2 mm, Q4K 1.4 mm).
+#[test]
+fn the_engine_matches_the_x86_golden_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = deterministic_model(dir.path());
+    let mut paths = vec![("f32", base.clone())];
+    for (name, q) in [("q8_0", Quant::Q8_0), ("q4k", Quant::Q4K)] {
+        let out = dir.path().join(format!("smoke-{name}.gguf"));
+        gguf::quantize(&base, &out, q).unwrap();
+        paths.push((name, out));
+    }
+    let golden = std::fs::read_to_string(GOLDEN).expect("golden file (UPDATE_GOLDEN=1 writes it)");
+    let f = frame();
+    let mut scratch = Scratch::default();
+    for ((name, path), line) in paths.iter().zip(golden.lines()) {
+        let (meta, net) = weights::load_any(path, &Device::Cpu).unwrap();
+        let engine = net.engine().unwrap();
+        let mut init = meta.mean_pose;
+        for j in &mut init {
+            j[2] += 1.6;
+        }
+        // Twice in the same buffers (nothing may leak between frames), then as two people
+        // (to rounding: the products' blocking depends on the batch).
+        let r = engine.refine(&f, &[init], 10, &mut scratch).unwrap();
+        let again = engine.refine(&f, &[init], 10, &mut scratch).unwrap();
+        assert_eq!(
+            r, again,
+            "{name}: a second refinement in reused buffers differs"
+        );
+        let two = engine.refine(&f, &[init, init], 10, &mut scratch).unwrap();
+        for person in &two {
+            for (a, b) in person
+                .joints
+                .iter()
+                .flatten()
+                .zip(r[0].joints.iter().flatten())
+            {
+                assert!(
+                    (a - b).abs() < 1e-5,
+                    "{name}: a batch of two differs: {a} vs {b}"
+                );
+            }
+        }
+        let mut it = line.split_whitespace();
+        assert_eq!(it.next(), Some(*name));
+        let want: Vec<f32> = it.map(|v| v.parse().unwrap()).collect();
+        let tol = if *name == "f32" { 5e-4 } else { 5e-3 };
+        let worst = r[0]
+            .joints
+            .iter()
+            .flatten()
+            .zip(&want)
+            .map(|(g, w)| (g - w).abs())
+            .fold(0f32, f32::max);
+        eprintln!("{name}: engine vs golden, worst {worst:.2e} m");
+        assert!(
+            worst <= tol,
+            "{name}: engine {worst} m from the golden joints"
+        );
+        assert!(r[0].visibility.iter().all(|v| (0.0..=1.0).contains(v)));
     }
 }

@@ -64,20 +64,32 @@ fn im2col<F: Float + Send + Sync>(x: &[F], h: usize, w: usize) -> Vec<F> {
     // One chunk per (batch, channel) plane: 9 rows of H*W.
     out.par_chunks_mut(9 * hw)
         .zip(x.par_chunks(hw))
-        .for_each(|(rows, plane)| {
-            for ky in 0..3 {
-                let (y0, y1, iy) = span(ky, h);
-                for kx in 0..3 {
-                    let (x0, x1, ix) = span(kx, w);
-                    let row = &mut rows[(3 * ky + kx) * hw..][..hw];
-                    for (k, y) in (y0..y1).enumerate() {
-                        let src = &plane[(iy + k) * w + ix..][..x1 - x0];
-                        row[y * w + x0..y * w + x1].copy_from_slice(src);
-                    }
-                }
-            }
-        });
+        .for_each(|(rows, plane)| shifted_rows(plane, h, w, rows, hw));
     out
+}
+
+/// The 9 shifted copies of one H x W `plane`: copy `3*ky + kx` at `out[(3*ky + kx) * stride..]`
+/// holds the plane shifted by (ky - 1, kx - 1), zero outside. `out` must be zero where the
+/// shifted plane reads outside (its padding is not written).
+pub(crate) fn shifted_rows<F: Float>(
+    plane: &[F],
+    h: usize,
+    w: usize,
+    out: &mut [F],
+    stride: usize,
+) {
+    let hw = h * w;
+    for ky in 0..3 {
+        let (y0, y1, iy) = span(ky, h);
+        for kx in 0..3 {
+            let (x0, x1, ix) = span(kx, w);
+            let row = &mut out[(3 * ky + kx) * stride..][..hw];
+            for (k, y) in (y0..y1).enumerate() {
+                let src = &plane[(iy + k) * w + ix..][..x1 - x0];
+                row[y * w + x0..y * w + x1].copy_from_slice(src);
+            }
+        }
+    }
 }
 
 fn col2im<F: Float + Send + Sync>(cols: &[F], h: usize, w: usize) -> Vec<F> {

@@ -6,12 +6,12 @@
 
 use std::path::Path;
 
-use candle_core::{Device, Tensor};
+use std::sync::Mutex;
 
 use super::config::JOINTS;
+use super::engine::{Engine, Scratch};
 use super::input::Pose;
-use super::ref_net::{visibility, RefNet};
-use super::refine::{place_mean_pose, refine_for};
+use super::refine::place_mean_pose;
 use super::weights::{self, ModelMeta, WeightsError};
 use crate::image::{DepthImage, IntegralImage};
 
@@ -36,11 +36,12 @@ pub fn file_digest(path: &Path) -> u32 {
         .unwrap_or(0)
 }
 
-/// A loaded model ready to run.
+/// A loaded model ready to run, on the engine ([`super::engine`]) in buffers kept between
+/// frames.
 pub struct Estimator {
-    net: RefNet,
+    engine: Engine,
+    scratch: Mutex<Scratch>,
     meta: ModelMeta,
-    device: Device,
     digest: u32,
     iterations: usize,
 }
@@ -51,9 +52,12 @@ impl Estimator {
     /// # Errors
     /// A [`WeightsError`] naming the file or tensor.
     pub fn load(base: &Path) -> Result<Self, WeightsError> {
-        let device = Device::Cpu;
         let gguf = base.extension().is_some_and(|e| e == "gguf");
-        let (meta, net) = weights::load_any(base, &device)?;
+        let (meta, net) = weights::load_any(base, &candle_core::Device::Cpu)?;
+        let engine = net.engine().map_err(|source| WeightsError::Tensors {
+            path: base.to_path_buf(),
+            source,
+        })?;
         let st = if gguf {
             base.to_path_buf()
         } else {
@@ -62,9 +66,9 @@ impl Estimator {
         let digest = file_digest(&st);
         let iterations = meta.config.effective_iterations();
         Ok(Estimator {
-            net,
+            engine,
+            scratch: Mutex::new(Scratch::default()),
             meta,
-            device,
             digest,
             iterations,
         })
@@ -106,38 +110,21 @@ impl Estimator {
             return Ok(Vec::new());
         }
         let frame = IntegralImage::of(image);
-        let frames: Vec<&IntegralImage> = centroids.iter().map(|_| &frame).collect();
         let init: Vec<Pose> = centroids
             .iter()
             .map(|&c| place_mean_pose(&self.meta.mean_pose, c))
             .collect();
-        let r = refine_for(&self.net, &frames, &init, &self.device, self.iterations)?;
-        let last = r.poses.last().unwrap_or(&r.poses[0]);
-        let joints: Vec<Vec<Vec<f32>>> = last.to_vec3()?;
-        let vis: Vec<Vec<f32>> = match r.steps.last() {
-            Some(s) => visibility(&s.vis_logits)?.to_vec2()?,
-            None => Tensor::ones(
-                (centroids.len(), JOINTS),
-                candle_core::DType::F32,
-                &self.device,
-            )?
-            .to_vec2()?,
-        };
-        Ok(joints
+        // A poisoned lock only means another thread panicked mid-frame: the buffers are
+        // overwritten before they are read, so they are still fine to use.
+        let mut scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        let refined = self
+            .engine
+            .refine(&frame, &init, self.iterations, &mut scratch)?;
+        Ok(refined
             .into_iter()
-            .zip(vis)
-            .map(|(j, v)| {
-                let mut e = Estimate {
-                    joints: [[0f32; 3]; JOINTS],
-                    visibility: [0f32; JOINTS],
-                };
-                for (o, p) in e.joints.iter_mut().zip(j) {
-                    o.copy_from_slice(&p);
-                }
-                for (o, p) in e.visibility.iter_mut().zip(v) {
-                    *o = p;
-                }
-                e
+            .map(|r| Estimate {
+                joints: r.joints,
+                visibility: r.visibility,
             })
             .collect())
     }

@@ -19,13 +19,30 @@ use crate::image::IntegralImage;
 /// A skeleton: J joints, camera frame, metres.
 pub type Pose = [[f32; 3]; JOINTS];
 
-/// Occupancy of the D bins of one pixel with relative depth `r` (metres, already clipped).
-fn column(r: f32, valid: f32, range: f32, out: &mut [f32]) {
-    let d = out.len();
+/// One item's glimpse input, `rel` (relative depth / range) and `frac` (valid fraction), and
+/// occupancy volume `vol` (D, G*G) from a glimpse's `depth` (metres relative to the joint,
+/// already clipped to +-`range`) and `valid` (G*G each). Voxel k of a pixel holds the share of
+/// its depth bin that lies behind the surface, times the valid fraction.
+pub(crate) fn glimpse_item(
+    range: f32,
+    depth: &[f32],
+    valid: &[f32],
+    (rel, frac): (&mut [f32], &mut [f32]),
+    vol: &mut [f32],
+) {
+    let gg = depth.len();
+    for ((r, f), (&z, &v)) in rel.iter_mut().zip(frac).zip(depth.iter().zip(valid)) {
+        *r = z / range;
+        *f = v;
+    }
+    // Plane by plane: the same arithmetic as [`column`], in an order that vectorises.
+    let d = vol.len() / gg;
     let bin = 2.0 * range / d as f32;
-    for (k, o) in out.iter_mut().enumerate() {
+    for (k, plane) in vol.chunks_mut(gg).enumerate() {
         let centre = -range + (k as f32 + 0.5) * bin;
-        *o = ((centre - r) / bin + 0.5).clamp(0.0, 1.0) * valid;
+        for ((o, &z), &v) in plane.iter_mut().zip(depth).zip(valid) {
+            *o = ((centre - z) / bin + 0.5).clamp(0.0, 1.0) * v;
+        }
     }
 }
 
@@ -60,25 +77,20 @@ pub fn glimpse_inputs(
     let mut vol = vec![0f32; n * d * gg];
     let mut depth = vec![0f32; gg];
     let mut valid = vec![0f32; gg];
-    let mut col = vec![0f32; d];
     for (b, (frame, pose)) in frames.iter().zip(poses).enumerate() {
         for (j, joint) in pose.iter().enumerate() {
             let item = b * JOINTS + j;
             frame
                 .glimpse(&cfg.glimpse, *joint, &mut depth, &mut valid)
                 .map_err(candle_core::Error::Msg)?;
-            let gbase = item * 2 * gg;
-            for p in 0..gg {
-                gl[gbase + p] = depth[p] / range;
-                gl[gbase + gg + p] = valid[p];
-            }
-            let vbase = item * d * gg;
-            for p in 0..gg {
-                column(depth[p], valid[p], range, &mut col);
-                for (k, c) in col.iter().enumerate() {
-                    vol[vbase + k * gg + p] = *c;
-                }
-            }
+            let (rel, frac) = gl[item * 2 * gg..][..2 * gg].split_at_mut(gg);
+            glimpse_item(
+                range,
+                &depth,
+                &valid,
+                (rel, frac),
+                &mut vol[item * d * gg..][..d * gg],
+            );
         }
     }
     Ok((
@@ -136,13 +148,14 @@ mod tests {
 
     #[test]
     fn a_column_sums_back_to_the_relative_depth() {
-        let mut col = [0f32; 8];
+        let (mut rel, mut frac, mut col) = ([0f32], [0f32], [0f32; 8]);
         for r in [-0.5f32, -0.31, 0.0, 0.07, 0.44, 0.5] {
-            column(r, 1.0, 0.5, &mut col);
+            glimpse_item(0.5, &[r], &[1.0], (&mut rel, &mut frac), &mut col);
             let u: f32 = col.iter().sum::<f32>() / 8.0;
             assert!((u - (0.5 - r) / 1.0).abs() < 1e-5, "r {r}: U/D {u}");
+            assert_eq!((rel, frac), ([r / 0.5], [1.0]));
         }
-        column(0.2, 0.0, 0.5, &mut col);
+        glimpse_item(0.5, &[0.2], &[0.0], (&mut rel, &mut frac), &mut col);
         assert!(col.iter().all(|&c| c == 0.0));
     }
 }

@@ -15,6 +15,7 @@
 //! - [`ref_net`]: the network (localisation net, CNN trunk, dense layers, LSTM, heads).
 //! - [`refine`]: the T-iteration refinement loop from the placed mean pose.
 //! - [`loss`]: the multi-task loss (visibility cross-entropy, visibility-masked offsets).
+//! - [`engine`]: the forward pass as the unit runs it, on plain buffers, from the same weights.
 //! - [`estimator`]: the loaded model as the unit runs it, people in, skeletons out.
 //! - [`gguf`]: the quantised model file (dense and LSTM weights Q8_0 / Q4K).
 //! - [`weights`]: model files (safetensors + JSON description) and their loading.
@@ -24,6 +25,7 @@ pub mod config;
 pub mod conv;
 mod cpu;
 pub mod dense;
+pub mod engine;
 pub mod estimator;
 pub mod gguf;
 pub mod glimpse;

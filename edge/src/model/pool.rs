@@ -44,14 +44,18 @@ fn forward<F: Float + Send + Sync>(x: &[F], h: usize, w: usize) -> Vec<F> {
     let mut out = vec![F::zero(); x.len() / 4];
     out.par_chunks_mut(ho * wo)
         .zip(x.par_chunks(h * w))
-        .for_each(|(o, plane)| {
-            for r in 0..ho {
-                for c in 0..wo {
-                    o[r * wo + c] = plane[argmax(plane, 2 * r * w + 2 * c, w)];
-                }
-            }
-        });
+        .for_each(|(o, plane)| pool_plane(plane, h, w, o));
     out
+}
+
+/// The 2x2 maxima of one H x W `plane` into `out` (H/2 x W/2).
+pub(crate) fn pool_plane<F: Float>(plane: &[F], h: usize, w: usize, out: &mut [F]) {
+    let wo = w / 2;
+    for r in 0..h / 2 {
+        for c in 0..wo {
+            out[r * wo + c] = plane[argmax(plane, 2 * r * w + 2 * c, w)];
+        }
+    }
 }
 
 fn backward<F: Float + Send + Sync>(x: &[F], g: &[F], h: usize, w: usize) -> Vec<F> {

@@ -19,6 +19,7 @@ use super::bias_relu::bias_relu;
 use super::config::{Config, Feedback, JOINTS};
 use super::conv::conv3x3;
 use super::dense::Dense;
+use super::engine;
 use super::pool::max_pool2;
 use super::sampler;
 
@@ -369,6 +370,119 @@ impl RefNet {
             delta,
             state,
         })
+    }
+}
+
+/// A tensor's values as f32, row-major.
+fn values(t: &Tensor) -> Result<Vec<f32>> {
+    t.flatten_all()?
+        .to_dtype(candle_core::DType::F32)?
+        .to_vec1()
+}
+
+/// A quantised (or plain) weight matrix as f32 values.
+fn qvalues(q: &QMatMul) -> Result<Vec<f32>> {
+    match q {
+        QMatMul::QTensor(t) => values(&t.dequantize(&candle_core::Device::Cpu)?),
+        QMatMul::Tensor(t) | QMatMul::TensorF16(t) => values(t),
+    }
+}
+
+impl Dense {
+    /// The layer for the engine: weights (out, in) and bias as f32 (dequantised if quantised).
+    fn export(&self) -> Result<engine::Linear> {
+        let (weight, bias) = match self {
+            Dense::F32(l) => (values(l.weight())?, l.bias().map(values).transpose()?),
+            Dense::Quant { weight, bias } => {
+                (qvalues(weight)?, bias.as_ref().map(values).transpose()?)
+            }
+        };
+        engine_linear(weight, bias)
+    }
+}
+
+fn engine_linear(weight: Vec<f32>, bias: Option<Vec<f32>>) -> Result<engine::Linear> {
+    let outs = bias.as_ref().map_or(0, Vec::len);
+    if outs == 0 || weight.len() % outs != 0 {
+        candle_core::bail!("engine: a dense layer without its bias");
+    }
+    Ok(engine::Linear {
+        ins: weight.len() / outs,
+        outs,
+        weight,
+        bias: bias.unwrap_or_default(),
+    })
+}
+
+impl Conv3 {
+    fn export(&self) -> Result<engine::Conv> {
+        let (cout, cin, _, _) = self.weight.dims4()?;
+        Ok(engine::Conv {
+            weight: values(&self.weight)?,
+            bias: values(&self.bias)?,
+            cin,
+            cout,
+        })
+    }
+}
+
+impl LstmWeight {
+    /// (4h, in) values: the f32 weight is stored (in, 4h) for training.
+    fn export(&self) -> Result<Vec<f32>> {
+        match self {
+            LstmWeight::F32(w) => values(&w.t()?.contiguous()?),
+            LstmWeight::Quant(q) => qvalues(q),
+        }
+    }
+}
+
+impl RefNet {
+    /// The network as the unit's engine runs it (the same weights; quantised layers
+    /// dequantised).
+    ///
+    /// # Errors
+    /// The heatmap input (not run by the engine), tensor errors.
+    pub fn engine(&self) -> Result<engine::Engine> {
+        let loc = match &self.loc {
+            Some(l) => Some(engine::LocParams {
+                convs: l.convs.iter().map(Conv3::export).collect::<Result<_>>()?,
+                fc: l.fc.export()?,
+            }),
+            None => None,
+        };
+        let stages = self
+            .trunk
+            .stages
+            .iter()
+            .map(|s| s.iter().map(Conv3::export).collect::<Result<Vec<_>>>())
+            .collect::<Result<_>>()?;
+        let dense = self
+            .trunk
+            .dense
+            .iter()
+            .map(Dense::export)
+            .collect::<Result<_>>()?;
+        let lstm = match &self.lstm {
+            Some(l) => {
+                let bias = values(&l.bias)?;
+                let zeros = vec![0f32; bias.len()];
+                Some(engine::Lstm {
+                    w_ih: engine_linear(l.w_ih.export()?, Some(bias))?,
+                    w_hh: engine_linear(l.w_hh.export()?, Some(zeros))?,
+                    hidden: l.hidden,
+                })
+            }
+            None => None,
+        };
+        let params = engine::Params {
+            loc,
+            stages,
+            dense,
+            lstm,
+            vis: self.vis.export()?,
+            delta: self.delta.export()?,
+        };
+        engine::Engine::new(&self.cfg, params)
     }
 }
 

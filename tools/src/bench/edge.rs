@@ -16,6 +16,7 @@ use candle_core::Device;
 use candle_nn::VarMap;
 use edge::image::{DepthImage, IntegralImage};
 use edge::model::config::Config;
+use edge::model::engine::Scratch;
 use edge::model::gguf::{self, Quant};
 use edge::model::ref_net::RefNet;
 use edge::model::refine::{place_mean_pose, refine_for};
@@ -178,15 +179,22 @@ pub fn run(reps: usize, against: Option<&Path>, write_recording: Option<&Path>) 
         nets.push((name, gguf::load(&out, &dev)?.1));
     }
     // T = 10 as trained, and T = 3 as the units run the shipped weights (deploy/unit.toml.example,
-    // chosen on the validation set: docs/results.md).
+    // chosen on the validation set: docs/results.md). Each network twice: through candle (as
+    // training and evaluation run it) and on the unit's engine (what `Estimator` runs).
+    let engines = nets
+        .iter()
+        .map(|(name, net)| Ok((*name, net.engine()?)))
+        .collect::<Result<Vec<_>>>()?;
+    let mut scratch = Scratch::default();
+    let init = place_mean_pose(&mean, centroid);
     let mut model_rows = Vec::new();
+    let mut engine_rows = Vec::new();
     let mut last = [[0f32; 3]; 15];
     for iterations in [10, 3] {
         for (name, net) in &nets {
             let mut model_ms = Vec::new();
             for f in &frames {
                 let df = IntegralImage::of(f);
-                let init = place_mean_pose(&mean, centroid);
                 let t = Instant::now();
                 let r = refine_for(net, &[&df], &[init], &dev, iterations)?;
                 let p: Vec<Vec<Vec<f32>>> = r.poses[r.poses.len() - 1].to_vec3()?;
@@ -196,6 +204,19 @@ pub fn run(reps: usize, against: Option<&Path>, write_recording: Option<&Path>) 
                 }
             }
             model_rows.push((iterations, *name, median(model_ms)));
+        }
+        for (name, engine) in &engines {
+            for people in [1, 4] {
+                let mut ms = Vec::new();
+                for f in &frames {
+                    let df = IntegralImage::of(f);
+                    let t = Instant::now();
+                    let r = engine.refine(&df, &vec![init; people], iterations, &mut scratch)?;
+                    ms.push(t.elapsed().as_secs_f64() * 1000.0);
+                    last = r[0].joints;
+                }
+                engine_rows.push((iterations, *name, people, median(ms)));
+            }
         }
     }
 
@@ -222,7 +243,7 @@ pub fn run(reps: usize, against: Option<&Path>, write_recording: Option<&Path>) 
         }));
     }
 
-    let (decode, people, seal) = (median(decode), median(people_ms), median(seal_ms));
+    let (decode, people_ms, seal) = (median(decode), median(people_ms), median(seal_ms));
     let threads = rayon::current_num_threads();
     // (stage, ms, note): the stage names are what `--against` matches an earlier build's rows by.
     let mut rows: Vec<(String, f64, String)> = vec![
@@ -231,24 +252,46 @@ pub fn run(reps: usize, against: Option<&Path>, write_recording: Option<&Path>) 
             decode,
             String::new(),
         ),
-        ("people finding".into(), people, String::new()),
+        ("people finding".into(), people_ms, String::new()),
     ];
     for (t, name, ms) in &model_rows {
         rows.push((
             format!("pose model, T = {t}, one person, dense+LSTM {name}"),
             *ms,
-            String::new(),
+            "candle network (training, evaluation)".into(),
+        ));
+    }
+    for (t, name, people, ms) in &engine_rows {
+        let candle = model_rows
+            .iter()
+            .find(|r| r.0 == *t && r.1 == *name)
+            .map_or(f64::NAN, |r| r.2);
+        let note = if *people == 1 {
+            format!("{:.2}x of the candle network's time", ms / candle)
+        } else {
+            format!("{:.2} ms per person", ms / *people as f64)
+        };
+        rows.push((
+            format!("pose model on the unit's engine, T = {t}, {people} person(s), {name} weights"),
+            *ms,
+            note,
         ));
     }
     rows.push(("encode + seal Skeletons".into(), seal, String::new()));
-    for (t, name, ms) in &model_rows {
-        let f32_ms = model_rows
+    // The unit's path: the engine. Quantised weights run dequantised on it (f32 products).
+    for (t, name, people, ms) in &engine_rows {
+        let f32_ms = engine_rows
             .iter()
-            .find(|r| r.0 == *t)
-            .map_or(f64::NAN, |r| r.2);
-        let total = decode + people + ms + seal;
+            .find(|r| r.0 == *t && r.2 == *people && r.1 == "f32")
+            .map_or(f64::NAN, |r| r.3);
+        let total = decode + people_ms + ms + seal;
+        let who = if *people == 1 {
+            String::new()
+        } else {
+            format!(", {people} people")
+        };
         rows.push((
-            format!("total, T = {t}, {name}"),
+            format!("total, T = {t}, {name}{who}"),
             total,
             format!(
                 "{:.0} % of the 33.3 ms frame period; model {:.2}x of f32 at T = {t}",

@@ -9,7 +9,9 @@
 //!   there once theta leaves the identity (the first and last depth samples of every ray);
 //! - floors by integer casts, bounds tests only at the two ends of each ray's run of samples
 //!   that touch the volume (each coordinate is monotone along the ray);
-//! - rays taken eight pixels at a time so the interpolation runs lane-parallel;
+//! - rays taken eight pixels at a time so the interpolation runs lane-parallel, every sample
+//!   without a branch (one that misses the volume is masked to 0); with AVX2 (detected at run
+//!   time) the eight corners are read by gathers;
 //! - theta's gradient accumulated in registers.
 //!
 //! Samples wholly inside give the generic code's interior arithmetic bit for bit; samples at
@@ -19,25 +21,27 @@
 use super::{lerp3, lerp3_grad, Geometry};
 
 /// A copy of one item's volume with a border of zeros one voxel wide on every side.
-struct Padded {
-    v: Vec<f32>,
+struct Padded<'a> {
+    v: &'a [f32],
     /// Strides of y and z in the padded volume.
     sy: usize,
     sz: usize,
 }
 
-impl Padded {
-    fn new(v: &[f32], g: &Geometry) -> Padded {
+impl<'a> Padded<'a> {
+    /// The padded copy of `v`, written into `buf` (resized; its old contents do not matter).
+    fn new(v: &[f32], g: &Geometry, buf: &'a mut Vec<f32>) -> Padded<'a> {
         let (pw, ph) = (g.w + 2, g.h + 2);
-        let mut p = vec![0f32; pw * ph * (g.d + 2)];
+        buf.clear();
+        buf.resize(pw * ph * (g.d + 2), 0.0);
         for (k, plane) in v.chunks(g.h * g.w).enumerate() {
             for (y, row) in plane.chunks(g.w).enumerate() {
                 let at = ((k + 1) * ph + y + 1) * pw + 1;
-                p[at..at + g.w].copy_from_slice(row);
+                buf[at..at + g.w].copy_from_slice(row);
             }
         }
         Padded {
-            v: p,
+            v: buf,
             sy: pw,
             sz: pw * ph,
         }
@@ -228,9 +232,10 @@ fn lane(f: &[[f32; LANES]; 3], c: &[[f32; LANES]; 8], l: usize) -> ([f32; 3], [f
     )
 }
 
-/// U of one item into `u` (H*W), from its volume `v` (D*H*W) and theta `th` (12).
-pub(super) fn forward_item(v: &[f32], th: &[f32], g: &Geometry, u: &mut [f32]) {
-    let p = Padded::new(v, g);
+/// U of one item into `u` (H*W), from its volume `v` (D*H*W) and theta `th` (12); `buf` holds
+/// the padded volume (reused by a caller that runs many items).
+pub(super) fn forward_item(v: &[f32], th: &[f32], g: &Geometry, u: &mut [f32], buf: &mut Vec<f32>) {
+    let p = Padded::new(v, g, buf);
     let rows = folded_rows(g, th);
     let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
     for (i, &yt) in ys.iter().enumerate() {
@@ -265,26 +270,185 @@ fn project_ray(p: &Padded, g: &Geometry, ray: &Ray) -> f32 {
 }
 
 /// [`project_ray`] for `LANES` rays at once, with the same arithmetic in the same order per
-/// ray: the samples that touch the volume on every ray go lane-parallel, the rest one by one.
+/// ray. Every sample is computed lane-parallel, without a branch: a sample whose footprint
+/// misses the volume is located at a clamped coordinate and its value multiplied by 0, which
+/// adds exactly what the one-ray code adds (the padded corners are finite).
 fn project_lanes(p: &Padded, g: &Geometry, rays: &[Ray; LANES]) -> [f32; LANES] {
-    let runs: [(usize, usize); LANES] = std::array::from_fn(|l| rays[l].run(g));
-    let lo = runs.iter().map(|r| r.0).max().unwrap_or(0);
-    let hi = runs.iter().map(|r| r.1).min().unwrap_or(0);
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 is present (checked at run time).
+        return unsafe { x86::project_lanes(p, g, rays) };
+    }
+    project_lanes_portable(p, g, rays)
+}
+
+/// [`project_lanes`] in portable code (what aarch64 and x86-64 without AVX2 run).
+fn project_lanes_portable(p: &Padded, g: &Geometry, rays: &[Ray; LANES]) -> [f32; LANES] {
     let mut acc = [0f32; LANES];
-    for (k, &zt) in rays[0].zs.iter().enumerate() {
-        if k < lo || k >= hi {
-            for (l, a) in acc.iter_mut().enumerate() {
-                *a += sample(p, g, &rays[l], k, runs[l]);
-            }
-            continue;
-        }
-        let (f, c) = gather_lanes(p, g, rays, zt);
+    for &zt in rays[0].zs {
+        let (f, c, m) = gather_masked(p, g, rays, zt);
         for (l, a) in acc.iter_mut().enumerate() {
             let (fl, cl) = lane(&f, &c, l);
-            *a += lerp3(fl, cl);
+            *a += if m[l] != 0.0 { lerp3(fl, cl) } else { 0.0 };
         }
     }
     acc
+}
+
+/// [`gather_lanes`] for rays that may miss the volume at `zt`: also the mask (1 where the
+/// sample's footprint touches the volume, else 0, the sample then located at its coordinates
+/// clamped into the padded volume).
+#[inline(always)]
+fn gather_masked(
+    p: &Padded,
+    g: &Geometry,
+    rays: &[Ray; LANES],
+    zt: f32,
+) -> ([[f32; LANES]; 3], [[f32; LANES]; 8], [f32; LANES]) {
+    let mut f = [[0f32; LANES]; 3];
+    let mut m = [0f32; LANES];
+    let mut base = [0usize; LANES];
+    let (nw, nh, nd) = (g.w as f32, g.h as f32, g.d as f32);
+    for l in 0..LANES {
+        let ray = &rays[l];
+        let (x, y, z) = (
+            ray.b[0] + ray.r[0] * zt,
+            ray.b[1] + ray.r[1] * zt,
+            ray.b[2] + ray.r[2] * zt,
+        );
+        m[l] = if touches(x, g.w) && touches(y, g.h) && touches(z, g.d) {
+            1.0
+        } else {
+            0.0
+        };
+        // max before min: NaN becomes -1 (and is masked).
+        let at = (
+            x.max(-1.0).min(nw),
+            y.max(-1.0).min(nh),
+            z.max(-1.0).min(nd),
+        );
+        let (b, [fx, fy, fz]) = locate(g, p, at);
+        base[l] = b;
+        f[0][l] = fx;
+        f[1][l] = fy;
+        f[2][l] = fz;
+    }
+    let mut c = [[0f32; LANES]; 8];
+    for l in 0..LANES {
+        let v = p.corners(base[l]);
+        for n in 0..8 {
+            c[n][l] = v[n];
+        }
+    }
+    (f, c, m)
+}
+
+/// [`project_lanes`] with AVX2: the eight rays in one register each way and the corners read
+/// by gathers. The same operations in the same order as the portable code (multiplies and
+/// adds, no fused multiply-add), so the results are the same bits.
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::{Geometry, Padded, Ray, LANES};
+    use std::arch::x86_64::*;
+
+    /// Padded cells and fractions of eight coordinates already clamped into `[-1, n]` (the
+    /// portable `cell`).
+    #[target_feature(enable = "avx2")]
+    fn cells(v: __m256, n: usize) -> (__m256i, __m256) {
+        let zero = _mm256_setzero_ps();
+        let i = _mm256_min_epi32(
+            _mm256_cvttps_epi32(_mm256_max_ps(v, zero)),
+            _mm256_set1_epi32(n as i32 - 2),
+        );
+        let below = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LT_OQ>(v, zero));
+        let above = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(
+            v,
+            _mm256_set1_ps((n - 1) as f32),
+        ));
+        let mid = _mm256_add_epi32(i, _mm256_set1_epi32(1));
+        let c = _mm256_blendv_epi8(mid, _mm256_set1_epi32(n as i32), above);
+        let c = _mm256_andnot_si256(below, c);
+        let f = _mm256_sub_ps(
+            v,
+            _mm256_cvtepi32_ps(_mm256_sub_epi32(c, _mm256_set1_epi32(1))),
+        );
+        (c, f)
+    }
+
+    /// Whether `-1 <= v <= n` (false for NaN), and `v` clamped into that range.
+    #[target_feature(enable = "avx2")]
+    fn touch_clamp(v: __m256, n: usize) -> (__m256, __m256) {
+        let (lo, hi) = (_mm256_set1_ps(-1.0), _mm256_set1_ps(n as f32));
+        let t = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GE_OQ>(v, lo),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(v, hi),
+        );
+        // max_ps returns its second operand for NaN: NaN becomes -1 (and is masked).
+        (t, _mm256_min_ps(_mm256_max_ps(v, lo), hi))
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn lerp(a: __m256, b: __m256, f: __m256) -> __m256 {
+        _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), f))
+    }
+
+    #[target_feature(enable = "avx2")]
+    pub(super) fn project_lanes(p: &Padded, g: &Geometry, rays: &[Ray; LANES]) -> [f32; LANES] {
+        let mut lanes = [[0f32; LANES]; 6];
+        for (l, r) in rays.iter().enumerate() {
+            for a in 0..3 {
+                lanes[a][l] = r.b[a];
+                lanes[3 + a][l] = r.r[a];
+            }
+        }
+        let mut v = [_mm256_setzero_ps(); 6];
+        for (r, a) in v.iter_mut().zip(&lanes) {
+            // SAFETY: an array of eight f32.
+            *r = unsafe { _mm256_loadu_ps(a.as_ptr()) };
+        }
+        let [bx, by, bz, rx, ry, rz] = v;
+        let (sy, sz) = (p.sy as i32, p.sz as i32);
+        let offsets = [0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1];
+        let mut acc = _mm256_setzero_ps();
+        for &zt in rays[0].zs {
+            let t = _mm256_set1_ps(zt);
+            let x = _mm256_add_ps(bx, _mm256_mul_ps(rx, t));
+            let y = _mm256_add_ps(by, _mm256_mul_ps(ry, t));
+            let z = _mm256_add_ps(bz, _mm256_mul_ps(rz, t));
+            let (mx, x) = touch_clamp(x, g.w);
+            let (my, y) = touch_clamp(y, g.h);
+            let (mz, z) = touch_clamp(z, g.d);
+            let mask = _mm256_and_ps(_mm256_and_ps(mx, my), mz);
+            let (xi, fx) = cells(x, g.w);
+            let (yi, fy) = cells(y, g.h);
+            let (zi, fz) = cells(z, g.d);
+            let base = _mm256_add_epi32(
+                _mm256_add_epi32(
+                    _mm256_mullo_epi32(zi, _mm256_set1_epi32(sz)),
+                    _mm256_mullo_epi32(yi, _mm256_set1_epi32(sy)),
+                ),
+                xi,
+            );
+            let mut c = [_mm256_setzero_ps(); 8];
+            for (cn, &off) in c.iter_mut().zip(&offsets) {
+                let ix = _mm256_add_epi32(base, _mm256_set1_epi32(off));
+                // SAFETY: the clamped cells keep all eight corners inside the padded volume
+                // `p.v` (cell <= n on an axis of n + 2 padded voxels).
+                *cn = unsafe { _mm256_i32gather_ps::<4>(p.v.as_ptr(), ix) };
+            }
+            let c00 = lerp(c[0], c[1], fx);
+            let c10 = lerp(c[2], c[3], fx);
+            let c01 = lerp(c[4], c[5], fx);
+            let c11 = lerp(c[6], c[7], fx);
+            let c0 = lerp(c00, c10, fy);
+            let c1 = lerp(c01, c11, fy);
+            acc = _mm256_add_ps(acc, _mm256_and_ps(lerp(c0, c1, fz), mask));
+        }
+        let mut out = [0f32; LANES];
+        // SAFETY: an array of eight f32.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), acc) };
+        out
+    }
 }
 
 /// dU/d(voxel coordinates) of sample `k` of a ray whose touching run is `run`.
@@ -342,7 +506,8 @@ fn ray_grads_lanes(p: &Padded, g: &Geometry, rays: &[Ray; LANES]) -> [([f32; 3],
 
 /// theta's gradient (12) of one item whose volume is data, given dL/dU `gu` (H*W).
 pub(super) fn theta_grad_item(v: &[f32], th: &[f32], gu: &[f32], g: &Geometry, gt: &mut [f32]) {
-    let p = Padded::new(v, g);
+    let mut buf = Vec::new();
+    let p = Padded::new(v, g, &mut buf);
     let rows = folded_rows(g, th);
     let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
     // sum over samples of up * dvoxel_r/dtheta_rc: dvoxel_r = scale_r * t_c.
@@ -429,10 +594,11 @@ mod tests {
     fn lanes_equal_single_rays_bit_for_bit() {
         let g = Geometry { d: 8, h: 9, w: 19 };
         let v = volume(&g);
-        let p = Padded::new(&v, &g);
+        let mut buf = Vec::new();
+        let p = Padded::new(&v, &g, &mut buf);
         for th in THETAS {
             let mut u = vec![0f32; g.h * g.w];
-            forward_item(&v, &th, &g, &mut u);
+            forward_item(&v, &th, &g, &mut u, &mut Vec::new());
             let rows = folded_rows(&g, &th);
             let (xs, ys, zs) = (axis(g.w), axis(g.h), axis(g.d));
             for (i, &yt) in ys.iter().enumerate() {
@@ -444,13 +610,37 @@ mod tests {
         }
     }
 
+    /// The portable lanes (aarch64, x86-64 without AVX2) give the same bits as the lanes this
+    /// machine dispatches to, including rays that leave the volume and NaN coordinates.
+    #[test]
+    fn portable_lanes_equal_the_dispatched_lanes() {
+        let g = Geometry { d: 8, h: 9, w: 19 };
+        let v = volume(&g);
+        let mut buf = Vec::new();
+        let p = Padded::new(&v, &g, &mut buf);
+        let zs = axis(g.d);
+        let mut nan = THETAS[1];
+        nan[5] = f32::NAN;
+        for th in THETAS.iter().chain([&nan]) {
+            let rows = folded_rows(&g, th);
+            for yt in [-1.0f32, -0.3, 0.0, 0.55, 1.0] {
+                let rays: [Ray; LANES] =
+                    std::array::from_fn(|l| ray_of(&rows, &zs, l as f32 * 0.31 - 1.2, yt));
+                let a = project_lanes(&p, &g, &rays).map(f32::to_bits);
+                let b = project_lanes_portable(&p, &g, &rays).map(f32::to_bits);
+                assert_eq!(a, b, "theta {th:?}, y {yt}");
+            }
+        }
+    }
+
     /// The padded volume's samples are the generic corner-weight sums (outside corners read
     /// 0), bit for bit inside and to rounding at the edge, and wholly outside samples add 0.
     #[test]
     fn padded_samples_are_the_generic_corner_sums() {
         let g = Geometry { d: 5, h: 6, w: 7 };
         let v = volume(&g);
-        let p = Padded::new(&v, &g);
+        let mut buf = Vec::new();
+        let p = Padded::new(&v, &g, &mut buf);
         let (mut edge, mut inside) = (0, 0);
         for n in 0..4000 {
             // Coordinates from -1.5 to n + 0.5 on each axis, lattice points included.
@@ -495,7 +685,8 @@ mod tests {
     fn lane_gradients_equal_single_rays_bit_for_bit() {
         let g = Geometry { d: 8, h: 9, w: 19 };
         let v = volume(&g);
-        let p = Padded::new(&v, &g);
+        let mut buf = Vec::new();
+        let p = Padded::new(&v, &g, &mut buf);
         let gu: Vec<f32> = (0..g.h * g.w)
             .map(|i| {
                 if i % 5 == 0 {

@@ -262,23 +262,49 @@ fn forward<F: Float + Send + Sync>(vol: &[F], theta: &[F], b: usize, g: Geometry
     out.par_chunks_mut(hw)
         .zip(vol.par_chunks(g.voxels()))
         .zip(theta.par_chunks(12))
-        .for_each(|((u, v), th)| {
-            for_each_sample(&g, th, |p, _, (x, y, z)| {
-                if let Some((base, fx, fy, fz)) = interior(&g, x, y, z) {
-                    u[p] = u[p] + lerp3([fx, fy, fz], corner_values(v, &g, base));
-                    return;
-                }
-                let c = corners(&g, x, y, z);
-                let mut s = F::zero();
-                for n in 0..8 {
-                    if let Some(ix) = c.idx[n] {
-                        s = s + v[ix] * c.w[n];
-                    }
-                }
-                u[p] = u[p] + s;
-            });
-        });
+        .for_each(|((u, v), th)| forward_item(v, th, &g, u));
     out
+}
+
+/// U of one item added into `u` (H*W), from its volume `v` (D*H*W) and theta `th` (12).
+fn forward_item<F: Float>(v: &[F], th: &[F], g: &Geometry, u: &mut [F]) {
+    for_each_sample(g, th, |p, _, (x, y, z)| {
+        if let Some((base, fx, fy, fz)) = interior(g, x, y, z) {
+            u[p] = u[p] + lerp3([fx, fy, fz], corner_values(v, g, base));
+            return;
+        }
+        let c = corners(g, x, y, z);
+        let mut s = F::zero();
+        for n in 0..8 {
+            if let Some(ix) = c.idx[n] {
+                s = s + v[ix] * c.w[n];
+            }
+        }
+        u[p] = u[p] + s;
+    });
+}
+
+/// [`project`] of one item on the calling thread, without tensors: U (H*W) into `u` from the
+/// item's volume (D*H*W, sizes `(d, h, w)`) and theta (12), `buf` the padded volume's memory
+/// (kept by the caller). What the unit's inference engine runs per glimpse; the same
+/// arithmetic as [`project`] for f32.
+///
+/// # Panics
+/// Slices shorter than the sizes say (the engine sizes them from the configuration).
+pub(crate) fn project_item(
+    volume: &[f32],
+    theta: &[f32],
+    (d, h, w): (usize, usize, usize),
+    u: &mut [f32],
+    buf: &mut Vec<f32>,
+) {
+    let g = Geometry { d, h, w };
+    if fast::applies(&g) {
+        fast::forward_item(volume, theta, &g, u, buf);
+    } else {
+        u.fill(0.0);
+        forward_item(volume, theta, &g, u);
+    }
 }
 
 /// [`forward`] for f32 through the fast loops.
@@ -291,7 +317,9 @@ fn forward_f32(vol: &[f32], theta: &[f32], b: usize, g: Geometry) -> Vec<f32> {
     out.par_chunks_mut(hw)
         .zip(vol.par_chunks(g.voxels()))
         .zip(theta.par_chunks(12))
-        .for_each(|((u, v), th)| fast::forward_item(v, th, &g, u));
+        .for_each_init(Vec::new, |buf, ((u, v), th)| {
+            fast::forward_item(v, th, &g, u, buf);
+        });
     out
 }
 

@@ -1,0 +1,206 @@
+//! The engine's layers on plain f32 slices: matrix products through the `gemm` crate (its
+//! kernels are chosen at run time: AVX2/FMA or AVX-512 on x86-64, NEON on aarch64), 3x3
+//! convolutions as shifted rows and one product, the LSTM cell, and the fused bias + ReLU.
+//!
+//! Feature maps are channel-major over the batch, `(C, B, H, W)`: a convolution over every
+//! item of the batch is then one product `(Cout, Cin*9) x (Cin*9, B*H*W)`.
+
+use gemm::{gemm, Parallelism};
+
+use crate::model::conv::shifted_rows;
+use crate::model::pool::pool_plane;
+
+/// `dst (m, n) = a (m, k) x b (k, n)`: `a` and `dst` row-major, `b` given by its row and
+/// column strides (so a transposed weight is read in place).
+///
+/// # Panics
+/// Slices too short for the sizes (the engine sizes every buffer from the configuration).
+#[allow(clippy::too_many_arguments)]
+fn matmul(
+    dst: &mut [f32],
+    a: &[f32],
+    b: &[f32],
+    (m, k, n): (usize, usize, usize),
+    b_rs: usize,
+    b_cs: usize,
+) {
+    assert!(dst.len() >= m * n && a.len() >= m * k);
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(k == 0 || b.len() > (k - 1) * b_rs + (n - 1) * b_cs);
+    // SAFETY: the asserts above keep every index that `gemm` forms from these sizes and
+    // strides inside the three slices; `dst` is borrowed mutably, so it aliases neither input.
+    unsafe {
+        gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.as_ptr(),
+            1,
+            k as isize,
+            b.as_ptr(),
+            b_cs as isize,
+            b_rs as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            Parallelism::None,
+        );
+    }
+}
+
+/// A dense layer, `y = x W^T + b`, weights (out, in) row-major.
+pub(crate) struct Linear {
+    pub(crate) weight: Vec<f32>,
+    pub(crate) bias: Vec<f32>,
+    pub(crate) ins: usize,
+    pub(crate) outs: usize,
+}
+
+impl Linear {
+    /// `y (rows, out) = x (rows, in) W^T + b`.
+    pub(crate) fn forward(&self, x: &[f32], rows: usize, y: &mut [f32]) {
+        matmul(y, x, &self.weight, (rows, self.ins, self.outs), 1, self.ins);
+        for row in y[..rows * self.outs].chunks_mut(self.outs) {
+            for (o, b) in row.iter_mut().zip(&self.bias) {
+                *o += b;
+            }
+        }
+    }
+}
+
+/// A 3x3 convolution (padding 1) followed by its bias and a ReLU; weights (Cout, Cin*9) with
+/// column `c*9 + 3*ky + kx`, as candle stores (Cout, Cin, 3, 3).
+pub(crate) struct Conv {
+    pub(crate) weight: Vec<f32>,
+    pub(crate) bias: Vec<f32>,
+    pub(crate) cin: usize,
+    pub(crate) cout: usize,
+}
+
+impl Conv {
+    /// `relu(conv(x) + b)` of `x` (Cin, items, H, W) into `y` (Cout, items, H, W); `cols` is
+    /// scratch for the shifted rows.
+    pub(crate) fn forward_relu(
+        &self,
+        x: &[f32],
+        (items, h, w): (usize, usize, usize),
+        cols: &mut Vec<f32>,
+        y: &mut Vec<f32>,
+    ) {
+        let hw = h * w;
+        let n = items * hw;
+        let k = self.cin * 9;
+        cols.clear();
+        cols.resize(k * n, 0.0);
+        for (c, planes) in x[..self.cin * n].chunks(n).enumerate() {
+            for (i, plane) in planes.chunks(hw).enumerate() {
+                shifted_rows(plane, h, w, &mut cols[c * 9 * n + i * hw..], n);
+            }
+        }
+        y.resize(self.cout * n, 0.0);
+        matmul(y, &self.weight, cols, (self.cout, k, n), n, 1);
+        for (row, &b) in y.chunks_mut(n).zip(&self.bias) {
+            for o in row {
+                *o = (*o + b).max(0.0);
+            }
+        }
+    }
+}
+
+/// 2x2 max-pooling of every H x W plane of `x` (`planes` of them) into `y`.
+pub(crate) fn max_pool2(x: &[f32], planes: usize, (h, w): (usize, usize), y: &mut Vec<f32>) {
+    let (hw, q) = (h * w, (h / 2) * (w / 2));
+    y.resize(planes * q, 0.0);
+    for (plane, out) in x[..planes * hw].chunks(hw).zip(y.chunks_mut(q)) {
+        pool_plane(plane, h, w, out);
+    }
+}
+
+/// Items' features out of a (C, items, S) map, item-major: row `i` is item i's `C * S` values
+/// in (C, S) order, as a flattened (C, H, W) tensor.
+pub(crate) fn item_rows(x: &[f32], (c, items, s): (usize, usize, usize), y: &mut Vec<f32>) {
+    y.resize(items * c * s, 0.0);
+    for ch in 0..c {
+        for i in 0..items {
+            let src = &x[(ch * items + i) * s..][..s];
+            y[i * c * s + ch * s..][..s].copy_from_slice(src);
+        }
+    }
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// The LSTM cell: weights (4h, in) and (4h, h), gate order i, f, g, o, a constant +1 on the
+/// forget gate (as in training).
+pub(crate) struct Lstm {
+    pub(crate) w_ih: Linear,
+    pub(crate) w_hh: Linear,
+    pub(crate) hidden: usize,
+}
+
+impl Lstm {
+    /// One step for `rows` items: `x` (rows, in), state `h` and `c` (rows, hidden) updated in
+    /// place; `first` means there is no state yet (h = c = 0). `gates` and `rec` are scratch.
+    pub(crate) fn step(
+        &self,
+        x: &[f32],
+        rows: usize,
+        first: bool,
+        (h, c): (&mut [f32], &mut [f32]),
+        (gates, rec): (&mut Vec<f32>, &mut Vec<f32>),
+    ) {
+        let n = self.hidden;
+        gates.resize(rows * 4 * n, 0.0);
+        self.w_ih.forward(x, rows, gates);
+        if !first {
+            rec.resize(rows * 4 * n, 0.0);
+            matmul(rec, h, &self.w_hh.weight, (rows, n, 4 * n), 1, n);
+            for (g, r) in gates.iter_mut().zip(rec.iter()) {
+                *g += r;
+            }
+        }
+        for r in 0..rows {
+            let g = &gates[r * 4 * n..][..4 * n];
+            let (hr, cr) = (&mut h[r * n..][..n], &mut c[r * n..][..n]);
+            for u in 0..n {
+                let i = sigmoid(g[u]);
+                let f = sigmoid(g[n + u] + 1.0);
+                let gg = g[2 * n + u].tanh();
+                let o = sigmoid(g[3 * n + u]);
+                cr[u] = if first { i * gg } else { f * cr[u] + i * gg };
+                hr[u] = o * cr[u].tanh();
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matmul_matches_the_definition_for_a_transposed_operand() {
+        let (m, k, n) = (3, 5, 4);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        // b given as its transpose, (n, k) row-major.
+        let bt: Vec<f32> = (0..n * k).map(|i| (i as f32 * 0.11).cos()).collect();
+        let mut y = vec![f32::NAN; m * n];
+        matmul(&mut y, &a, &bt, (m, k, n), 1, k);
+        for i in 0..m {
+            for j in 0..n {
+                let want: f32 = (0..k).map(|t| a[i * k + t] * bt[j * k + t]).sum();
+                assert!((y[i * n + j] - want).abs() < 1e-5, "({i}, {j})");
+            }
+        }
+    }
+}
