@@ -69,8 +69,8 @@ fn im2col<F: Float + Send + Sync>(x: &[F], h: usize, w: usize) -> Vec<F> {
 }
 
 /// The 9 shifted copies of one H x W `plane`: copy `3*ky + kx` at `out[(3*ky + kx) * stride..]`
-/// holds the plane shifted by (ky - 1, kx - 1), zero outside. `out` must be zero where the
-/// shifted plane reads outside (its padding is not written).
+/// holds the plane shifted by (ky - 1, kx - 1), zero outside (every element of the nine
+/// copies is written, so `out` may hold anything before).
 pub(crate) fn shifted_rows<F: Float>(
     plane: &[F],
     h: usize,
@@ -84,9 +84,14 @@ pub(crate) fn shifted_rows<F: Float>(
         for kx in 0..3 {
             let (x0, x1, ix) = span(kx, w);
             let row = &mut out[(3 * ky + kx) * stride..][..hw];
+            row[..y0 * w].fill(F::zero());
+            row[y1 * w..].fill(F::zero());
             for (k, y) in (y0..y1).enumerate() {
                 let src = &plane[(iy + k) * w + ix..][..x1 - x0];
-                row[y * w + x0..y * w + x1].copy_from_slice(src);
+                let dst = &mut row[y * w..(y + 1) * w];
+                dst[..x0].fill(F::zero());
+                dst[x0..x1].copy_from_slice(src);
+                dst[x1..].fill(F::zero());
             }
         }
     }

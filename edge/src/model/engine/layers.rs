@@ -98,7 +98,7 @@ impl Conv {
         let hw = h * w;
         let n = items * hw;
         let k = self.cin * 9;
-        cols.clear();
+        // Every element is written below (the padding too).
         cols.resize(k * n, 0.0);
         for (c, planes) in x[..self.cin * n].chunks(n).enumerate() {
             for (i, plane) in planes.chunks(hw).enumerate() {

@@ -29,15 +29,23 @@ struct Padded<'a> {
 }
 
 impl<'a> Padded<'a> {
-    /// The padded copy of `v`, written into `buf` (resized; its old contents do not matter).
+    /// The padded copy of `v`, written into `buf` (resized; its old contents do not matter:
+    /// every element is written, the border with zeros).
     fn new(v: &[f32], g: &Geometry, buf: &'a mut Vec<f32>) -> Padded<'a> {
         let (pw, ph) = (g.w + 2, g.h + 2);
-        buf.clear();
-        buf.resize(pw * ph * (g.d + 2), 0.0);
+        let sz = pw * ph;
+        buf.resize(sz * (g.d + 2), 0.0);
+        buf[..sz].fill(0.0);
+        buf[(g.d + 1) * sz..].fill(0.0);
         for (k, plane) in v.chunks(g.h * g.w).enumerate() {
+            let padded = &mut buf[(k + 1) * sz..][..sz];
+            padded[..pw].fill(0.0);
+            padded[(ph - 1) * pw..].fill(0.0);
             for (y, row) in plane.chunks(g.w).enumerate() {
-                let at = ((k + 1) * ph + y + 1) * pw + 1;
-                buf[at..at + g.w].copy_from_slice(row);
+                let line = &mut padded[(y + 1) * pw..][..pw];
+                line[0] = 0.0;
+                line[1..=g.w].copy_from_slice(row);
+                line[g.w + 1] = 0.0;
             }
         }
         Padded {
