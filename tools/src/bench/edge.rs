@@ -314,6 +314,34 @@ pub fn run(reps: usize, against: Option<&Path>, write_recording: Option<&Path>) 
     let unpack = super::unpack::measure(rounds)?;
     super::unpack::print(&unpack, rounds);
 
+    // The unit binary itself, as it runs: the shipped model at the shipped T, and the paper's
+    // T = 10 on a model of the same size.
+    match super::unit_rss::sibling_unit() {
+        Some(unit) => {
+            let rec_dir = tempfile::tempdir()?;
+            let rec = rec_dir.path().join("frames.cpdepth");
+            let all = empty_frames
+                .iter()
+                .map(Vec::as_slice)
+                .chain(frames.iter().map(DepthImage::metres));
+            write_frames(&rec, k.width, k.height, camera, all)?;
+            println!("\nthe unit's resident set ({}, replaying these frames at 30 fps, one thread, 6 s):", unit.display());
+            println!("| model | T | VmRSS while running, MB | peak (VmHWM), MB | datagrams sent |\n|---|---:|---:|---:|---:|");
+            for (model, t) in [("models/edge-top-q8_0.gguf", 3), ("models/ablation/top-ref-7050", 10)] {
+                match super::unit_rss::measure(&unit, &rec, Path::new(model), t, 6.0) {
+                    Ok(r) => println!(
+                        "| {model} | {t} | {:.1} | {:.1} | {} |",
+                        r.steady_kib as f64 / 1024.0,
+                        r.peak_kib as f64 / 1024.0,
+                        r.datagrams
+                    ),
+                    Err(e) => println!("| {model} | {t} | not measured: {e:#} | | |"),
+                }
+            }
+        }
+        None => println!("\nthe unit's resident set: not measured (no unit binary `edge` beside this `tools`: cargo build --release -p edge)"),
+    }
+
     if let Some((bin, before)) = before {
         println!("\nagainst {} (run first, same command):", bin.display());
         println!("| stage | before ms | now ms | now / before |\n|---|---:|---:|---:|");
