@@ -49,7 +49,7 @@ fn forward<F: Float + Send + Sync>(x: &[F], h: usize, w: usize) -> Vec<F> {
 }
 
 /// The 2x2 maxima of one H x W `plane` into `out` (H/2 x W/2).
-pub(crate) fn pool_plane<F: Float>(plane: &[F], h: usize, w: usize, out: &mut [F]) {
+fn pool_plane<F: Float>(plane: &[F], h: usize, w: usize, out: &mut [F]) {
     let wo = w / 2;
     for r in 0..h / 2 {
         for c in 0..wo {

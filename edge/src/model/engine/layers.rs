@@ -8,7 +8,6 @@
 use gemm::{gemm, Parallelism};
 
 use crate::model::conv::shifted_rows;
-use crate::model::pool::pool_plane;
 
 /// `dst (m, n) = a (m, k) x b (k, n)`: `a` and `dst` row-major, `b` given by its row and
 /// column strides (so a transposed weight is read in place).
@@ -115,12 +114,19 @@ impl Conv {
     }
 }
 
-/// 2x2 max-pooling of every H x W plane of `x` (`planes` of them) into `y`.
+/// 2x2 max-pooling of every H x W plane of `x` (`planes` of them) into `y`. The maps it pools
+/// come out of a ReLU, so they hold no NaN and the window maximum is the value the training
+/// code's first-maximum pooling keeps; taken here with `max`, which vectorises.
 pub(crate) fn max_pool2(x: &[f32], planes: usize, (h, w): (usize, usize), y: &mut Vec<f32>) {
-    let (hw, q) = (h * w, (h / 2) * (w / 2));
-    y.resize(planes * q, 0.0);
-    for (plane, out) in x[..planes * hw].chunks(hw).zip(y.chunks_mut(q)) {
-        pool_plane(plane, h, w, out);
+    let (hw, wo) = (h * w, w / 2);
+    y.resize(planes * (h / 2) * wo, 0.0);
+    for (plane, out) in x[..planes * hw].chunks(hw).zip(y.chunks_mut((h / 2) * wo)) {
+        for (pair, o) in plane.chunks(2 * w).zip(out.chunks_mut(wo)) {
+            let (top, bottom) = pair.split_at(w);
+            for ((o, t), b) in o.iter_mut().zip(top.chunks(2)).zip(bottom.chunks(2)) {
+                *o = t[0].max(t[1]).max(b[0].max(b[1]));
+            }
+        }
     }
 }
 

@@ -416,7 +416,6 @@ mod x86 {
         }
         let [bx, by, bz, rx, ry, rz] = v;
         let (sy, sz) = (p.sy as i32, p.sz as i32);
-        let offsets = [0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1];
         let mut acc = _mm256_setzero_ps();
         for &zt in rays[0].zs {
             let t = _mm256_set1_ps(zt);
@@ -437,12 +436,32 @@ mod x86 {
                 ),
                 xi,
             );
+            // Corners come in x-adjacent pairs: four 64-bit gathers of four lanes each way
+            // (lanes 0, 1, 4, 5 and 2, 3, 6, 7, which the even / odd shuffles put back in
+            // order) read half as many elements as eight 32-bit gathers.
+            let lo = _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(
+                base,
+                _mm256_setr_epi32(0, 1, 4, 5, 0, 0, 0, 0),
+            ));
+            let hi = _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(
+                base,
+                _mm256_setr_epi32(2, 3, 6, 7, 0, 0, 0, 0),
+            ));
             let mut c = [_mm256_setzero_ps(); 8];
-            for (cn, &off) in c.iter_mut().zip(&offsets) {
-                let ix = _mm256_add_epi32(base, _mm256_set1_epi32(off));
+            for (pair, &off) in [0, sy, sz, sz + sy].iter().enumerate() {
+                let off = _mm_set1_epi32(off);
+                let ptr = p.v.as_ptr().cast::<f64>();
                 // SAFETY: the clamped cells keep all eight corners inside the padded volume
-                // `p.v` (cell <= n on an axis of n + 2 padded voxels).
-                *cn = unsafe { _mm256_i32gather_ps::<4>(p.v.as_ptr(), ix) };
+                // `p.v` (cell <= n on an axis of n + 2 padded voxels); each gather reads the
+                // corner at its index and the one after it, the pair's second corner.
+                let (a, b) = unsafe {
+                    (
+                        _mm256_castpd_ps(_mm256_i32gather_pd::<4>(ptr, _mm_add_epi32(lo, off))),
+                        _mm256_castpd_ps(_mm256_i32gather_pd::<4>(ptr, _mm_add_epi32(hi, off))),
+                    )
+                };
+                c[2 * pair] = _mm256_shuffle_ps::<0b10_00_10_00>(a, b);
+                c[2 * pair + 1] = _mm256_shuffle_ps::<0b11_01_11_01>(a, b);
             }
             let c00 = lerp(c[0], c[1], fx);
             let c10 = lerp(c[2], c[3], fx);
