@@ -209,6 +209,56 @@ pub fn merge_fragments(
     out
 }
 
+/// For each of the region's `pixels`: whether no pixel of the region within `r` pixels (a
+/// (2r+1)-square window) is nearer. A separable minimum over the region's bounding box
+/// (outside the region counts as infinitely far), so 2(2r+1) reads a pixel instead of
+/// (2r+1)^2; the same answer, a NaN depth never being nearer and a NaN pixel always passing.
+fn nearest_in_window(pixels: &[usize], depth: &[f32], w: usize, r: usize) -> Vec<bool> {
+    let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+    for &p in pixels {
+        let (x, y) = (p % w, p / w);
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    }
+    if pixels.is_empty() {
+        return Vec::new();
+    }
+    let (bw, bh) = (x1 - x0 + 1, y1 - y0 + 1);
+    let at = |p: usize| (p / w - y0) * bw + (p % w - x0);
+    let mut m = vec![f32::INFINITY; bw * bh];
+    for &p in pixels {
+        if let Some(&z) = depth.get(p) {
+            m[at(p)] = z;
+        }
+    }
+    // f32::min ignores NaN, as the comparison `depth[q] < z` does.
+    let mut rows = vec![f32::INFINITY; bw * bh];
+    for (src, dst) in m.chunks(bw).zip(rows.chunks_mut(bw)) {
+        for (x, d) in dst.iter_mut().enumerate() {
+            *d = src[x.saturating_sub(r)..(x + r + 1).min(bw)]
+                .iter()
+                .fold(f32::INFINITY, |a, &b| a.min(b));
+        }
+    }
+    let mut window = vec![f32::INFINITY; bw * bh];
+    for y in 0..bh {
+        for y2 in y.saturating_sub(r)..(y + r + 1).min(bh) {
+            for (d, &v) in window[y * bw..(y + 1) * bw]
+                .iter_mut()
+                .zip(&rows[y2 * bw..(y2 + 1) * bw])
+            {
+                *d = d.min(v);
+            }
+        }
+    }
+    pixels
+        .iter()
+        .map(|&p| {
+            let z = depth.get(p).copied().unwrap_or(f32::NAN);
+            window[at(p)].partial_cmp(&z) != Some(std::cmp::Ordering::Less)
+        })
+        .collect()
+}
+
 /// Splits the region `pixels` (indices into the `w`-wide `depth`, and into `background`, the
 /// empty scene's depth, 0 = unknown); returns one pixel list per person (the input unchanged
 /// when it is one person).
@@ -240,28 +290,15 @@ pub fn split(
         .collect();
     let area = |z: f32| (z / camera.fx) * (z / camera.fy);
     // Candidates: pixels that are nearest within their 7x7 neighbourhood inside the region.
-    let mut candidates: Vec<usize> = (0..pixels.len())
-        .filter(|&i| {
-            let p = pixels[i];
-            let (x, y) = ((p % w) as i64, (p / w) as i64);
-            let z = depth[p];
-            for dy in -3i64..=3 {
-                for dx in -3i64..=3 {
-                    let (xx, yy) = (x + dx, y + dy);
-                    if xx < 0 || yy < 0 || xx >= w as i64 {
-                        continue;
-                    }
-                    let q = yy as usize * w + xx as usize;
-                    if inside.get(q).copied().unwrap_or(false) && depth[q] < z {
-                        return false;
-                    }
-                }
-            }
-            true
-        })
-        .collect();
+    let nearest = nearest_in_window(pixels, depth, w, 3);
+    let mut candidates: Vec<usize> = (0..pixels.len()).filter(|&i| nearest[i]).collect();
     candidates.sort_by(|&a, &b| pts[a][2].total_cmp(&pts[b][2]));
     let horiz = |a: &[f32; 3], b: &[f32; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+    // Whether `a` may lie within `r` of `b` horizontally: a box a little larger than the
+    // circle, tested before the distance itself (the same points pass, in the same order).
+    let near = |a: &[f32; 3], b: &[f32; 3], r: f32| {
+        (a[0] - b[0]).abs() < 1.01 * r && (a[1] - b[1]).abs() < 1.01 * r
+    };
     let mut seeds: Vec<[f32; 3]> = Vec::new();
     for &c in &candidates {
         let s = pts[c];
@@ -274,10 +311,11 @@ pub fn split(
             continue;
         }
         let (mut cap, mut cx, mut cy, mut cn) = (0f32, 0f32, 0f32, 0f32);
-        for p in pts
-            .iter()
-            .filter(|p| horiz(p, &s) < cfg.cap_radius && p[2] < s[2] + cfg.cap_depth)
-        {
+        for p in pts.iter().filter(|p| {
+            near(p, &s, cfg.cap_radius)
+                && horiz(p, &s) < cfg.cap_radius
+                && p[2] < s[2] + cfg.cap_depth
+        }) {
             cap += area(p[2]);
             cx += p[0];
             cy += p[1];
@@ -285,7 +323,7 @@ pub fn split(
         }
         // A head stands out: little of the ring around the cap is as near as the cap.
         let (mut ring, mut ring_near) = (0usize, 0usize);
-        for p in &pts {
+        for p in pts.iter().filter(|p| near(p, &s, 2.2 * cfg.cap_radius)) {
             let r = horiz(p, &s);
             if r >= cfg.cap_radius && r < 2.2 * cfg.cap_radius {
                 ring += 1;
@@ -299,10 +337,11 @@ pub fn split(
             let mut c = [cx / cn, cy / cn, s[2]];
             for _ in 0..3 {
                 let (mut sx, mut sy, mut n) = (0f32, 0f32, 0f32);
-                for p in pts
-                    .iter()
-                    .filter(|p| horiz(p, &c) < cfg.cap_radius && p[2] < s[2] + 0.5 * cfg.cap_depth)
-                {
+                for p in pts.iter().filter(|p| {
+                    near(p, &c, cfg.cap_radius)
+                        && horiz(p, &c) < cfg.cap_radius
+                        && p[2] < s[2] + 0.5 * cfg.cap_depth
+                }) {
                     sx += p[0];
                     sy += p[1];
                     n += 1.0;
@@ -348,7 +387,9 @@ fn median3(pixels: &[usize], inside: &[bool], depth: &[f32], w: usize) -> Vec<f3
                 }
             }
         }
-        if n > 0 {
+        if n == 9 && window.iter().all(|v| v.is_finite()) {
+            out[p] = median9(window);
+        } else if n > 0 {
             let v = &mut window[..n];
             v.sort_unstable_by(f32::total_cmp);
             out[p] = v[(n - 1) / 2];
@@ -357,9 +398,102 @@ fn median3(pixels: &[usize], inside: &[bool], depth: &[f32], w: usize) -> Vec<f3
     out
 }
 
+/// The median of nine finite values by a 19-exchange network (Paeth's, as in Devillard,
+/// "Fast median search", 1998): branch-free, where sorting nine values was a seventh of
+/// people finding.
+fn median9(mut p: [f32; 9]) -> f32 {
+    let mut x = |a: usize, b: usize| {
+        let (lo, hi) = (p[a].min(p[b]), p[a].max(p[b]));
+        p[a] = lo;
+        p[b] = hi;
+    };
+    for (a, b) in [
+        (1, 2),
+        (4, 5),
+        (7, 8),
+        (0, 1),
+        (3, 4),
+        (6, 7),
+        (1, 2),
+        (4, 5),
+        (7, 8),
+        (0, 3),
+        (5, 8),
+        (4, 7),
+        (3, 6),
+        (1, 4),
+        (2, 5),
+        (4, 7),
+        (4, 2),
+        (6, 4),
+        (4, 2),
+    ] {
+        x(a, b);
+    }
+    p[4]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The exchange network's median is the sorted middle, for values with ties.
+    #[test]
+    fn median9_is_the_middle_of_the_sorted_nine() {
+        let mut state = 99u32;
+        for _ in 0..20_000 {
+            let v: [f32; 9] = std::array::from_fn(|_| {
+                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                ((state >> 8) % 12) as f32 * 0.25 - 1.0
+            });
+            let mut s = v;
+            s.sort_unstable_by(f32::total_cmp);
+            assert_eq!(median9(v).to_bits(), s[4].to_bits(), "{v:?}");
+        }
+    }
+
+    /// The separable window minimum answers as the 7x7 definition does, on ragged regions
+    /// with NaN depths, at the image's edges.
+    #[test]
+    fn the_separable_nearest_test_is_the_7x7_one() {
+        let (w, h) = (23, 17);
+        let mut state = 12345u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 8
+        };
+        for _ in 0..50 {
+            let depth: Vec<f32> = (0..w * h)
+                .map(|_| match next() % 40 {
+                    0 => f32::NAN,
+                    v => 1.0 + (v % 7) as f32 * 0.1,
+                })
+                .collect();
+            let pixels: Vec<usize> = (0..w * h).filter(|_| next() % 3 != 0).collect();
+            let mut inside = vec![false; w * h];
+            for &p in &pixels {
+                inside[p] = true;
+            }
+            let got = nearest_in_window(&pixels, &depth, w, 3);
+            for (i, &p) in pixels.iter().enumerate() {
+                let (x, y) = ((p % w) as i64, (p / w) as i64);
+                let mut want = true;
+                for dy in -3i64..=3 {
+                    for dx in -3i64..=3 {
+                        let (xx, yy) = (x + dx, y + dy);
+                        if xx < 0 || yy < 0 || xx >= w as i64 {
+                            continue;
+                        }
+                        let q = yy as usize * w + xx as usize;
+                        if inside.get(q).copied().unwrap_or(false) && depth[q] < depth[p] {
+                            want = false;
+                        }
+                    }
+                }
+                assert_eq!(got[i], want, "pixel ({x}, {y})");
+            }
+        }
+    }
 
     /// A QQVGA-sized camera (160 x 120, f = 142.86 px).
     fn cam() -> Camera {
