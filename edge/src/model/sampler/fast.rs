@@ -287,6 +287,9 @@ fn project_lanes(p: &Padded, g: &Geometry, rays: &[Ray; LANES]) -> [f32; LANES] 
         // SAFETY: AVX2 is present (checked at run time).
         return unsafe { x86::project_lanes(p, g, rays) };
     }
+    #[cfg(target_arch = "aarch64")]
+    return neon::project_lanes(p, g, rays);
+    #[allow(unreachable_code)]
     project_lanes_portable(p, g, rays)
 }
 
@@ -474,6 +477,127 @@ mod x86 {
         let mut out = [0f32; LANES];
         // SAFETY: an array of eight f32.
         unsafe { _mm256_storeu_ps(out.as_mut_ptr(), acc) };
+        out
+    }
+}
+
+/// [`project_lanes`] with NEON (the aarch64 baseline): the coordinates, masks and cells of
+/// four rays per register, the corners read lane by lane (NEON has no gather), the
+/// interpolation four lanes at a time; the same operations in the same order as the portable
+/// code (`maxnm` / `minnm` are Rust's `max` / `min`, multiplies and adds unfused), so the same
+/// bits.
+#[cfg(target_arch = "aarch64")]
+mod neon {
+    use super::{Geometry, Padded, Ray, LANES};
+    use std::arch::aarch64::*;
+
+    /// Padded cells and fractions of four coordinates already clamped into `[-1, n]`.
+    fn cells(v: float32x4_t, n: usize) -> (int32x4_t, float32x4_t) {
+        // SAFETY (all intrinsics here): NEON is part of the aarch64 baseline; register
+        // arithmetic only.
+        unsafe {
+            let zero = vdupq_n_f32(0.0);
+            let i = vminq_s32(
+                vcvtq_s32_f32(vmaxnmq_f32(v, zero)),
+                vdupq_n_s32(n as i32 - 2),
+            );
+            let below = vcltq_f32(v, zero);
+            let above = vcgtq_f32(v, vdupq_n_f32((n - 1) as f32));
+            let mid = vaddq_s32(i, vdupq_n_s32(1));
+            let c = vbslq_s32(above, vdupq_n_s32(n as i32), mid);
+            let c = vreinterpretq_s32_u32(vbicq_u32(vreinterpretq_u32_s32(c), below));
+            let f = vsubq_f32(v, vcvtq_f32_s32(vsubq_s32(c, vdupq_n_s32(1))));
+            (c, f)
+        }
+    }
+
+    /// Whether `-1 <= v <= n` (false for NaN), and `v` clamped into that range (NaN to -1).
+    fn touch_clamp(v: float32x4_t, n: usize) -> (uint32x4_t, float32x4_t) {
+        // SAFETY: register arithmetic on the aarch64 baseline.
+        unsafe {
+            let (lo, hi) = (vdupq_n_f32(-1.0), vdupq_n_f32(n as f32));
+            let t = vandq_u32(vcgeq_f32(v, lo), vcleq_f32(v, hi));
+            (t, vminnmq_f32(vmaxnmq_f32(v, lo), hi))
+        }
+    }
+
+    fn lerp(a: float32x4_t, b: float32x4_t, f: float32x4_t) -> float32x4_t {
+        // SAFETY: register arithmetic on the aarch64 baseline.
+        unsafe { vaddq_f32(a, vmulq_f32(vsubq_f32(b, a), f)) }
+    }
+
+    fn load(a: &[f32; 4]) -> float32x4_t {
+        // SAFETY: an array of four f32.
+        unsafe { vld1q_f32(a.as_ptr()) }
+    }
+
+    /// Four rays at a time, twice.
+    pub(super) fn project_lanes(p: &Padded, g: &Geometry, rays: &[Ray; LANES]) -> [f32; LANES] {
+        // The padded volume's shape, which bounds every corner read below: cells are clamped
+        // into 0..=n on each axis of n + 2 padded voxels.
+        assert!(
+            p.sy >= g.w + 2 && p.sz >= (g.h + 2) * p.sy && p.v.len() >= (g.d + 2) * p.sz,
+            "sampler: padded volume of {} for a {}x{}x{} item",
+            p.v.len(),
+            g.d,
+            g.h,
+            g.w
+        );
+        let mut out = [0f32; LANES];
+        for (half, rays) in rays.chunks(4).enumerate() {
+            let axis = |f: &dyn Fn(&Ray) -> f32| load(&std::array::from_fn(|l| f(&rays[l])));
+            let (bx, by, bz) = (axis(&|r| r.b[0]), axis(&|r| r.b[1]), axis(&|r| r.b[2]));
+            let (rx, ry, rz) = (axis(&|r| r.r[0]), axis(&|r| r.r[1]), axis(&|r| r.r[2]));
+            // SAFETY: NEON is the aarch64 baseline. The stores write four values into arrays
+            // of four (`ix`) and of eight at 0 or 4 (`out`). Each corner pair read is at a
+            // padded cell whose indices are at most n on each axis (`cells`), plus at most
+            // sz + sy, and reads two f32: the last is at most
+            // (d + 1) sz + (h + 1) sy + w + 1 < (d + 2) sz <= p.v.len() (asserted above).
+            unsafe {
+                let mut acc = vdupq_n_f32(0.0);
+                for &zt in rays[0].zs {
+                    let t = vdupq_n_f32(zt);
+                    let (mx, x) = touch_clamp(vaddq_f32(bx, vmulq_f32(rx, t)), g.w);
+                    let (my, y) = touch_clamp(vaddq_f32(by, vmulq_f32(ry, t)), g.h);
+                    let (mz, z) = touch_clamp(vaddq_f32(bz, vmulq_f32(rz, t)), g.d);
+                    let mask = vandq_u32(vandq_u32(mx, my), mz);
+                    let (xi, fx) = cells(x, g.w);
+                    let (yi, fy) = cells(y, g.h);
+                    let (zi, fz) = cells(z, g.d);
+                    let base = vmlaq_s32(
+                        vmlaq_s32(xi, yi, vdupq_n_s32(p.sy as i32)),
+                        zi,
+                        vdupq_n_s32(p.sz as i32),
+                    );
+                    let mut ix = [0i32; 4];
+                    vst1q_s32(ix.as_mut_ptr(), base);
+                    // The corners in x-adjacent pairs, one 64-bit load each: lanes 0 and 1
+                    // side by side, then 2 and 3, and the even / odd unzip puts each corner's
+                    // four lanes in one register.
+                    let ptr = p.v.as_ptr();
+                    let mut c = [vdupq_n_f32(0.0); 8];
+                    for (pair, off) in [0, p.sy, p.sz, p.sz + p.sy].into_iter().enumerate() {
+                        let at = |l: usize| ptr.add(ix[l] as usize + off);
+                        let lo = vcombine_f32(vld1_f32(at(0)), vld1_f32(at(1)));
+                        let hi = vcombine_f32(vld1_f32(at(2)), vld1_f32(at(3)));
+                        c[2 * pair] = vuzp1q_f32(lo, hi);
+                        c[2 * pair + 1] = vuzp2q_f32(lo, hi);
+                    }
+                    let c00 = lerp(c[0], c[1], fx);
+                    let c10 = lerp(c[2], c[3], fx);
+                    let c01 = lerp(c[4], c[5], fx);
+                    let c11 = lerp(c[6], c[7], fx);
+                    let c0 = lerp(c00, c10, fy);
+                    let c1 = lerp(c01, c11, fy);
+                    let v = lerp(c0, c1, fz);
+                    acc = vaddq_f32(
+                        acc,
+                        vreinterpretq_f32_u32(vandq_u32(vreinterpretq_u32_f32(v), mask)),
+                    );
+                }
+                vst1q_f32(out[4 * half..].as_mut_ptr(), acc);
+            }
+        }
         out
     }
 }
