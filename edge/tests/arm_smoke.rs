@@ -3,7 +3,8 @@
 //! model (weights from a formula, no RNG) refines a fixed synthetic frame in f32, Q8_0 and Q4K,
 //! and the joints must match the golden values computed on x86 (`tests/golden/arm_smoke.txt`,
 //! rewritten with `UPDATE_GOLDEN=1`) within 0.5 mm for f32 and 2 mm for the quantised models
-//! (the NEON and AVX kernels add in different orders).
+//! (the NEON and AVX kernels add in different orders). The unit's engine runs the same models
+//! against the same values, and the sampler's lanes (NEON on ARM) against the generic f64 code.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -220,5 +221,48 @@ fn the_engine_matches_the_x86_golden_values() {
             "{name}: engine {worst} m from the golden joints"
         );
         assert!(r[0].visibility.iter().all(|v| (0.0..=1.0).contains(v)));
+    }
+}
+
+/// The sampler's lanes as this target runs them (NEON on aarch64, AVX2 or portable on x86-64)
+/// against the generic f64 code, for transforms that keep the rays inside, take them partly
+/// out of the volume and rotate them, on a volume of the glimpses' shape (8 x 24 x 24).
+#[test]
+fn the_sampler_lanes_agree_with_the_generic_sampler() {
+    let (d, h, w) = (8usize, 24usize, 24usize);
+    let vol: Vec<f32> = (0..d * h * w)
+        .map(|i| ((i * 7919) % 1000) as f32 / 1000.0)
+        .collect();
+    let thetas: [[f32; 12]; 3] = [
+        [1.0, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0.],
+        [0.9, 0.2, -0.1, 0.05, -0.15, 1.1, 0.1, -0.2, 0.1, 0.05, 0.8, 0.1],
+        [1.3, -0.4, 0.3, 0.6, 0.2, 0.7, -0.3, 0.4, -0.2, 0.3, 1.2, -0.5],
+    ];
+    let dev = Device::Cpu;
+    for th in thetas {
+        let v32 = Tensor::from_vec(vol.clone(), (1, d, h, w), &dev).unwrap();
+        let t32 = Tensor::from_vec(th.to_vec(), (1, 3, 4), &dev).unwrap();
+        let fast: Vec<f32> = edge::model::sampler::project(&v32, &t32)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let generic: Vec<f64> = edge::model::sampler::project(
+            &v32.to_dtype(DType::F64).unwrap(),
+            &t32.to_dtype(DType::F64).unwrap(),
+        )
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+        let worst = fast
+            .iter()
+            .zip(&generic)
+            .map(|(a, b)| (f64::from(*a) - b).abs())
+            .fold(0f64, f64::max);
+        assert!(worst < 1e-4, "theta {th:?}: {worst} from the generic sampler");
+        assert!(generic.iter().any(|&u| u > 0.5), "the rays must see the volume");
     }
 }
