@@ -235,8 +235,12 @@ fn the_sampler_lanes_agree_with_the_generic_sampler() {
         .collect();
     let thetas: [[f32; 12]; 3] = [
         [1.0, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0.],
-        [0.9, 0.2, -0.1, 0.05, -0.15, 1.1, 0.1, -0.2, 0.1, 0.05, 0.8, 0.1],
-        [1.3, -0.4, 0.3, 0.6, 0.2, 0.7, -0.3, 0.4, -0.2, 0.3, 1.2, -0.5],
+        [
+            0.9, 0.2, -0.1, 0.05, -0.15, 1.1, 0.1, -0.2, 0.1, 0.05, 0.8, 0.1,
+        ],
+        [
+            1.3, -0.4, 0.3, 0.6, 0.2, 0.7, -0.3, 0.4, -0.2, 0.3, 1.2, -0.5,
+        ],
     ];
     let dev = Device::Cpu;
     for th in thetas {
@@ -262,7 +266,13 @@ fn the_sampler_lanes_agree_with_the_generic_sampler() {
             .zip(&generic)
             .map(|(a, b)| (f64::from(*a) - b).abs())
             .fold(0f64, f64::max);
-        assert!(worst < 1e-4, "theta {th:?}: {worst} from the generic sampler");
-        assert!(generic.iter().any(|&u| u > 0.5), "the rays must see the volume");
+        assert!(
+            worst < 1e-4,
+            "theta {th:?}: {worst} from the generic sampler"
+        );
+        assert!(
+            generic.iter().any(|&u| u > 0.5),
+            "the rays must see the volume"
+        );
     }
 }
