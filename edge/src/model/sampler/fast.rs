@@ -196,7 +196,7 @@ const LANES: usize = 8;
 
 /// The fractions (x, y, z) and the 8 corner values, lane by lane (one array per quantity, so
 /// the arithmetic on them vectorises), of the samples at `zt` of rays that all touch the
-/// volume there.
+/// volume there ([`gather_masked`], whose clamp leaves touching coordinates as they are).
 #[inline(always)]
 fn gather_lanes(
     p: &Padded,
@@ -204,28 +204,7 @@ fn gather_lanes(
     rays: &[Ray; LANES],
     zt: f32,
 ) -> ([[f32; LANES]; 3], [[f32; LANES]; 8]) {
-    let mut f = [[0f32; LANES]; 3];
-    let mut base = [0usize; LANES];
-    for l in 0..LANES {
-        let ray = &rays[l];
-        let at = (
-            ray.b[0] + ray.r[0] * zt,
-            ray.b[1] + ray.r[1] * zt,
-            ray.b[2] + ray.r[2] * zt,
-        );
-        let (b, [fx, fy, fz]) = locate(g, p, at);
-        base[l] = b;
-        f[0][l] = fx;
-        f[1][l] = fy;
-        f[2][l] = fz;
-    }
-    let mut c = [[0f32; LANES]; 8];
-    for l in 0..LANES {
-        let v = p.corners(base[l]);
-        for n in 0..8 {
-            c[n][l] = v[n];
-        }
-    }
+    let (f, c, _) = gather_masked(p, g, rays, zt);
     (f, c)
 }
 
