@@ -148,3 +148,23 @@ pub fn measure(
         datagrams,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// This test process's own status: a resident set of at least a megabyte, a peak at least
+    /// as large, and a field that does not exist named in the error.
+    #[test]
+    fn the_status_fields_of_a_running_process_are_read() {
+        let pid = std::process::id();
+        let rss = status_kib(pid, "VmRSS").unwrap();
+        let peak = status_kib(pid, "VmHWM").unwrap();
+        assert!(
+            rss >= 1024 && peak >= rss,
+            "VmRSS {rss} KiB, VmHWM {peak} KiB"
+        );
+        let e = status_kib(pid, "VmNothing").unwrap_err().to_string();
+        assert!(e.contains("VmNothing"), "{e}");
+    }
+}
