@@ -97,6 +97,13 @@ impl Conv {
         let hw = h * w;
         let n = items * hw;
         let k = self.cin * 9;
+        // On aarch64 the 8-channel convolutions (the localisation network's) run direct:
+        // `gemm` ran them at under one multiply-add per instruction there.
+        #[cfg(target_arch = "aarch64")]
+        if self.cout == 8 && w % 4 == 0 {
+            self.forward_relu_narrow(x, (items, h, w), cols, y);
+            return;
+        }
         // Every element is written below (the padding too).
         cols.resize(k * n, 0.0);
         for (c, planes) in x[..self.cin * n].chunks(n).enumerate() {
@@ -109,6 +116,85 @@ impl Conv {
         for (row, &b) in y.chunks_mut(n).zip(&self.bias) {
             for o in row {
                 *o = (*o + b).max(0.0);
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "aarch64")]
+impl Conv {
+    /// [`Conv::forward_relu`] for 8 output channels and a width divisible by 4, directly
+    /// from a zero-padded copy of each input plane (in `pad`): tiles of 8 channels by 4
+    /// pixels, each tap one 4-pixel load, its 8 weights in two registers and 8 by-element
+    /// fused multiply-adds.
+    fn forward_relu_narrow(
+        &self,
+        x: &[f32],
+        (items, h, w): (usize, usize, usize),
+        pad: &mut Vec<f32>,
+        y: &mut Vec<f32>,
+    ) {
+        use std::arch::aarch64::*;
+        let (hw, pw) = (h * w, w + 2);
+        let pp = (h + 2) * pw;
+        let n = items * hw;
+        pad.resize(self.cin * items * pp, 0.0);
+        for (plane, out) in x[..self.cin * n].chunks(hw).zip(pad.chunks_mut(pp)) {
+            out[..pw].fill(0.0);
+            out[(h + 1) * pw..].fill(0.0);
+            for (row, o) in plane.chunks(w).zip(out[pw..].chunks_mut(pw)) {
+                o[0] = 0.0;
+                o[1..=w].copy_from_slice(row);
+                o[w + 1] = 0.0;
+            }
+        }
+        y.resize(8 * n, 0.0);
+        let taps = self.cin * 9;
+        // Tap-major weights: the 8 channels' weights of each tap side by side.
+        let wt: Vec<f32> = (0..taps)
+            .flat_map(|t| (0..8).map(move |o| (o, t)))
+            .map(|(o, t)| self.weight[o * taps + t])
+            .collect();
+        // Every read below is inside these two buffers: a tap of output row r < h, column
+        // x0 <= w - 4 reads padded row r + ky <= h + 1 at columns x0 + kx .. x0 + kx + 4 <= w + 2,
+        // within plane (c, i) of pp = (h + 2)(w + 2) values; a tap's 8 weights end at 8 taps.
+        assert!(pad.len() >= self.cin * items * pp && wt.len() == 8 * taps && w % 4 == 0);
+        let (pad, wt) = (pad.as_ptr(), wt.as_ptr());
+        for i in 0..items {
+            for r in 0..h {
+                for x0 in (0..w).step_by(4) {
+                    // SAFETY: NEON is the aarch64 baseline; the loads stay inside `pad` and
+                    // `wt` (asserted above), the store inside `y` (resized to 8 * n).
+                    unsafe {
+                        let mut acc = [vdupq_n_f32(0.0); 8];
+                        for c in 0..self.cin {
+                            let plane = pad.add((c * items + i) * pp + r * pw + x0);
+                            for ky in 0..3 {
+                                for kx in 0..3 {
+                                    let xv = vld1q_f32(plane.add(ky * pw + kx));
+                                    let wk = wt.add((c * 9 + 3 * ky + kx) * 8);
+                                    let (lo, hi) = (vld1q_f32(wk), vld1q_f32(wk.add(4)));
+                                    acc[0] = vfmaq_laneq_f32::<0>(acc[0], xv, lo);
+                                    acc[1] = vfmaq_laneq_f32::<1>(acc[1], xv, lo);
+                                    acc[2] = vfmaq_laneq_f32::<2>(acc[2], xv, lo);
+                                    acc[3] = vfmaq_laneq_f32::<3>(acc[3], xv, lo);
+                                    acc[4] = vfmaq_laneq_f32::<0>(acc[4], xv, hi);
+                                    acc[5] = vfmaq_laneq_f32::<1>(acc[5], xv, hi);
+                                    acc[6] = vfmaq_laneq_f32::<2>(acc[6], xv, hi);
+                                    acc[7] = vfmaq_laneq_f32::<3>(acc[7], xv, hi);
+                                }
+                            }
+                        }
+                        for (o, a) in acc.iter().enumerate() {
+                            let v = vmaxq_f32(
+                                vaddq_f32(*a, vdupq_n_f32(self.bias[o])),
+                                vdupq_n_f32(0.0),
+                            );
+                            let out = &mut y[o * n + i * hw + r * w + x0..][..4];
+                            vst1q_f32(out.as_mut_ptr(), v);
+                        }
+                    }
+                }
             }
         }
     }
@@ -193,6 +279,50 @@ impl Lstm {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Whatever path this target takes for the localisation network's 8-channel shapes (the
+    /// direct NEON one on aarch64) gives shifted rows times weights.
+    #[test]
+    fn narrow_convolutions_are_the_product_ones() {
+        for (cin, items, h, w) in [(2, 3, 24, 24), (8, 2, 12, 12)] {
+            let cout = 8;
+            let conv = Conv {
+                weight: (0..cout * cin * 9)
+                    .map(|i| (i as f32 * 0.7).sin())
+                    .collect(),
+                bias: (0..cout).map(|i| 0.1 * i as f32 - 0.3).collect(),
+                cin,
+                cout,
+            };
+            let x: Vec<f32> = (0..cin * items * h * w)
+                .map(|i| (i as f32 * 0.13).cos())
+                .collect();
+            let (hw, k) = (h * w, cin * 9);
+            let n = items * hw;
+            let mut cols = vec![0f32; k * n];
+            for (c, planes) in x.chunks(n).enumerate() {
+                for (i, plane) in planes.chunks(hw).enumerate() {
+                    shifted_rows(plane, h, w, &mut cols[c * 9 * n + i * hw..], n);
+                }
+            }
+            let mut want = vec![0f32; cout * n];
+            matmul(&mut want, &conv.weight, &cols, (cout, k, n), n, 1);
+            for (row, &b) in want.chunks_mut(n).zip(&conv.bias) {
+                for o in row {
+                    *o = (*o + b).max(0.0);
+                }
+            }
+            let (mut scratch, mut got) = (Vec::new(), Vec::new());
+            conv.forward_relu(&x, (items, h, w), &mut scratch, &mut got);
+            assert!(want.iter().any(|&v| v > 0.5) && want.contains(&0.0));
+            for (p, (a, b)) in want.iter().zip(&got).enumerate() {
+                assert!(
+                    (a - b).abs() < 1e-5,
+                    "{cin} -> 8, {h}x{w}, output {p}: {a} vs {b}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn matmul_matches_the_definition_for_a_transposed_operand() {
