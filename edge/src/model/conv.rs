@@ -68,6 +68,19 @@ fn im2col<F: Float + Send + Sync>(x: &[F], h: usize, w: usize) -> Vec<F> {
     out
 }
 
+/// One H x W `plane` with a border of zeros one value wide, into `out` ((H + 2) x (W + 2));
+/// every element of `out` is written.
+pub(crate) fn pad_plane<F: Float>(plane: &[F], h: usize, w: usize, out: &mut [F]) {
+    let pw = w + 2;
+    out[..pw].fill(F::zero());
+    out[(h + 1) * pw..(h + 2) * pw].fill(F::zero());
+    for (row, line) in plane[..h * w].chunks(w).zip(out[pw..].chunks_mut(pw)) {
+        line[0] = F::zero();
+        line[1..=w].copy_from_slice(row);
+        line[w + 1] = F::zero();
+    }
+}
+
 /// The 9 shifted copies of one H x W `plane`: copy `3*ky + kx` at `out[(3*ky + kx) * stride..]`
 /// holds the plane shifted by (ky - 1, kx - 1), zero outside (every element of the nine
 /// copies is written, so `out` may hold anything before).

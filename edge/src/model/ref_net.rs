@@ -417,12 +417,12 @@ fn engine_linear(weight: Vec<f32>, bias: Option<Vec<f32>>) -> Result<engine::Lin
 impl Conv3 {
     fn export(&self) -> Result<engine::Conv> {
         let (cout, cin, _, _) = self.weight.dims4()?;
-        Ok(engine::Conv {
-            weight: values(&self.weight)?,
-            bias: values(&self.bias)?,
+        Ok(engine::Conv::new(
+            values(&self.weight)?,
+            values(&self.bias)?,
             cin,
             cout,
-        })
+        ))
     }
 }
 

@@ -82,9 +82,33 @@ pub(crate) struct Conv {
     pub(crate) bias: Vec<f32>,
     pub(crate) cin: usize,
     pub(crate) cout: usize,
+    /// For 8 output channels: the weights tap-major, the 8 channels' weights of each tap side
+    /// by side (what the direct aarch64 kernel reads); empty otherwise.
+    #[cfg_attr(not(target_arch = "aarch64"), allow(dead_code))]
+    tap_major: Vec<f32>,
 }
 
 impl Conv {
+    /// The layer from weights (Cout, Cin*9) and bias (Cout).
+    pub(crate) fn new(weight: Vec<f32>, bias: Vec<f32>, cin: usize, cout: usize) -> Conv {
+        let taps = cin * 9;
+        let tap_major = if cout == 8 && weight.len() == cout * taps {
+            let w = &weight;
+            (0..taps)
+                .flat_map(|t| (0..8).map(move |o| w[o * taps + t]))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Conv {
+            weight,
+            bias,
+            cin,
+            cout,
+            tap_major,
+        }
+    }
+
     /// `relu(conv(x) + b)` of `x` (Cin, items, H, W) into `y` (Cout, items, H, W); `cols` is
     /// scratch for the shifted rows.
     pub(crate) fn forward_relu(
@@ -134,27 +158,18 @@ impl Conv {
         pad: &mut Vec<f32>,
         y: &mut Vec<f32>,
     ) {
+        use crate::model::conv::pad_plane;
         use std::arch::aarch64::*;
         let (hw, pw) = (h * w, w + 2);
         let pp = (h + 2) * pw;
         let n = items * hw;
         pad.resize(self.cin * items * pp, 0.0);
         for (plane, out) in x[..self.cin * n].chunks(hw).zip(pad.chunks_mut(pp)) {
-            out[..pw].fill(0.0);
-            out[(h + 1) * pw..].fill(0.0);
-            for (row, o) in plane.chunks(w).zip(out[pw..].chunks_mut(pw)) {
-                o[0] = 0.0;
-                o[1..=w].copy_from_slice(row);
-                o[w + 1] = 0.0;
-            }
+            pad_plane(plane, h, w, out);
         }
         y.resize(8 * n, 0.0);
         let taps = self.cin * 9;
-        // Tap-major weights: the 8 channels' weights of each tap side by side.
-        let wt: Vec<f32> = (0..taps)
-            .flat_map(|t| (0..8).map(move |o| (o, t)))
-            .map(|(o, t)| self.weight[o * taps + t])
-            .collect();
+        let wt = &self.tap_major;
         // Every read below is inside these two buffers: a tap of output row r < h, column
         // x0 <= w - 4 reads padded row r + ky <= h + 1 at columns x0 + kx .. x0 + kx + 4 <= w + 2,
         // within plane (c, i) of pp = (h + 2)(w + 2) values; a tap's 8 weights end at 8 taps.
@@ -280,20 +295,23 @@ impl Lstm {
 mod tests {
     use super::*;
 
-    /// Whatever path this target takes for the localisation network's 8-channel shapes (the
-    /// direct NEON one on aarch64) gives shifted rows times weights.
+    /// The direct NEON convolution of the localisation network's 8-channel shapes gives
+    /// shifted rows times weights. Only on aarch64, the one target that takes that path
+    /// (elsewhere both sides would be the same product); CI checks the engine there through
+    /// `tests/arm_smoke.rs`.
+    #[cfg(target_arch = "aarch64")]
     #[test]
     fn narrow_convolutions_are_the_product_ones() {
         for (cin, items, h, w) in [(2, 3, 24, 24), (8, 2, 12, 12)] {
             let cout = 8;
-            let conv = Conv {
-                weight: (0..cout * cin * 9)
+            let conv = Conv::new(
+                (0..cout * cin * 9)
                     .map(|i| (i as f32 * 0.7).sin())
                     .collect(),
-                bias: (0..cout).map(|i| 0.1 * i as f32 - 0.3).collect(),
+                (0..cout).map(|i| 0.1 * i as f32 - 0.3).collect(),
                 cin,
                 cout,
-            };
+            );
             let x: Vec<f32> = (0..cin * items * h * w)
                 .map(|i| (i as f32 * 0.13).cos())
                 .collect();

@@ -19,6 +19,7 @@
 //! bit against single rays and both against the generic code.
 
 use super::{lerp3, lerp3_grad, Geometry};
+use crate::model::conv::pad_plane;
 
 /// A copy of one item's volume with a border of zeros one voxel wide on every side.
 struct Padded<'a> {
@@ -38,15 +39,7 @@ impl<'a> Padded<'a> {
         buf[..sz].fill(0.0);
         buf[(g.d + 1) * sz..].fill(0.0);
         for (k, plane) in v.chunks(g.h * g.w).enumerate() {
-            let padded = &mut buf[(k + 1) * sz..][..sz];
-            padded[..pw].fill(0.0);
-            padded[(ph - 1) * pw..].fill(0.0);
-            for (y, row) in plane.chunks(g.w).enumerate() {
-                let line = &mut padded[(y + 1) * pw..][..pw];
-                line[0] = 0.0;
-                line[1..=g.w].copy_from_slice(row);
-                line[g.w + 1] = 0.0;
-            }
+            pad_plane(plane, g.h, g.w, &mut buf[(k + 1) * sz..][..sz]);
         }
         Padded {
             v: buf,
