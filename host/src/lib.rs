@@ -27,6 +27,7 @@
 //! - [`replay`]: `host replay`, rerunning a recording through the pipeline;
 //! - [`output`]: the JSON message types, the UDP JSON stream and the MQTT publisher;
 //! - [`dashboard`]: the live page (HTTP + WebSocket) and the floor plan it draws;
+//! - [`metrics`]: `GET /metrics` (Prometheus) and `GET /healthz`;
 //! - [`service`]: the tokio tasks and channels that run it all;
 //! - [`calibrate`]: `host calibrate`, unit poses from recordings of a person walking through
 //!   the views (rigid alignment of joint tracks, floor from the feet).
@@ -44,6 +45,7 @@ pub mod fusion;
 pub mod ingest;
 pub mod keys;
 pub mod liveness;
+pub mod metrics;
 pub mod output;
 pub mod pipeline;
 pub mod record;

@@ -18,7 +18,7 @@ use tracing_subscriber::EnvFilter;
 use host::fusion::FusionConfig;
 use host::ingest::{Ingest, IngestConfig};
 use host::keys::KeyStore;
-use host::output::json::{Message, UpdateMessage};
+use host::output::json::{EventMessage, Message, UpdateMessage};
 use host::pipeline::Pipeline;
 use host::record::{RecordConfig, Recorder};
 use host::service::Reload;
@@ -107,6 +107,10 @@ enum Cmd {
         /// Do not publish to the site file's [mqtt] broker.
         #[arg(long)]
         no_mqtt: bool,
+        /// Serve `GET /metrics` (Prometheus) and `GET /healthz` on this address, without a
+        /// token (the dashboard serves them too, behind its own access rules).
+        #[arg(long)]
+        metrics: Option<SocketAddr>,
     },
     /// Enrol a unit: a new key in the key directory (0600) and a bundle for the unit (its key,
     /// its unit.toml with this host's address and its id, its boot epoch file). The key is
@@ -266,6 +270,7 @@ fn main() -> anyhow::Result<()> {
             dashboard_token_file,
             dashboard_rate_hz,
             no_mqtt,
+            metrics,
         } => run(RunArgs {
             site,
             keys,
@@ -282,6 +287,7 @@ fn main() -> anyhow::Result<()> {
                 .transpose()?,
             dashboard_rate_hz,
             no_mqtt,
+            metrics,
         }),
         Cmd::Replay {
             files,
@@ -335,6 +341,7 @@ struct RunArgs {
     dashboard: Option<(SocketAddr, Option<String>)>,
     dashboard_rate_hz: f64,
     no_mqtt: bool,
+    metrics: Option<SocketAddr>,
 }
 
 /// The dashboard's address and token, refused before anything starts if the address is
@@ -412,7 +419,7 @@ fn replay(
         None => None,
     };
     let mut write_err: Option<std::io::Error> = None;
-    let report = host::replay::replay(&files, site.as_ref(), |step| {
+    let report = host::replay::replay(&files, site.as_ref(), |clock, step| {
         use std::io::Write;
         let Some(w) = writer.as_mut() else { return };
         let mut line = |m: Message| {
@@ -425,7 +432,7 @@ fn replay(
             line(Message::Update(UpdateMessage::from(&step.update)));
         }
         for e in &step.events {
-            line(Message::Event(e.clone()));
+            line(Message::Event(EventMessage::new(e.clone(), clock)));
         }
     })?;
     if let Some(mut w) = writer {
@@ -497,6 +504,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         dashboard,
         dashboard_rate_hz,
         no_mqtt,
+        metrics: metrics_addr,
     } = args;
     let site = Site::load(&site_path)?;
     if let (Some(m), false) = (&site.mqtt, no_mqtt) {
@@ -516,10 +524,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     );
     // The tracks of the last run, if it stopped moments ago: same people, same ids.
     let (clock, restore) = continue_tracks(&state_dir);
-    let started_unix_ns = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-        .saturating_sub(clock.now_us().saturating_mul(1000));
+    let started_unix_ns = clock.zero_unix_ns();
     let recorder = match &record {
         Some(dir) => {
             // Recorded as loaded, so a recording replays with the site it was made with.
@@ -531,6 +536,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 std::time::Duration::from_secs(record_max_minutes.max(1).saturating_mul(60));
             cfg.max_total_bytes =
                 (record_keep_gb > 0).then_some(record_keep_gb.saturating_mul(1 << 30));
+            cfg.run_id = Some(clock.run_id());
             let rec = Recorder::create(cfg, &site.name, &text, started_unix_ns)?;
             Some(host::record::spawn(rec))
         }
@@ -546,6 +552,45 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             .with_context(|| format!("binding UDP {listen}"))?;
         tracing::info!(%listen, site = %site.name, units = keys.current.len(), "host listening");
         let outputs = Outputs::new(1024);
+        let metrics = host::metrics::Metrics::new(&site.name, clock);
+        let metrics_feed = tokio::spawn(host::metrics::feed(
+            metrics.clone(),
+            site.clone(),
+            outputs.site.subscribe(),
+            outputs.health.subscribe(),
+            outputs.fusion.subscribe(),
+            outputs.updates.subscribe(),
+            outputs.events.subscribe(),
+            {
+                // Weak: the feed must not keep the channels open past the pipeline's end.
+                let (i, u, e) = (
+                    outputs.inputs.downgrade(),
+                    outputs.updates.downgrade(),
+                    outputs.events.downgrade(),
+                );
+                move || {
+                    let len = |n: Option<usize>| n.unwrap_or(0);
+                    (
+                        len(i.upgrade().map(|s| s.len())),
+                        len(u.upgrade().map(|s| s.len())),
+                        len(e.upgrade().map(|s| s.len())),
+                    )
+                }
+            },
+        ));
+        let (metrics_stop, metrics_stopped) = tokio::sync::oneshot::channel::<()>();
+        let metrics_server = match metrics_addr {
+            Some(addr) => {
+                let listener = tokio::net::TcpListener::bind(addr)
+                    .await
+                    .with_context(|| format!("binding the metrics listener to {addr}"))?;
+                tracing::info!(url = %format_args!("http://{}/metrics", listener.local_addr()?), "metrics");
+                Some(tokio::spawn(host::metrics::serve(listener, metrics.clone(), async {
+                    let _ = metrics_stopped.await;
+                })))
+            }
+            None => None,
+        };
         let logger = tokio::spawn(service::log_tracks(outputs.updates.subscribe()));
         let event_log = tokio::spawn(service::log_events(outputs.events.subscribe()));
         let feeder = recorder.map(|handle| {
@@ -580,6 +625,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                     outputs.updates.subscribe(),
                     outputs.events.subscribe(),
                     clock,
+                    metrics.output("json_udp"),
                 )))
             }
             None => None,
@@ -607,6 +653,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 ));
                 let cfg = host::dashboard::ServeConfig {
                     token,
+                    metrics: Some(metrics.clone()),
                     ..Default::default()
                 };
                 let server = tokio::spawn(host::dashboard::serve(listener, hub, cfg));
@@ -622,6 +669,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 outputs.events.subscribe(),
                 outputs.health.subscribe(),
                 clock,
+                metrics.output("mqtt"),
             ))),
             _ => None,
         };
@@ -730,6 +778,13 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         drop(outputs);
         let _ = logger.await;
         let _ = event_log.await;
+        let _ = metrics_feed.await;
+        let _ = metrics_stop.send(());
+        if let Some(m) = metrics_server {
+            if let Ok(Err(e)) = m.await {
+                tracing::warn!(cause = %e, "metrics server failed");
+            }
+        }
         if let Some(j) = json {
             let _ = j.await;
         }

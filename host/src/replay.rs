@@ -16,6 +16,7 @@ use crate::fusion::{FusionConfig, TrackSnapshot};
 use crate::output::json::UpdateMessage;
 use crate::pipeline::{Pipeline, Step};
 use crate::record::read::{read, ReadError, Record};
+use crate::service::HostClock;
 use crate::site::{Site, SiteError};
 
 /// Why a replay failed.
@@ -133,11 +134,12 @@ fn difference(n: u64, rec: &UpdateMessage, rep: &UpdateMessage) -> String {
 pub fn replay(
     files: &[PathBuf],
     site: Option<&Site>,
-    mut on_step: impl FnMut(&Step),
+    mut on_step: impl FnMut(&HostClock, &Step),
 ) -> Result<ReplayReport, ReplayError> {
     let mut r = ReplayReport::default();
     let mut pipeline: Option<Pipeline> = None;
     let mut session_start: Option<u64> = None;
+    let mut clock = HostClock::recorded(0, uuid::Uuid::nil());
     let mut rec_updates: VecDeque<UpdateMessage> = VecDeque::new();
     let mut rep_updates: VecDeque<UpdateMessage> = VecDeque::new();
     let mut rec_events: VecDeque<Event> = VecDeque::new();
@@ -153,6 +155,7 @@ pub fn replay(
                 // A new host session: the live host started from nothing, so does the replay;
                 // what is still unpaired from the last one stays unpaired.
                 session_start = Some(s.started_unix_ns);
+                clock = s.clock();
                 r.sessions += 1;
                 rec_updates.clear();
                 rep_updates.clear();
@@ -181,7 +184,7 @@ pub fn replay(
                     crate::pipeline::Input::Restore(_) => r.restores += 1,
                 }
                 let step = p.step(&input);
-                on_step(&step);
+                on_step(&clock, &step);
                 // The live service publishes (and so records) only updates that changed
                 // something.
                 if step.has_update() {

@@ -34,28 +34,93 @@ fn ids(units: &[protocol::UnitId]) -> Vec<u16> {
     units.iter().map(|u| u.0).collect()
 }
 
-/// The host's monotonic clock, microseconds since the service started, or since an earlier
-/// run started when this one continues its tracks ([`HostClock::resume`]).
+/// The host's time axis for one run: monotonic microseconds since the service started (or
+/// since an earlier run started, when this one continues its tracks: [`HostClock::resume`]),
+/// their mapping to wall-clock time, and the run's id, which makes event ids unique across
+/// restarts ([`HostClock::event_uid`]).
 #[derive(Debug, Clone, Copy)]
-pub struct HostClock(Instant, u64);
+pub struct HostClock {
+    origin: Instant,
+    offset_us: u64,
+    /// Wall-clock time of host time 0, Unix ns.
+    zero_unix_ns: u64,
+    run: uuid::Uuid,
+}
+
+fn unix_now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
 
 impl HostClock {
-    /// A clock reading zero now.
+    /// A clock reading zero now, with a new run id.
     pub fn start() -> Self {
-        HostClock(Instant::now(), 0)
+        Self::resume(0)
     }
 
-    /// A clock reading `now_us` now: a restarted host continues the time axis its saved
-    /// tracks are on.
+    /// A clock reading `now_us` now, with a new run id: a restarted host continues the time
+    /// axis its saved tracks are on.
     pub fn resume(now_us: u64) -> Self {
-        HostClock(Instant::now(), now_us)
+        HostClock {
+            origin: Instant::now(),
+            offset_us: now_us,
+            zero_unix_ns: unix_now_ns().saturating_sub(now_us.saturating_mul(1000)),
+            run: uuid::Uuid::new_v4(),
+        }
+    }
+
+    /// The clock of a recorded run (host time 0 at `zero_unix_ns`, the run's id): what a
+    /// replay dates its output by. Its [`HostClock::now_us`] counts from now.
+    pub fn recorded(zero_unix_ns: u64, run: uuid::Uuid) -> Self {
+        HostClock {
+            origin: Instant::now(),
+            offset_us: 0,
+            zero_unix_ns,
+            run,
+        }
     }
 
     /// Microseconds since start.
     pub fn now_us(&self) -> u64 {
-        u64::try_from(self.0.elapsed().as_micros())
+        u64::try_from(self.origin.elapsed().as_micros())
             .unwrap_or(u64::MAX)
-            .saturating_add(self.1)
+            .saturating_add(self.offset_us)
+    }
+
+    /// Wall-clock time of host time 0, Unix ns.
+    pub fn zero_unix_ns(&self) -> u64 {
+        self.zero_unix_ns
+    }
+
+    /// This run's id.
+    pub fn run_id(&self) -> uuid::Uuid {
+        self.run
+    }
+
+    /// Wall-clock time of host time `time_us`, Unix ns (host times before 1970 read 0).
+    pub fn unix_ns(&self, time_us: i64) -> u64 {
+        let ns = i128::from(self.zero_unix_ns) + i128::from(time_us) * 1000;
+        u64::try_from(ns.max(0)).unwrap_or(u64::MAX)
+    }
+
+    /// Wall-clock time of host time `time_us`, Unix ms.
+    pub fn unix_ms(&self, time_us: i64) -> u64 {
+        self.unix_ns(time_us) / 1_000_000
+    }
+
+    /// Wall-clock time of host time `time_us` as RFC 3339 in UTC, to the millisecond
+    /// (`2026-12-25T14:28:52.123Z`).
+    pub fn rfc3339(&self, time_us: i64) -> String {
+        let t = std::time::UNIX_EPOCH + Duration::from_nanos(self.unix_ns(time_us));
+        humantime::format_rfc3339_millis(t).to_string()
+    }
+
+    /// An id for the event numbered `id` by this run's pipeline that no other run of any
+    /// host gives: the run's id and the number (`<uuid>:<id>`). A restarted host continues
+    /// its tracks but not its run id, so its events never repeat an earlier run's.
+    pub fn event_uid(&self, id: u64) -> String {
+        format!("{}:{id}", self.run)
     }
 }
 
@@ -74,6 +139,8 @@ pub struct IngestReport {
     pub fusion_backlog_drops: u64,
     /// Send errors on downlink datagrams.
     pub send_errors: u64,
+    /// View frames waiting for fusion.
+    pub fusion_queue: usize,
 }
 
 /// Channels consumers attach to.
@@ -92,6 +159,8 @@ pub struct Outputs {
     /// The pipeline's state every [`ServiceConfig::save_every`], with the host time it was
     /// taken at: what a host saves to continue its tracks after a restart.
     pub saved: watch::Sender<Option<(u64, Arc<PipelineState>)>>,
+    /// Fusion's counters, at every lifecycle tick.
+    pub fusion: watch::Sender<FusionStats>,
 }
 
 /// What the operator changed while the host runs (SIGHUP), each checked before it is sent:
@@ -120,6 +189,7 @@ impl Outputs {
             health: watch::channel(IngestReport::default()).0,
             site: watch::channel(None).0,
             saved: watch::channel(None).0,
+            fusion: watch::channel(FusionStats::default()).0,
         }
     }
 }
@@ -269,6 +339,9 @@ pub async fn run_controlled(
             // No subscriber is not an error, on any channel.
             let _ = out.inputs.send(input.clone());
             let step = pipeline.step(&input);
+            if let Input::Tick(_) = &*input {
+                out.fusion.send_replace(pipeline.fusion().stats());
+            }
             if let Input::Site(r) = &*input {
                 out.site.send_replace(Some(r.site.clone()));
             }
@@ -301,13 +374,14 @@ pub async fn run_controlled(
         let mut control: VecDeque<Input> = VecDeque::new();
         let mut reloads_open = true;
         tokio::pin!(shutdown);
-        let report = |ing: &Ingest, backlog: u64, send: u64| IngestReport {
+        let report = |ing: &Ingest, backlog: u64, send: u64, queue: usize| IngestReport {
             time_us: clock.now_us(),
             accepted: ing.accepted(),
             drops: ing.drops(),
             units: ing.health(),
             fusion_backlog_drops: backlog,
             send_errors: send,
+            fusion_queue: queue,
         };
         loop {
             tokio::select! {
@@ -378,10 +452,16 @@ pub async fn run_controlled(
             }
             if last_report.elapsed() >= cfg.report_every {
                 last_report = Instant::now();
-                health.send_replace(report(&ingest, backlog_drops, send_errors));
+                let queued = tx.max_capacity() - tx.capacity();
+                health.send_replace(report(&ingest, backlog_drops, send_errors, queued));
             }
         }
-        let r = report(&ingest, backlog_drops, send_errors);
+        let r = report(
+            &ingest,
+            backlog_drops,
+            send_errors,
+            tx.max_capacity() - tx.capacity(),
+        );
         health.send_replace(r.clone());
         // Dropping the sender lets the fusion task finish the queue and end.
         drop(tx);
@@ -480,5 +560,29 @@ pub async fn log_events(mut rx: broadcast::Receiver<Arc<Event>>) {
             }
             Err(broadcast::error::RecvError::Closed) => break,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_clock_maps_host_time_to_the_wall_and_names_events_per_run() {
+        let run = uuid::Uuid::from_u128(0x5a5a_0000_0000_4000_8000_0000_0000_0001);
+        // Host time 0 at 2026-12-25T14:00:00Z.
+        let c = HostClock::recorded(1_798_207_200_000_000_000, run);
+        assert_eq!(c.rfc3339(0), "2026-12-25T14:00:00.000Z");
+        assert_eq!(c.rfc3339(61_234_567), "2026-12-25T14:01:01.234Z");
+        assert_eq!(c.unix_ms(-1_000_000), 1_798_207_199_000);
+        assert_eq!(c.unix_ns(i64::MIN), 0);
+        assert_eq!(c.event_uid(7), "5a5a0000-0000-4000-8000-000000000001:7");
+        // Every run of a host, resumed or not, names its events apart.
+        let (a, b) = (HostClock::start(), HostClock::resume(5_000_000));
+        assert_ne!(a.event_uid(1), b.event_uid(1));
+        assert!(b.now_us() >= 5_000_000);
+        let wall = |c: &HostClock, t: i64| c.unix_ns(t) as i128;
+        // A resumed clock's host times map to the same wall time as before the restart.
+        assert!((wall(&b, 5_000_000) - wall(&a, 0)).abs() < 1_000_000_000);
     }
 }

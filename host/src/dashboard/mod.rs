@@ -49,7 +49,7 @@ use tokio::sync::{broadcast, watch};
 
 use crate::events::Event;
 use crate::fusion::FusedUpdate;
-use crate::output::json::{HealthMessage, Message, TracksMessage};
+use crate::output::json::{EventMessage, HealthMessage, Message, TracksMessage};
 use crate::output::udp::TrackTable;
 use crate::service::{HostClock, IngestReport};
 use crate::site::Site;
@@ -244,7 +244,7 @@ pub async fn feed(
                 Err(broadcast::error::RecvError::Closed) => updates_open = false,
             },
             r = events.recv(), if events_open => match r {
-                Ok(e) => hub.publish(&Message::Event((*e).clone())),
+                Ok(e) => hub.publish(&Message::Event(EventMessage::new((*e).clone(), &clock))),
                 Err(broadcast::error::RecvError::Lagged(n)) => {
                     tracing::warn!(skipped = n, "dashboard feed lost events");
                 }
@@ -277,26 +277,13 @@ pub async fn feed(
                 Err(_) => health_open = false,
             },
             _ = tick.tick() => {
-                hub.publish(&Message::Tracks(TracksMessage {
-                    site: site.name.clone(),
-                    seq,
-                    time_us: i64::try_from(clock.now_us()).unwrap_or(i64::MAX),
-                    unix_ms: unix_ms(),
-                    part: 0,
-                    parts: 1,
-                    tracks: table.current(),
-                }));
+                let now = i64::try_from(clock.now_us()).unwrap_or(i64::MAX);
+                hub.publish(&Message::Tracks(TracksMessage::at(&site.name, seq, now, &clock, table.current())));
                 seq += 1;
             }
         }
     }
     hub.close();
-}
-
-fn unix_ms() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as u64)
 }
 
 /// How the server answers.
@@ -308,6 +295,9 @@ pub struct ServeConfig {
     pub max_clients: usize,
     /// A client that accepts no message for this long is disconnected.
     pub send_timeout: Duration,
+    /// Serves `/metrics` (with the same access rules as the data) and `/healthz` (open:
+    /// it tells nothing about the ward) too.
+    pub metrics: Option<crate::metrics::Metrics>,
 }
 
 impl Default for ServeConfig {
@@ -316,6 +306,7 @@ impl Default for ServeConfig {
             token: None,
             max_clients: 64,
             send_timeout: SEND_TIMEOUT,
+            metrics: None,
         }
     }
 }
@@ -345,6 +336,8 @@ pub async fn serve(
         .route("/ws", get(ws))
         .route("/assets/app.js", get(|| asset("text/javascript", APP_JS)))
         .route("/assets/style.css", get(|| asset("text/css", STYLE_CSS)))
+        .route("/metrics", get(metrics))
+        .route("/healthz", get(healthz))
         .with_state(app);
     axum::serve(listener, router)
         .with_graceful_shutdown(async move { hub.closed().await })
@@ -451,6 +444,52 @@ async fn state(State(app): State<App>, headers: HeaderMap, Query(q): Params) -> 
     // The snapshot's messages are JSON already: join them into an array.
     let body = format!("[{}]", app.hub.snapshot().join(","));
     no_store(([(header::CONTENT_TYPE, "application/json")], body).into_response())
+}
+
+async fn metrics(State(app): State<App>, headers: HeaderMap, Query(q): Params) -> Response {
+    if let Err(r) = authorize(&app, &headers, &q) {
+        return r;
+    }
+    match &app.cfg.metrics {
+        Some(m) => no_store(
+            (
+                [(header::CONTENT_TYPE, crate::metrics::CONTENT_TYPE)],
+                m.render(),
+            )
+                .into_response(),
+        ),
+        None => refuse(StatusCode::NOT_FOUND, "no metrics on this server\n"),
+    }
+}
+
+async fn healthz(State(app): State<App>) -> Response {
+    match app
+        .cfg
+        .metrics
+        .as_ref()
+        .map(crate::metrics::Metrics::health)
+    {
+        Some(Err(why)) => refuse_owned(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!("unhealthy: {why}\n"),
+        ),
+        _ => no_store(
+            (
+                [(header::CONTENT_TYPE, "text/plain; charset=utf-8")],
+                "ok\n",
+            )
+                .into_response(),
+        ),
+    }
+}
+
+fn refuse_owned(code: StatusCode, why: String) -> Response {
+    (
+        code,
+        [(header::CONTENT_TYPE, "text/plain; charset=utf-8")],
+        why,
+    )
+        .into_response()
 }
 
 async fn asset(kind: &'static str, body: &'static str) -> Response {
@@ -565,18 +604,15 @@ async fn client(mut socket: WebSocket, hub: &Hub, timeout: Duration) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::output::json::TracksMessage;
 
     fn tracks(seq: u64) -> Message {
-        Message::Tracks(TracksMessage {
-            site: "s".into(),
+        Message::Tracks(TracksMessage::at(
+            "s",
             seq,
-            time_us: 0,
-            unix_ms: 0,
-            part: 0,
-            parts: 1,
-            tracks: Vec::new(),
-        })
+            0,
+            &HostClock::start(),
+            Vec::new(),
+        ))
     }
 
     #[test]
@@ -617,7 +653,7 @@ mod tests {
         hub.publish(&tracks(1));
         hub.publish(&tracks(2));
         for id in 1..=3 {
-            hub.publish(&Message::Event(Event {
+            let e = Event {
                 id,
                 time_us: 0,
                 track: Some(1),
@@ -628,7 +664,8 @@ mod tests {
                     down_s: 1.0,
                 },
                 evidence: Vec::new(),
-            }));
+            };
+            hub.publish(&Message::Event(EventMessage::new(e, &HostClock::start())));
         }
         let snap: Vec<serde_json::Value> = hub
             .snapshot()

@@ -4,7 +4,8 @@
 //!
 //! - `"tracks"` ([`TracksMessage`]): the people now, sent periodically; one message may be
 //!   split into `parts` datagrams, each a valid message with some of the tracks.
-//! - `"event"` ([`Event`] flattened in): one event as it is raised, with its `"kind"`.
+//! - `"event"` ([`EventMessage`]: an [`Event`] flattened in, with its wall-clock time and
+//!   an id unique across host restarts): one event as it is raised, with its `"kind"`.
 //! - `"update"` ([`UpdateMessage`]): what one fused view frame changed (the MCAP `/tracks`
 //!   channel).
 //! - `"site"` ([`SiteMessage`]): the floor plan (room, zones, units and the floor each one
@@ -13,13 +14,15 @@
 //!   dashboard and MQTT.
 //!
 //! Units: metres in the site's world frame (x, y on the floor, z up), host-clock
-//! microseconds (`*_us`, since the host started; `unix_ms` in a tracks message maps them to
-//! wall time). The field list of each type is in `host/docs/outputs.md`.
+//! microseconds (`*_us`, since the host started), with the wall-clock time beside them in
+//! events and tracks messages (`time`, RFC 3339 UTC). The field list of each type is in
+//! `host/docs/outputs.md`.
 
 use serde::{Deserialize, Serialize};
 
 use crate::events::Event;
 use crate::fusion::{FusedUpdate, Lifecycle, TrackSnapshot, TrackState};
+use crate::service::HostClock;
 use protocol::{VisibilityMask, JOINT_COUNT};
 
 /// Life state of a track, as in [`TrackState`].
@@ -202,12 +205,62 @@ pub struct TracksMessage {
     pub time_us: i64,
     /// Wall-clock time of the message, Unix milliseconds.
     pub unix_ms: u64,
+    /// The same as RFC 3339, UTC.
+    pub time: String,
     /// This datagram's part, from 0 ...
     pub part: u32,
     /// ... of this many.
     pub parts: u32,
     /// Confirmed and lost tracks (lost ones are predicted, not seen), id order.
     pub tracks: Vec<TrackJson>,
+}
+
+/// One event as the outputs send it: the pipeline's event with what a receiver needs to
+/// file it (when it happened on the wall clock, an id no other host run gives).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EventMessage {
+    /// Unique across host restarts and hosts: the run's id and the event's `id`
+    /// ([`HostClock::event_uid`]); what receivers drop duplicates by.
+    pub uid: String,
+    /// Wall-clock time of `time_us`, RFC 3339 UTC.
+    pub time: String,
+    /// The event.
+    #[serde(flatten)]
+    pub event: Event,
+}
+
+impl EventMessage {
+    /// `event` dated and named by `clock`.
+    pub fn new(event: Event, clock: &HostClock) -> Self {
+        EventMessage {
+            uid: clock.event_uid(event.id),
+            time: clock.rfc3339(event.time_us),
+            event,
+        }
+    }
+}
+
+impl TracksMessage {
+    /// The periodic message of `tracks` at host time `time_us`, dated by `clock`, as one
+    /// part.
+    pub fn at(
+        site: &str,
+        seq: u64,
+        time_us: i64,
+        clock: &HostClock,
+        tracks: Vec<TrackJson>,
+    ) -> Self {
+        TracksMessage {
+            site: site.to_string(),
+            seq,
+            time_us,
+            unix_ms: clock.unix_ms(time_us),
+            time: clock.rfc3339(time_us),
+            part: 0,
+            parts: 1,
+            tracks,
+        }
+    }
 }
 
 /// A zone on the floor plan.
@@ -370,7 +423,7 @@ pub enum Message {
     /// The people now.
     Tracks(TracksMessage),
     /// One event.
-    Event(Event),
+    Event(EventMessage),
     /// One fused update.
     Update(UpdateMessage),
     /// The floor plan.
@@ -464,18 +517,19 @@ mod tests {
                 floor: [1.0, 2.0],
             }],
         };
+        // Host time 0 at 2023-11-14T22:13:20Z.
+        let run = uuid::Uuid::from_u128(0x0123_4567_89ab_4cde_8f01_2345_6789_abcd);
+        let clock = HostClock::recorded(1_700_000_000_000_000_000, run);
         let msgs = [
             Message::Update(UpdateMessage::from(&u)),
-            Message::Event(ev),
-            Message::Tracks(TracksMessage {
-                site: "s".into(),
-                seq: 3,
-                time_us: 10,
-                unix_ms: 1_700_000_000_000,
-                part: 0,
-                parts: 1,
-                tracks: vec![TrackJson::from(&snapshot())],
-            }),
+            Message::Event(EventMessage::new(ev, &clock)),
+            Message::Tracks(TracksMessage::at(
+                "s",
+                3,
+                1_500_000,
+                &clock,
+                vec![TrackJson::from(&snapshot())],
+            )),
         ];
         for (m, ty) in msgs.iter().zip(["update", "event", "tracks"]) {
             let bytes = m.to_json();
@@ -486,6 +540,17 @@ mod tests {
         let v: serde_json::Value = serde_json::from_slice(&msgs[1].to_json()).unwrap();
         assert_eq!(v["kind"], "fall");
         assert_eq!(v["peak_speed_m_s"], 2.5);
+        assert_eq!(v["id"], 1);
+        assert_eq!(v["uid"], "01234567-89ab-4cde-8f01-23456789abcd:1");
+        assert_eq!(v["time"], "2023-11-14T22:13:20.000Z");
+        let v: serde_json::Value = serde_json::from_slice(&msgs[2].to_json()).unwrap();
+        assert_eq!(
+            (&v["unix_ms"], &v["time"]),
+            (
+                &serde_json::json!(1_700_000_001_500u64),
+                &serde_json::json!("2023-11-14T22:13:21.500Z")
+            )
+        );
         let v: serde_json::Value = serde_json::from_slice(&msgs[0].to_json()).unwrap();
         assert_eq!(v["changes"][1]["change"], "merged");
         let e = Message::from_json(br#"{"type":"tracks","seq":1}"#).unwrap_err();

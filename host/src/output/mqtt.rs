@@ -23,7 +23,7 @@
 //! yet acknowledged, and the host notices only when the socket fails (at once when the
 //! broker closes it, up to 1.5 keep-alives on a silent network). So on every reconnection
 //! the events of that last stretch ([`resend_window`]) are sent again; receivers drop
-//! duplicates by `(site, room, id, time_us)` (ids restart when the host does).
+//! duplicates by the event's `uid` (unique across host restarts).
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -33,10 +33,11 @@ use rumqttc::{AsyncClient, Event as MqttEvent, LastWill, MqttOptions, Packet, Qo
 use serde::{Deserialize, Serialize};
 use tokio::sync::{broadcast, watch};
 
-use super::json::{HealthMessage, Message, TracksMessage, UnitHealthJson};
+use super::json::{EventMessage, HealthMessage, Message, TracksMessage, UnitHealthJson};
 use super::udp::{encode_event, TrackTable};
 use crate::events::Event;
 use crate::fusion::FusedUpdate;
+use crate::metrics::OutputMetrics;
 use crate::service::{HostClock, IngestReport};
 use crate::site::{MqttSettings, Site};
 
@@ -285,6 +286,7 @@ pub async fn run(
     mut events: broadcast::Receiver<Arc<Event>>,
     mut health: watch::Receiver<IngestReport>,
     clock: HostClock,
+    metrics: OutputMetrics,
 ) -> Result<MqttStats, MqttError> {
     let opts = options(&settings, &site.name)?;
     let topics = Topics::new(&settings, &site.name);
@@ -302,6 +304,7 @@ pub async fn run(
     let mut out = Publisher {
         client,
         stats: MqttStats::default(),
+        metrics,
     };
     let mut table = TrackTable::default();
     let mut backlog: VecDeque<Arc<Event>> = VecDeque::new();
@@ -319,7 +322,7 @@ pub async fn run(
     health_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut seq = 0u64;
     let (mut updates_open, mut events_open, mut health_open) = (true, true, true);
-    let event_payload = |e: &Event| encode_event(e, MAX_PAYLOAD);
+    let event_payload = |e: &Event| encode_event(e, &clock, MAX_PAYLOAD);
     let health_payloads = |r: &IngestReport| {
         let h = HealthMessage::new(&site, r);
         let now = unix_ms();
@@ -340,6 +343,10 @@ pub async fn run(
     };
     while updates_open || events_open {
         let online = conn.borrow().is_some();
+        out.metrics.connected.set(i64::from(online));
+        out.metrics
+            .backlog
+            .set(i64::try_from(backlog.len()).unwrap_or(i64::MAX));
         tokio::select! {
             r = updates.recv(), if updates_open => match r {
                 Ok(u) => table.apply(&u),
@@ -362,6 +369,7 @@ pub async fn run(
                     if backlog.len() > EVENT_BACKLOG {
                         backlog.pop_front();
                         backlog_dropped += 1;
+                        out.metrics.dropped.inc();
                     }
                 }
                 Err(broadcast::error::RecvError::Lagged(n)) => {
@@ -409,15 +417,8 @@ pub async fn run(
             }
             _ = tracks_tick.tick() => {
                 if online {
-                    let m = Message::Tracks(TracksMessage {
-                        site: site.name.clone(),
-                        seq,
-                        time_us: i64::try_from(clock.now_us()).unwrap_or(i64::MAX),
-                        unix_ms: unix_ms(),
-                        part: 0,
-                        parts: 1,
-                        tracks: table.current(),
-                    });
+                    let now = i64::try_from(clock.now_us()).unwrap_or(i64::MAX);
+                    let m = Message::Tracks(TracksMessage::at(&site.name, seq, now, &clock, table.current()));
                     out.publish(topics.tracks(), settings.qos_tracks, false, m.to_json());
                 }
                 // Counted whether sent or not: a gap in seq shows what a subscriber missed.
@@ -456,14 +457,21 @@ pub async fn run(
 struct Publisher {
     client: AsyncClient,
     stats: MqttStats,
+    metrics: OutputMetrics,
 }
 
 impl Publisher {
     /// Hands one message to the client without waiting: a full queue drops it.
     fn publish(&mut self, topic: String, q: u8, retain: bool, payload: Vec<u8>) {
         match self.client.try_publish(topic, qos(q), retain, payload) {
-            Ok(()) => self.stats.published += 1,
-            Err(_) => self.stats.dropped += 1,
+            Ok(()) => {
+                self.stats.published += 1;
+                self.metrics.delivered.inc();
+            }
+            Err(_) => {
+                self.stats.dropped += 1;
+                self.metrics.dropped.inc();
+            }
         }
     }
 }
@@ -476,7 +484,7 @@ pub enum Received {
     /// `.../tracks`.
     Tracks(TracksMessage),
     /// `.../events/<kind>`.
-    Event(Box<Event>),
+    Event(Box<EventMessage>),
     /// `.../health`.
     Health(HealthMessage),
     /// `.../units/<id>/health`.
@@ -496,7 +504,9 @@ impl Topics {
                 _ => None,
             },
             ["events", kind] => match msg()? {
-                Message::Event(e) if e.kind.name() == *kind => Some(Received::Event(Box::new(e))),
+                Message::Event(e) if e.event.kind.name() == *kind => {
+                    Some(Received::Event(Box::new(e)))
+                }
                 _ => None,
             },
             ["health"] => match msg()? {

@@ -18,9 +18,10 @@ use std::time::Duration;
 use tokio::net::UdpSocket;
 use tokio::sync::broadcast;
 
-use super::json::{Message, State, TrackJson, TracksMessage};
+use super::json::{EventMessage, Message, State, TrackJson, TracksMessage};
 use crate::events::Event;
 use crate::fusion::{FusedUpdate, Lifecycle, TrackState};
+use crate::metrics::OutputMetrics;
 use crate::service::HostClock;
 
 /// Where and how often.
@@ -90,19 +91,15 @@ pub fn encode_tracks(
     site: &str,
     seq: u64,
     time_us: i64,
-    unix_ms: u64,
+    clock: &HostClock,
     tracks: &[TrackJson],
     max: usize,
 ) -> Vec<Vec<u8>> {
     let msg = |part: u32, parts: u32, tracks: Vec<TrackJson>| {
         Message::Tracks(TracksMessage {
-            site: site.to_string(),
-            seq,
-            time_us,
-            unix_ms,
             part,
             parts,
-            tracks,
+            ..TracksMessage::at(site, seq, time_us, clock, tracks)
         })
     };
     // The envelope's size with the widest part numbers, then tracks packed greedily.
@@ -129,18 +126,19 @@ pub fn encode_tracks(
 }
 
 /// Encodes one event as a datagram of at most `max` bytes, thinning its evidence if needed.
-pub fn encode_event(e: &Event, max: usize) -> Vec<u8> {
-    let mut e = e.clone();
+pub fn encode_event(e: &Event, clock: &HostClock, max: usize) -> Vec<u8> {
+    let mut m = EventMessage::new(e.clone(), clock);
     loop {
-        let bytes = Message::Event(e.clone()).to_json();
-        if bytes.len() <= max || e.evidence.is_empty() {
+        let bytes = Message::Event(m.clone()).to_json();
+        let evidence = &mut m.event.evidence;
+        if bytes.len() <= max || evidence.is_empty() {
             return bytes;
         }
-        let last = e.evidence.pop();
-        e.evidence = e.evidence.into_iter().step_by(2).collect();
-        e.evidence.extend(last);
-        if e.evidence.len() == 1 && Message::Event(e.clone()).to_json().len() > max {
-            e.evidence.clear();
+        let last = evidence.pop();
+        *evidence = evidence.drain(..).step_by(2).collect();
+        evidence.extend(last);
+        if evidence.len() == 1 && Message::Event(m.clone()).to_json().len() > max {
+            m.event.evidence.clear();
         }
     }
 }
@@ -153,6 +151,7 @@ pub async fn run(
     mut updates: broadcast::Receiver<Arc<FusedUpdate>>,
     mut events: broadcast::Receiver<Arc<Event>>,
     clock: HostClock,
+    metrics: OutputMetrics,
 ) {
     let _ = socket.set_broadcast(true);
     let mut table = TrackTable::default();
@@ -173,27 +172,27 @@ pub async fn run(
                 Err(broadcast::error::RecvError::Closed) => updates_open = false,
             },
             r = events.recv(), if events_open => match r {
-                Ok(e) => out.push(encode_event(&e, cfg.max_datagram)),
+                Ok(e) => out.push(encode_event(&e, &clock, cfg.max_datagram)),
                 Err(broadcast::error::RecvError::Lagged(n)) => {
                     tracing::warn!(skipped = n, "JSON output lost events");
                 }
                 Err(broadcast::error::RecvError::Closed) => events_open = false,
             },
             _ = tick.tick() => {
-                let unix_ms = std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0, |d| d.as_millis() as u64);
                 let now = i64::try_from(clock.now_us()).unwrap_or(i64::MAX);
-                out.extend(encode_tracks(&cfg.site, seq, now, unix_ms, &table.current(), cfg.max_datagram));
+                out.extend(encode_tracks(&cfg.site, seq, now, &clock, &table.current(), cfg.max_datagram));
                 seq += 1;
             }
         }
         for d in out.drain(..) {
             if let Err(e) = socket.send_to(&d, cfg.target).await {
                 errors += 1;
+                metrics.failed.inc();
                 if errors % 100 == 1 {
                     tracing::warn!(target = %cfg.target, cause = %e, "JSON output send failed");
                 }
+            } else {
+                metrics.delivered.inc();
             }
         }
     }
@@ -242,7 +241,8 @@ mod tests {
         let tracks: Vec<TrackJson> = (1..=30)
             .map(|i| TrackJson::from(&track(i)).rounded())
             .collect();
-        let grams = encode_tracks("ward", 7, 99, 1, &tracks, 4096);
+        let clock = HostClock::start();
+        let grams = encode_tracks("ward", 7, 99, &clock, &tracks, 4096);
         assert!(grams.len() > 1);
         let mut ids = Vec::new();
         for (i, g) in grams.iter().enumerate() {
@@ -255,7 +255,7 @@ mod tests {
         }
         assert_eq!(ids, (1..=30).collect::<Vec<_>>());
         // Nobody there: one message with an empty list, the heartbeat.
-        let empty = encode_tracks("ward", 8, 99, 1, &[], 4096);
+        let empty = encode_tracks("ward", 8, 99, &clock, &[], 4096);
         assert_eq!(empty.len(), 1);
     }
 
@@ -280,11 +280,16 @@ mod tests {
                 })
                 .collect(),
         };
-        let d = encode_event(&e, 8192);
+        let clock = HostClock::start();
+        let d = encode_event(&e, &clock, 8192);
         assert!(d.len() <= 8192);
-        let Message::Event(back) = Message::from_json(&d).unwrap() else {
+        let Message::Event(EventMessage {
+            event: back, uid, ..
+        }) = Message::from_json(&d).unwrap()
+        else {
             panic!("not an event");
         };
+        assert_eq!(uid, clock.event_uid(1));
         assert!(back.evidence.len() > 10 && back.evidence.len() < 500);
         assert_eq!(back.evidence.last().unwrap().t_us, 499 * 100_000);
     }

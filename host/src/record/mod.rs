@@ -72,6 +72,23 @@ pub struct SessionMessage {
     pub started_unix_ns: u64,
     /// This file's place in the session's series, from 0.
     pub file_index: u32,
+    /// The host run's id ([`crate::service::HostClock::run_id`]): with an event's `id`, its
+    /// `uid` in the outputs. Absent in recordings made before hosts had one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run_id: Option<String>,
+}
+
+impl SessionMessage {
+    /// The clock of the recorded run: host time 0 and the run's id (nil when the recording
+    /// has none), so a replay dates and names its output as the live host did.
+    pub fn clock(&self) -> crate::service::HostClock {
+        let run = self
+            .run_id
+            .as_deref()
+            .and_then(|r| uuid::Uuid::parse_str(r).ok())
+            .unwrap_or_default();
+        crate::service::HostClock::recorded(self.started_unix_ns, run)
+    }
 }
 
 /// One person of a recorded frame: exactly what the unit sent.
@@ -205,7 +222,7 @@ pub struct SiteMessage {
 
 /// JSON Schemas of the channels, for Foxglove's message views.
 mod schema {
-    pub const SESSION: &str = r#"{"title":"ceiling_pose.Session","type":"object","properties":{"format":{"type":"string"},"host_version":{"type":"string"},"site_name":{"type":"string"},"site_toml":{"type":"string"},"started_unix_ns":{"type":"integer"},"file_index":{"type":"integer"}}}"#;
+    pub const SESSION: &str = r#"{"title":"ceiling_pose.Session","type":"object","properties":{"format":{"type":"string"},"host_version":{"type":"string"},"site_name":{"type":"string"},"site_toml":{"type":"string"},"started_unix_ns":{"type":"integer"},"file_index":{"type":"integer"},"run_id":{"type":"string"}}}"#;
     pub const FRAME: &str = r#"{"title":"ceiling_pose.Frame","type":"object","properties":{"unit":{"type":"integer"},"epoch":{"type":"integer"},"seq":{"type":"integer"},"capture_us":{"type":"integer"},"arrival_us":{"type":"integer"},"unit_capture_us":{"type":"integer"},"latency_us":{"type":"integer"},"people":{"type":"array","items":{"type":"object","properties":{"index":{"type":"integer"},"joints_mm":{"type":"array","items":{"type":"array","items":{"type":"integer"}}},"visible":{"type":"integer"},"confidence":{"type":"array","items":{"type":"integer"}},"score":{"type":"integer"}}}}}}"#;
     pub const TICK: &str = r#"{"title":"ceiling_pose.Tick","type":"object","properties":{"time_us":{"type":"integer"}}}"#;
     pub const UPDATE: &str = r#"{"title":"ceiling_pose.Update","type":"object","properties":{"time_us":{"type":"integer"},"unit":{"type":["integer","null"]},"tracks":{"type":"array","items":{"type":"object","properties":{"id":{"type":"integer"},"state":{"type":"string"},"time_us":{"type":"integer"},"position":{"type":"array","items":{"type":"number"}},"velocity":{"type":"array","items":{"type":"number"}},"joints":{"type":"array","items":{"type":"array","items":{"type":"number"}}},"sigma_m":{"type":"array","items":{"type":"number"}},"observed":{"type":"integer"},"units":{"type":"array","items":{"type":"integer"}},"hits":{"type":"integer"}}}},"changes":{"type":"array","items":{"type":"object","properties":{"change":{"type":"string"},"track":{"type":"integer"},"from":{"type":"integer"},"into":{"type":"integer"}}}}}}"#;
@@ -231,6 +248,8 @@ pub struct RecordConfig {
     /// When a file is closed, the oldest files of this prefix in the directory are deleted
     /// until all of them together take at most this many bytes (`None`: keep everything).
     pub max_total_bytes: Option<u64>,
+    /// The host run's id, recorded in every `/session` message.
+    pub run_id: Option<uuid::Uuid>,
 }
 
 impl RecordConfig {
@@ -257,6 +276,7 @@ impl RecordConfig {
             max_file_age: Duration::from_secs(3600),
             flush_every: Duration::from_secs(1),
             max_total_bytes: None,
+            run_id: None,
         }
     }
 }
@@ -360,7 +380,7 @@ impl Recorder {
             source,
         })?;
         let mut r = Recorder {
-            cfg,
+            cfg: cfg.clone(),
             session: SessionMessage {
                 format: FORMAT.to_string(),
                 host_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -368,6 +388,7 @@ impl Recorder {
                 site_toml: site_toml.to_string(),
                 started_unix_ns,
                 file_index: 0,
+                run_id: cfg.run_id.map(|r| r.to_string()),
             },
             file: None,
             next_index: 0,

@@ -100,6 +100,7 @@ fn tracks(seq: u64, n: usize) -> Message {
         seq,
         time_us: 0,
         unix_ms: 0,
+        time: "1970-01-01T00:00:00.000Z".into(),
         part: 0,
         parts: 1,
         tracks: (0..n as u64)
@@ -390,7 +391,7 @@ async fn a_real_browser_shows_the_people_the_fall_and_the_units() {
             .collect();
         let has_fall = msgs
             .iter()
-            .any(|m| matches!(m, Message::Event(e) if e.id == fall.id));
+            .any(|m| matches!(m, Message::Event(e) if e.event.id == fall.id));
         let ids: Vec<u64> = msgs
             .iter()
             .find_map(|m| match m {
@@ -548,13 +549,20 @@ fn host_run_refuses_an_open_dashboard_without_a_token_and_serves_on_loopback() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("at least 16"));
     assert!(!out.status.success(), "an empty token file is no token");
 
-    // On loopback it serves the floor plan of the site file, and stops cleanly on SIGTERM.
+    // On loopback it serves the floor plan of the site file, its metrics and health (also
+    // on their own listener), and stops cleanly on SIGTERM.
     let port = common::live::free_port();
-    let mut child = run(&["--dashboard", &format!("127.0.0.1:{port}")])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let metrics_port = common::live::free_port();
+    let mut child = run(&[
+        "--dashboard",
+        &format!("127.0.0.1:{port}"),
+        "--metrics",
+        &format!("127.0.0.1:{metrics_port}"),
+    ])
+    .stdout(Stdio::null())
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
     let deadline = Instant::now() + Duration::from_secs(30);
     let state = loop {
         if let Some((200, body)) = get_blocking(port, "/state.json") {
@@ -567,6 +575,15 @@ fn host_run_refuses_an_open_dashboard_without_a_token_and_serves_on_loopback() {
     assert_eq!(v[0]["type"], "site");
     assert_eq!(v[0]["site"], "ward-3-east");
     assert_eq!(v[0]["units"].as_array().unwrap().len(), 3);
+    for p in [port, metrics_port] {
+        assert_eq!(get_blocking(p, "/healthz"), Some((200, "ok\n".into())));
+        let (code, text) = get_blocking(p, "/metrics").unwrap();
+        assert_eq!(code, 200);
+        assert!(
+            text.contains("ceiling_pose_host_info{") && text.contains("site=\"ward-3-east\""),
+            "{text}"
+        );
+    }
     let _ = Command::new("kill")
         .arg("-TERM")
         .arg(child.id().to_string())

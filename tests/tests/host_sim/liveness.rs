@@ -173,7 +173,7 @@ async fn a_silent_unit_raises_unit_offline_within_5_s_recorded_and_cleared_when_
         ["unit_offline", "unit_online", "unit_rebooted"]
     );
     // Replayed, the recording raises the same events.
-    let report = host::replay::replay(&stats.files, Some(&site), |_| {}).unwrap();
+    let report = host::replay::replay(&stats.files, Some(&site), |_, _| {}).unwrap();
     assert_eq!(report.unit_changes, 3);
     assert_eq!(report.events_differing, 0, "{:?}", report.first_difference);
 }

@@ -10,6 +10,7 @@ mod e2e;
 mod events;
 mod key_reload;
 mod liveness;
+mod metrics;
 mod mqtt;
 mod record;
 mod restart;

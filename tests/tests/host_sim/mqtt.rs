@@ -253,13 +253,16 @@ async fn a_real_broker_gets_tracks_events_and_health_across_a_restart() {
     assert_eq!(topics.base(), "ceiling-pose/events-test/bay-1");
     let outputs = Outputs::new(1 << 16);
     outputs.health.send_replace(health(1_000_000));
+    let clock = HostClock::start();
+    let metrics = host::metrics::Metrics::new(&site.name, clock);
     let host = tokio::spawn(mqtt::run(
         site.clone(),
         settings.clone(),
         outputs.updates.subscribe(),
         outputs.events.subscribe(),
         outputs.health.subscribe(),
-        HostClock::start(),
+        clock,
+        metrics.output("mqtt"),
     ));
 
     // Connected: online, every unit's health on its own topic, tracks (nobody yet).
@@ -296,7 +299,7 @@ async fn a_real_broker_gets_tracks_events_and_health_across_a_restart() {
         .unwrap();
     play(&outputs, &steps[..split]).await;
     until(&mut rx, &topics, "the aisle entry", |r, _| {
-        matches!(r, Received::Event(e) if e.kind.name() == "zone_entered" && e.zone.as_deref() == Some("aisle"))
+        matches!(r, Received::Event(e) if e.event.kind.name() == "zone_entered" && e.event.zone.as_deref() == Some("aisle"))
     })
     .await;
     let before = until(
@@ -330,7 +333,7 @@ async fn a_real_broker_gets_tracks_events_and_health_across_a_restart() {
         })
         .await;
         match r {
-            Received::Event(e) if e.kind.name() == "fall" => falls.push(e),
+            Received::Event(e) if e.event.kind.name() == "fall" => falls.push(e),
             Received::Tracks(t)
                 if t.seq > before.seq && t.tracks.iter().any(|p| Some(p.id) == fall.track) =>
             {
@@ -339,13 +342,12 @@ async fn a_real_broker_gets_tracks_events_and_health_across_a_restart() {
             _ => {}
         }
     }
-    assert!(
-        falls
-            .iter()
-            .all(|e| e.id == fall.id && e.track == fall.track),
-        "{falls:?}"
-    );
-    assert_eq!(*falls[0], fall);
+    // Sent again after the reconnection, the fall is the same message: the same uid, the
+    // same wall-clock time, which receivers drop duplicates by.
+    assert!(falls.iter().all(|e| **e == *falls[0]), "{falls:?}");
+    assert_eq!(falls[0].event, fall);
+    assert_eq!(falls[0].uid, clock.event_uid(fall.id));
+    assert_eq!(falls[0].time, clock.rfc3339(fall.time_us));
     let fresh = fresh.unwrap();
     assert_eq!(fresh.tracks.len(), 2, "{fresh:?}");
 
@@ -382,6 +384,7 @@ async fn a_real_broker_gets_tracks_events_and_health_across_a_restart() {
         outputs_b.events.subscribe(),
         outputs_b.health.subscribe(),
         HostClock::start(),
+        host::metrics::OutputMetrics::detached(),
     ));
     until(&mut rx, &topics_b, "bay-2 online", |r, _| {
         is_status(r, "online", None)
@@ -406,6 +409,12 @@ async fn a_real_broker_gets_tracks_events_and_health_across_a_restart() {
     .await;
     assert_eq!(stats.connections, 2, "{stats:?}");
     assert!(stats.published > 20, "{stats:?}");
+    // The output's metrics say the same.
+    let o = metrics.output("mqtt");
+    assert_eq!(
+        (o.delivered.get(), o.dropped.get(), o.backlog.get()),
+        (stats.published, stats.dropped, 0)
+    );
     sub.abort();
     drop(broker);
     drop(outputs_b);

@@ -72,7 +72,7 @@ fn a_recording_replays_to_the_same_tracks_and_events() {
     assert!(events.iter().any(|e| e.kind.name() == "fall"));
     assert!(events.iter().any(|e| e.kind.name() == "zone_exited"));
 
-    let r = replay(&stats.files, None, |_| {}).unwrap();
+    let r = replay(&stats.files, None, |_, _| {}).unwrap();
     assert_eq!(r.sessions, 1);
     assert!(r.notes.is_empty(), "{:?}", r.notes);
     assert_eq!(r.updates, (updates, updates));
@@ -91,7 +91,7 @@ fn a_recording_replays_to_the_same_tracks_and_events() {
     // Another site file (no zones) replays the same tracks but other events, and says so.
     let mut bare = site.clone();
     bare.zones.clear();
-    let r = replay(&stats.files, Some(&bare), |_| {}).unwrap();
+    let r = replay(&stats.files, Some(&bare), |_, _| {}).unwrap();
     assert_eq!(r.updates_differing, 0);
     assert!(r.events_differing > 0 || r.events.0 != r.events.1);
     assert!(!r.same() || r.events.0 != r.events.1);
@@ -109,7 +109,7 @@ fn reading_refuses_what_is_not_a_recording_naming_the_file() {
         .unwrap_err();
     assert!(e.to_string().contains("junk.mcap"), "{e}");
     let missing = dir.join("missing.mcap");
-    let e = replay(&[missing], None, |_| {}).unwrap_err();
+    let e = replay(&[missing], None, |_, _| {}).unwrap_err();
     assert!(e.to_string().contains("missing.mcap"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -265,7 +265,7 @@ fn a_killed_host_leaves_a_readable_recording() {
     );
     assert!(
         grams.iter().any(|m| matches!(m, Message::Event(e)
-            if e.kind.name() == "zone_entered" && e.zone.as_deref() == Some("middle"))),
+            if e.event.kind.name() == "zone_entered" && e.event.zone.as_deref() == Some("middle"))),
         "no zone entry on the JSON stream"
     );
 

@@ -61,7 +61,7 @@ fn recorded(dir: &Path) -> Recorded {
             _ => {}
         }
     }
-    let report = host::replay::replay(&files, None, |_| {}).unwrap();
+    let report = host::replay::replay(&files, None, |_, _| {}).unwrap();
     assert!(report.same(), "{:?}", report.first_difference);
     Recorded {
         ids,

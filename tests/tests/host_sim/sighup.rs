@@ -187,7 +187,7 @@ async fn sighup_refuses_a_bad_site_file_then_reloads_keys_and_site_keeping_the_t
             .any(|(z, t)| z.as_deref() == Some("nurse-station") && *t >= reload_us),
         "the new zone works: {entered:?}"
     );
-    let report = host::replay::replay(&files, None, |_| {}).unwrap();
+    let report = host::replay::replay(&files, None, |_, _| {}).unwrap();
     assert_eq!(report.site_reloads, 1);
     assert!(report.same(), "{:?}", report.first_difference);
 }

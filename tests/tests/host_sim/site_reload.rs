@@ -107,7 +107,7 @@ fn a_site_reload_keeps_tracks_and_zone_members_and_replays_the_same() {
     assert!(dwell[0].time_us < reload_us, "{dwell:#?}");
 
     let files = rec.finish().files;
-    let report = host::replay::replay(&files, None, |_| {}).unwrap();
+    let report = host::replay::replay(&files, None, |_, _| {}).unwrap();
     assert_eq!(report.site_reloads, 1);
     assert!(report.same(), "{:?}", report.first_difference);
     assert_eq!(report.events.1 as usize, events.len());

@@ -57,7 +57,7 @@ pub fn recorded_fall_scene(dir: &Path, seconds: f64) -> (Site, String, Vec<Step>
     }
     let files = rec.finish().files;
     let mut steps = Vec::new();
-    let report = host::replay::replay(&files, None, |s| steps.push(s.clone())).unwrap();
+    let report = host::replay::replay(&files, None, |_, s| steps.push(s.clone())).unwrap();
     assert!(report.same(), "{:?}", report.first_difference);
     (site, text, steps)
 }
