@@ -661,6 +661,24 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             }
             None => None,
         };
+        // Every event POSTed to the site file's webhooks, through outboxes in the state
+        // directory (what an earlier run left undelivered goes first).
+        let hooks = host::output::webhook::receivers(
+            &site.webhooks,
+            &state_dir.join("webhook-outbox"),
+            Some(&metrics),
+        )?;
+        let webhooks = (!hooks.is_empty()).then(|| {
+            for h in &site.webhooks {
+                tracing::info!(webhook = %h.name, url = %h.url, kinds = ?h.kinds, "webhook output");
+            }
+            tokio::spawn(host::output::webhook::run(
+                hooks,
+                outputs.events.subscribe(),
+                clock,
+                std::time::Duration::from_secs(3),
+            ))
+        });
         let mqtt = match (&site.mqtt, no_mqtt) {
             (Some(settings), false) => Some(tokio::spawn(host::output::mqtt::run(
                 site.clone(),
@@ -792,6 +810,11 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             let _ = feed.await;
             if let Ok(Err(e)) = server.await {
                 tracing::warn!(cause = %e, "dashboard server failed");
+            }
+        }
+        if let Some(w) = webhooks {
+            for s in w.await.unwrap_or_default() {
+                tracing::info!(webhook = %s.name, pending = s.pending, "webhook output closed");
             }
         }
         if let Some(m) = mqtt {

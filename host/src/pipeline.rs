@@ -180,6 +180,7 @@ impl From<Fusion> for Pipeline {
             zones: Vec::new(),
             events: Default::default(),
             mqtt: None,
+            webhooks: Vec::new(),
         };
         Pipeline {
             fusion,

@@ -84,6 +84,53 @@ pub struct Site {
     pub events: EventSettings,
     /// Where to publish tracks, events and unit health (`[mqtt]`), if anywhere.
     pub mqtt: Option<MqttSettings>,
+    /// Where to POST events (`[[webhook]]`), in file order.
+    pub webhooks: Vec<WebhookSettings>,
+}
+
+/// One webhook receiver (`[[webhook]]`) of [`crate::output::webhook`]: the events of some
+/// kinds POSTed to one URL, signed with a shared secret. `name`, `url` and `secret_file`
+/// are required.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WebhookSettings {
+    /// The receiver's name, unique in the site file: its outbox folder, its label in the
+    /// logs and metrics (letters, digits, `-`, `_`).
+    pub name: String,
+    /// `http://...` or `https://...`.
+    pub url: String,
+    /// The event kinds it gets (`fall`, `bed_exit`, ...); empty or absent: every kind.
+    #[serde(default)]
+    pub kinds: Vec<String>,
+    /// A file whose first line is the HMAC-SHA256 key (at least 16 bytes). Never the key
+    /// itself: the site file is recorded into every MCAP file. Relative to the site file.
+    pub secret_file: PathBuf,
+    /// A PEM file of CA certificates trusted for `https` besides the system's. Relative to
+    /// the site file.
+    #[serde(default)]
+    pub ca_file: Option<PathBuf>,
+    /// How long one attempt may take, seconds.
+    #[serde(default = "webhook_defaults::timeout_s")]
+    pub timeout_s: f64,
+    /// Longest wait between attempts, seconds (waits double from 1 s).
+    #[serde(default = "webhook_defaults::retry_max_s")]
+    pub retry_max_s: f64,
+    /// An event still undelivered this long after it was raised is moved to the outbox's
+    /// `failed/` folder (kept, logged and counted, no longer tried), hours.
+    #[serde(default = "webhook_defaults::give_up_after_h")]
+    pub give_up_after_h: f64,
+}
+
+mod webhook_defaults {
+    pub fn timeout_s() -> f64 {
+        10.0
+    }
+    pub fn retry_max_s() -> f64 {
+        300.0
+    }
+    pub fn give_up_after_h() -> f64 {
+        72.0
+    }
 }
 
 /// The MQTT output (`[mqtt]`): the broker and the topic layout of
@@ -431,13 +478,18 @@ impl Site {
             key,
             message,
         })?;
-        // The password file sits next to the site file unless its path says otherwise.
-        if let Some(m) = site.mqtt.as_mut() {
-            if let (Some(f), Some(dir)) = (m.password_file.as_mut(), path.parent()) {
-                if f.is_relative() {
-                    *f = dir.join(&*f);
-                }
+        // Secret files sit next to the site file unless their paths say otherwise.
+        let beside = |f: &mut PathBuf| {
+            if let (true, Some(dir)) = (f.is_relative(), path.parent()) {
+                *f = dir.join(&*f);
             }
+        };
+        if let Some(m) = site.mqtt.as_mut() {
+            m.password_file.as_mut().map(beside);
+        }
+        for w in &mut site.webhooks {
+            beside(&mut w.secret_file);
+            w.ca_file.as_mut().map(beside);
         }
         Ok(site)
     }
@@ -456,6 +508,8 @@ struct RawSite {
     events: EventSettings,
     #[serde(default)]
     mqtt: Option<MqttSettings>,
+    #[serde(default)]
+    webhook: Vec<WebhookSettings>,
 }
 
 #[derive(Deserialize)]
@@ -660,9 +714,11 @@ impl RawSite {
         if let Some(m) = &self.mqtt {
             check_mqtt(m, &self.name)?;
         }
+        check_webhooks(&self.webhook)?;
         Ok(Site {
             events,
             mqtt: self.mqtt,
+            webhooks: self.webhook,
             name: self.name,
             room: Room {
                 outline,
@@ -714,6 +770,55 @@ fn check_mqtt(m: &MqttSettings, site: &str) -> Check<()> {
     positive("mqtt.reconnect_max_s".into(), Some(m.reconnect_max_s))?;
     if m.keep_alive_s < 5 {
         return bad("mqtt.keep_alive_s", "must be at least 5 s");
+    }
+    Ok(())
+}
+
+/// Checks `[[webhook]]`: unique names usable as folder names, an http(s) URL, known event
+/// kinds, positive times.
+fn check_webhooks(hooks: &[WebhookSettings]) -> Check<()> {
+    let mut names = std::collections::BTreeSet::new();
+    for (i, w) in hooks.iter().enumerate() {
+        let k = |f: &str| format!("webhook[{i}].{f}");
+        let ok_name = !w.name.is_empty()
+            && w.name.len() <= 64
+            && w.name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !ok_name {
+            return bad(
+                k("name"),
+                format!("{:?}: 1-64 letters, digits, - or _", w.name),
+            );
+        }
+        if !names.insert(w.name.as_str()) {
+            return bad(k("name"), format!("{:?} is used twice", w.name));
+        }
+        let scheme_ok = ["http://", "https://"].iter().any(|p| {
+            w.url
+                .get(..p.len())
+                .is_some_and(|s| s.eq_ignore_ascii_case(p))
+        });
+        if !scheme_ok || w.url.len() < 10 || w.url.contains(char::is_whitespace) {
+            return bad(
+                k("url"),
+                format!("{:?} is no http:// or https:// URL", w.url),
+            );
+        }
+        for kind in &w.kinds {
+            if !crate::events::EventKind::NAMES.contains(&kind.as_str()) {
+                return bad(
+                    k("kinds"),
+                    format!(
+                        "no event kind {kind:?} (kinds: {})",
+                        crate::events::EventKind::NAMES.join(", ")
+                    ),
+                );
+            }
+        }
+        positive(k("timeout_s"), Some(w.timeout_s))?;
+        positive(k("retry_max_s"), Some(w.retry_max_s))?;
+        positive(k("give_up_after_h"), Some(w.give_up_after_h))?;
     }
     Ok(())
 }

@@ -169,6 +169,23 @@ pub enum EventKind {
 }
 
 impl EventKind {
+    /// Every kind's [`EventKind::name`].
+    pub const NAMES: [&'static str; 13] = [
+        "zone_entered",
+        "zone_exited",
+        "dwell_exceeded",
+        "occupancy_exceeded",
+        "line_crossed",
+        "fall",
+        "fall_cleared",
+        "bed_exit",
+        "unit_offline",
+        "unit_online",
+        "sensor_fault",
+        "sensor_recovered",
+        "unit_rebooted",
+    ];
+
     /// Short snake-case name, as in the JSON.
     pub const fn name(&self) -> &'static str {
         match self {

@@ -17,3 +17,4 @@ mod restart;
 mod scenes;
 mod sighup;
 mod site_reload;
+mod webhook;

@@ -99,5 +99,6 @@ fn room_site(
         zones: Vec::new(),
         events: Default::default(),
         mqtt: None,
+        webhooks: Vec::new(),
     }
 }
