@@ -185,6 +185,20 @@ pub struct MqttSettings {
     /// is recorded into every MCAP file. A relative path is relative to the site file.
     #[serde(default)]
     pub password_file: Option<PathBuf>,
+    /// TLS to the broker (rustls; the broker's TLS port is usually 8883).
+    #[serde(default)]
+    pub tls: bool,
+    /// PEM file of the CAs that may sign the broker's certificate; none: the system's CA
+    /// store. Relative to the site file.
+    #[serde(default)]
+    pub ca_file: Option<PathBuf>,
+    /// PEM file of the host's client certificate (chain), for brokers that require one;
+    /// with `client_key_file`. Relative to the site file.
+    #[serde(default)]
+    pub client_cert_file: Option<PathBuf>,
+    /// PEM file of the client certificate's private key. Relative to the site file.
+    #[serde(default)]
+    pub client_key_file: Option<PathBuf>,
 }
 
 impl MqttSettings {
@@ -485,7 +499,14 @@ impl Site {
             }
         };
         if let Some(m) = site.mqtt.as_mut() {
-            m.password_file.as_mut().map(beside);
+            for f in [
+                &mut m.password_file,
+                &mut m.ca_file,
+                &mut m.client_cert_file,
+                &mut m.client_key_file,
+            ] {
+                f.as_mut().map(beside);
+            }
         }
         for w in &mut site.webhooks {
             beside(&mut w.secret_file);
@@ -770,6 +791,20 @@ fn check_mqtt(m: &MqttSettings, site: &str) -> Check<()> {
     positive("mqtt.reconnect_max_s".into(), Some(m.reconnect_max_s))?;
     if m.keep_alive_s < 5 {
         return bad("mqtt.keep_alive_s", "must be at least 5 s");
+    }
+    let files = [
+        ("mqtt.ca_file", m.ca_file.is_some()),
+        ("mqtt.client_cert_file", m.client_cert_file.is_some()),
+        ("mqtt.client_key_file", m.client_key_file.is_some()),
+    ];
+    if let (false, Some((key, _))) = (m.tls, files.iter().find(|(_, set)| *set)) {
+        return bad(*key, "needs tls = true");
+    }
+    if m.client_cert_file.is_some() != m.client_key_file.is_some() {
+        return bad(
+            "mqtt.client_key_file",
+            "client_cert_file and client_key_file go together",
+        );
     }
     Ok(())
 }

@@ -11,7 +11,9 @@
 //! | `.../health` | a `health` message (ingest counters, every unit) | `qos_health` | yes |
 //! | `.../units/<unit id>/health` | one unit's health ([`UnitHealthPayload`]) | `qos_health` | yes |
 //!
-//! This module owns the topic layout, the payloads and the connection: one task drives
+//! This module owns the topic layout, the payloads and the connection (TCP, or TLS with
+//! rustls: the broker checked against `ca_file` or the system's CAs, an optional client
+//! certificate): one task drives
 //! rumqttc's event loop and reconnects by itself (waits doubling from 0.5 s to
 //! `reconnect_max_s`); the publishing loop never waits for the broker. While the broker is
 //! away, tracks are dropped (the next ones supersede them), events are kept (the newest
@@ -64,6 +66,91 @@ pub enum MqttError {
         /// Why.
         source: std::io::Error,
     },
+    /// A TLS file (CA, client certificate or key) could not be read or used.
+    #[error("mqtt.{key} {}: {why}", path.display())]
+    Tls {
+        /// The site file's key.
+        key: &'static str,
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        why: String,
+    },
+    /// No CA to check the broker against: no `ca_file` and an empty system store.
+    #[error("mqtt.tls: no ca_file and no CA certificates in the system store")]
+    NoRoots,
+}
+
+/// The rustls client configuration of `settings`: the broker checked against `ca_file` (or
+/// the system's CAs), the client certificate if given.
+///
+/// # Errors
+/// [`MqttError::Tls`] naming the file that could not be read or used.
+pub fn tls_config(settings: &MqttSettings) -> Result<rustls::ClientConfig, MqttError> {
+    use rustls::pki_types::pem::PemObject;
+    use rustls::pki_types::{CertificateDer, PrivateKeyDer};
+    let certs = |key: &'static str, path: &std::path::Path| {
+        let err = |why: String| MqttError::Tls {
+            key,
+            path: path.to_path_buf(),
+            why,
+        };
+        let certs = CertificateDer::pem_file_iter(path)
+            .map_err(|e| err(e.to_string()))?
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| err(e.to_string()))?;
+        if certs.is_empty() {
+            return Err(err("no certificate in the file".into()));
+        }
+        Ok(certs)
+    };
+    let mut roots = rustls::RootCertStore::empty();
+    match &settings.ca_file {
+        Some(path) => {
+            for c in certs("ca_file", path)? {
+                roots.add(c).map_err(|e| MqttError::Tls {
+                    key: "ca_file",
+                    path: path.clone(),
+                    why: e.to_string(),
+                })?;
+            }
+        }
+        None => {
+            let found = rustls_native_certs::load_native_certs();
+            roots.add_parsable_certificates(found.certs);
+            if roots.is_empty() {
+                return Err(MqttError::NoRoots);
+            }
+        }
+    }
+    #[allow(deprecated)] // *ring*: see `crate::output::install_tls_provider`.
+    let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
+    let builder = rustls::ClientConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .map_err(|e| MqttError::Tls {
+            key: "tls",
+            path: Default::default(),
+            why: e.to_string(),
+        })?
+        .with_root_certificates(roots);
+    match (&settings.client_cert_file, &settings.client_key_file) {
+        (Some(cert), Some(key)) => {
+            let chain = certs("client_cert_file", cert)?;
+            let k = PrivateKeyDer::from_pem_file(key).map_err(|e| MqttError::Tls {
+                key: "client_key_file",
+                path: key.clone(),
+                why: e.to_string(),
+            })?;
+            builder
+                .with_client_auth_cert(chain, k)
+                .map_err(|e| MqttError::Tls {
+                    key: "client_key_file",
+                    path: key.clone(),
+                    why: format!("does not fit the client certificate: {e}"),
+                })
+        }
+        _ => Ok(builder.with_no_client_auth()),
+    }
 }
 
 /// The topics of one host (one room of a site).
@@ -171,11 +258,12 @@ fn status(settings: &MqttSettings, site: &str, state: &str, reason: Option<&str>
     serde_json::to_vec(&s).unwrap_or_default()
 }
 
-/// The client options for `settings`: client id, keep-alive, credentials (the password read
-/// from its file) and the last will.
+/// The client options for `settings`: client id, keep-alive, TLS, credentials (the password
+/// read from its file) and the last will.
 ///
 /// # Errors
-/// [`MqttError::Password`] if the password file cannot be read.
+/// [`MqttError::Password`] if the password file cannot be read, [`MqttError::Tls`] or
+/// [`MqttError::NoRoots`] for TLS that cannot be set up.
 pub fn options(settings: &MqttSettings, site: &str) -> Result<MqttOptions, MqttError> {
     let mut o = MqttOptions::new(
         settings.client_id_for(site),
@@ -193,6 +281,12 @@ pub fn options(settings: &MqttSettings, site: &str) -> Result<MqttOptions, MqttE
         qos(settings.qos_health),
         true,
     ));
+    if settings.tls {
+        let cfg = tls_config(settings)?;
+        o.set_transport(rumqttc::Transport::tls_with_config(
+            rumqttc::TlsConfiguration::Rustls(Arc::new(cfg)),
+        ));
+    }
     if let Some(user) = &settings.username {
         let password = match &settings.password_file {
             Some(path) => std::fs::read_to_string(path)

@@ -14,6 +14,7 @@ use common::live::{
     free_port, health, play, program, recorded_fall_scene, scratch, step_time_s, FALL_AT_S,
 };
 use common::site_text;
+use host::events::Event as HostEvent;
 use host::output::mqtt::{self, Received, Topics};
 use host::service::{HostClock, Outputs};
 use host::site::Site;
@@ -32,6 +33,12 @@ struct Broker {
 
 impl Broker {
     fn new(exe: &Path, dir: &Path, port: u16) -> Broker {
+        Self::with(exe, dir, port, "")
+    }
+
+    /// A broker on `port` (plain, loopback) with `extra` configuration after it (another
+    /// listener, for example).
+    fn with(exe: &Path, dir: &Path, port: u16, extra: &str) -> Broker {
         let store = dir.join("store");
         std::fs::create_dir_all(&store).unwrap();
         // Started as root, mosquitto drops to its own user, which must be able to write here.
@@ -41,8 +48,8 @@ impl Broker {
         std::fs::write(
             &conf,
             format!(
-                "listener {port} 127.0.0.1\nallow_anonymous true\npersistence true\n\
-                 persistence_location {}/\n",
+                "allow_anonymous true\npersistence true\npersistence_location {}/\n\
+                 listener {port} 127.0.0.1\n{extra}",
                 store.display()
             ),
         )
@@ -419,4 +426,198 @@ async fn a_real_broker_gets_tracks_events_and_health_across_a_restart() {
     drop(broker);
     drop(outputs_b);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A CA, and certificates it signs for `names` (IP addresses or DNS names), for servers or
+/// clients; PEM.
+struct Pki {
+    ca_pem: String,
+    issuer: rcgen::Issuer<'static, rcgen::KeyPair>,
+}
+
+impl Pki {
+    fn new(name: &str) -> Pki {
+        let mut p = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+        p.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+        p.distinguished_name.push(rcgen::DnType::CommonName, name);
+        p.key_usages = vec![
+            rcgen::KeyUsagePurpose::KeyCertSign,
+            rcgen::KeyUsagePurpose::DigitalSignature,
+        ];
+        let key = rcgen::KeyPair::generate().unwrap();
+        let ca = p.self_signed(&key).unwrap();
+        Pki {
+            ca_pem: ca.pem(),
+            issuer: rcgen::Issuer::new(p, key),
+        }
+    }
+
+    /// (certificate, key) for `names`, a server's or a client's.
+    fn leaf(&self, names: &[&str], server: bool) -> (String, String) {
+        let names: Vec<String> = names.iter().map(|n| n.to_string()).collect();
+        let mut p = rcgen::CertificateParams::new(names).unwrap();
+        p.distinguished_name.push(
+            rcgen::DnType::CommonName,
+            if server { "broker" } else { "host" },
+        );
+        p.extended_key_usages = vec![if server {
+            rcgen::ExtendedKeyUsagePurpose::ServerAuth
+        } else {
+            rcgen::ExtendedKeyUsagePurpose::ClientAuth
+        }];
+        p.use_authority_key_identifier_extension = true;
+        let key = rcgen::KeyPair::generate().unwrap();
+        let cert = p.signed_by(&key, &self.issuer).unwrap();
+        (cert.pem(), key.serialize_pem())
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tls_to_mosquitto_with_a_client_certificate_and_hosts_that_must_not_connect() {
+    let Some(exe) = program("mosquitto", "mosquitto") else {
+        return;
+    };
+    let dir = scratch("mqtt-tls");
+    let write = |name: &str, text: &str| std::fs::write(dir.join(name), text).unwrap();
+    // The ward's CA, made here: the broker's certificate for 127.0.0.1, the host's client
+    // certificate; and a CA nobody should trust.
+    let ward = Pki::new("ward CA");
+    let (server, server_key) = ward.leaf(&["127.0.0.1", "localhost"], true);
+    let (client, client_key) = ward.leaf(&["ceiling-pose-host"], false);
+    let stranger = Pki::new("stranger CA");
+    write("ca.pem", &ward.ca_pem);
+    write("server.pem", &server);
+    write("server.key", &server_key);
+    write("client.pem", &client);
+    write("client.key", &client_key);
+    write("stranger-ca.pem", &stranger.ca_pem);
+    // The broker: a plain loopback listener (the test's subscriber) and a TLS one that
+    // wants a client certificate signed by the ward's CA.
+    let (plain, tls) = (free_port(), free_port());
+    let d = dir.display();
+    let mut broker = Broker::with(
+        &exe,
+        &dir,
+        plain,
+        &format!(
+            "listener {tls} 127.0.0.1\ncafile {d}/ca.pem\ncertfile {d}/server.pem\n\
+             keyfile {d}/server.key\nrequire_certificate true\n"
+        ),
+    );
+    broker.start();
+    let (mut rx, sub) = subscriber(plain, "tls-watcher", false);
+    subscribed(&mut rx).await;
+
+    let site = |room: &str, files: &str| {
+        let text = format!(
+            "{}\n[mqtt]\nhost = \"127.0.0.1\"\nport = {tls}\nroom = \"{room}\"\n\
+             reconnect_max_s = 1.0\nkeep_alive_s = 5\ntls = true\n{files}",
+            site_text("rising", "")
+        );
+        Site::parse(&text, &dir.join("site.toml")).unwrap()
+    };
+    let certs = "client_cert_file = \"client.pem\"\nclient_key_file = \"client.key\"\n";
+    let start = |site: &Site, outputs: &Outputs, clock: HostClock| {
+        tokio::spawn(mqtt::run(
+            site.clone(),
+            site.mqtt.clone().unwrap(),
+            outputs.updates.subscribe(),
+            outputs.events.subscribe(),
+            outputs.health.subscribe(),
+            clock,
+            host::metrics::OutputMetrics::detached(),
+        ))
+    };
+    // One host does not trust the broker's CA, one has no client certificate; the third
+    // has both.
+    let untrusting = site(
+        "untrusting",
+        &format!("ca_file = \"stranger-ca.pem\"\n{certs}"),
+    );
+    let anonymous = site("anonymous", "ca_file = \"ca.pem\"\n");
+    let good = site("good", &format!("ca_file = \"ca.pem\"\n{certs}"));
+    assert_eq!(
+        good.mqtt.as_ref().unwrap().ca_file,
+        Some(dir.join("ca.pem"))
+    );
+    let outputs = [Outputs::new(64), Outputs::new(64), Outputs::new(64)];
+    let clock = HostClock::start();
+    let hosts = [
+        start(&untrusting, &outputs[0], clock),
+        start(&anonymous, &outputs[1], clock),
+        start(&good, &outputs[2], clock),
+    ];
+    let topics = Topics::new(good.mqtt.as_ref().unwrap(), &good.name);
+    until(&mut rx, &topics, "the good host online over TLS", |r, _| {
+        is_status(r, "online", None)
+    })
+    .await;
+    let fall = HostEvent {
+        id: 1,
+        time_us: 1_000_000,
+        track: Some(3),
+        unit: None,
+        zone: None,
+        kind: host::events::EventKind::Fall {
+            impact_us: 900_000,
+            drop_m: 1.2,
+            peak_speed_m_s: 3.0,
+            head_m: 0.2,
+            position: [1.0, 1.0],
+        },
+        evidence: Vec::new(),
+    };
+    outputs[2]
+        .events
+        .send(std::sync::Arc::new(fall.clone()))
+        .unwrap();
+    let got = until(&mut rx, &topics, "the fall over TLS", |r, _| {
+        matches!(r, Received::Event(_))
+    })
+    .await;
+    let Received::Event(e) = got else {
+        unreachable!()
+    };
+    assert_eq!((e.event.clone(), e.uid.clone()), (fall, clock.event_uid(1)));
+    // The other two never got through (they have tried for as long, and go on trying).
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let mut others = Vec::new();
+    while let Ok(seen) = rx.try_recv() {
+        if let Seen::Publish { topic, .. } = seen {
+            if !topic.contains("/good/") {
+                others.push(topic);
+            }
+        }
+    }
+    assert!(others.is_empty(), "{others:?}");
+    assert!(!hosts[0].is_finished() && !hosts[1].is_finished());
+    for h in hosts {
+        h.abort();
+    }
+    sub.abort();
+    drop(broker);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tls_settings_that_cannot_work_are_refused_naming_the_file() {
+    let base = site_text("rising", "");
+    let parse = |extra: &str| {
+        Site::parse(
+            &format!("{base}\n[mqtt]\nhost = \"b\"\n{extra}"),
+            Path::new("/etc/cp/site.toml"),
+        )
+    };
+    let e = parse("ca_file = \"ca.pem\"\n").unwrap_err();
+    assert_eq!(e.key(), Some("mqtt.ca_file"), "{e}");
+    assert!(e.to_string().contains("tls = true"), "{e}");
+    let e = parse("tls = true\nclient_cert_file = \"c.pem\"\n").unwrap_err();
+    assert_eq!(e.key(), Some("mqtt.client_key_file"), "{e}");
+    let s = parse("tls = true\nca_file = \"missing-ca.pem\"\n").unwrap();
+    let e = mqtt::options(s.mqtt.as_ref().unwrap(), &s.name).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("mqtt.ca_file /etc/cp/missing-ca.pem"),
+        "{e}"
+    );
 }
