@@ -185,6 +185,13 @@ pub struct MqttSettings {
     /// is recorded into every MCAP file. A relative path is relative to the site file.
     #[serde(default)]
     pub password_file: Option<PathBuf>,
+    /// Publish Home Assistant MQTT discovery configs and the states they read
+    /// ([`crate::output::ha`]).
+    #[serde(default = "mqtt_defaults::yes")]
+    pub discovery: bool,
+    /// The discovery topic prefix (Home Assistant's default).
+    #[serde(default = "mqtt_defaults::discovery_prefix")]
+    pub discovery_prefix: String,
     /// TLS to the broker (rustls; the broker's TLS port is usually 8883).
     #[serde(default)]
     pub tls: bool,
@@ -211,6 +218,12 @@ impl MqttSettings {
 }
 
 mod mqtt_defaults {
+    pub fn yes() -> bool {
+        true
+    }
+    pub fn discovery_prefix() -> String {
+        "homeassistant".to_string()
+    }
     pub fn port() -> u16 {
         1883
     }
@@ -773,6 +786,9 @@ fn check_mqtt(m: &MqttSettings, site: &str) -> Check<()> {
     level("mqtt.room", &m.room)?;
     for part in m.topic_prefix.split('/') {
         level("mqtt.topic_prefix", part)?;
+    }
+    for part in m.discovery_prefix.split('/') {
+        level("mqtt.discovery_prefix", part)?;
     }
     if m.client_id.as_deref().is_some_and(|c| c.is_empty()) {
         return bad("mqtt.client_id", "must not be empty");

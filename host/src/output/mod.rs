@@ -1,10 +1,11 @@
 //! Outputs for other systems: the JSON message types ([`json`]), the UDP stream that sends
-//! them ([`udp`]), the MQTT publisher ([`mqtt`]) and the webhook deliveries ([`webhook`]). The dashboard ([`crate::dashboard`])
+//! them ([`udp`]), the MQTT publisher ([`mqtt`]) with its Home Assistant discovery ([`ha`]), and the webhook deliveries ([`webhook`]). The dashboard ([`crate::dashboard`])
 //! reuses the same message types over its WebSocket.
 //!
 //! Consumers only read the broadcast channels of [`crate::service::Outputs`]: an output that
 //! falls behind skips updates and never slows fusion.
 
+pub mod ha;
 pub mod json;
 pub mod mqtt;
 pub mod udp;

@@ -401,6 +401,9 @@ pub async fn run(
         metrics,
     };
     let mut table = TrackTable::default();
+    let mut ha = settings
+        .discovery
+        .then(|| super::ha::Discovery::new(&site, &settings));
     let mut backlog: VecDeque<Arc<Event>> = VecDeque::new();
     // Events handed to the client lately, to send again after a reconnection.
     let mut recent: VecDeque<(tokio::time::Instant, Arc<Event>)> = VecDeque::new();
@@ -451,6 +454,11 @@ pub async fn run(
             },
             r = events.recv(), if events_open => match r {
                 Ok(e) if online => {
+                    if let Some(ha) = ha.as_mut() {
+                        for (t, p) in ha.on_event(&e, &clock) {
+                            out.publish(t, settings.qos_health, true, p);
+                        }
+                    }
                     out.publish(topics.event(e.kind.name()), settings.qos_events, false, event_payload(&e));
                     let now = tokio::time::Instant::now();
                     recent.push_back((now, e));
@@ -459,6 +467,10 @@ pub async fn run(
                     }
                 }
                 Ok(e) => {
+                    // The states catch up at the next connection.
+                    if let Some(ha) = ha.as_mut() {
+                        ha.on_event(&e, &clock);
+                    }
                     backlog.push_back(e);
                     if backlog.len() > EVENT_BACKLOG {
                         backlog.pop_front();
@@ -484,6 +496,11 @@ pub async fn run(
                 if generation.is_some() {
                     out.stats.connections += 1;
                     out.publish(topics.status(), settings.qos_health, true, status(&settings, &site.name, "online", None));
+                    if let Some(ha) = &ha {
+                        for (t, p) in ha.configs().into_iter().chain(ha.states(&clock)) {
+                            out.publish(t, settings.qos_health, true, p);
+                        }
+                    }
                     if let Some(r) = &latest {
                         for (t, p) in health_payloads(r) {
                             out.publish(t, settings.qos_health, true, p);

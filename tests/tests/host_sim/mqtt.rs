@@ -6,6 +6,7 @@
 
 use super::common;
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -149,6 +150,7 @@ fn subscriber(
             match el.poll().await {
                 Ok(Event::Incoming(Packet::ConnAck(_))) => {
                     let _ = client.try_subscribe("ceiling-pose/#", QoS::AtLeastOnce);
+                    let _ = client.try_subscribe("homeassistant/#", QoS::AtLeastOnce);
                 }
                 Ok(Event::Incoming(Packet::SubAck(_))) => {
                     let _ = tx.send(Seen::Subscribed);
@@ -620,4 +622,227 @@ fn tls_settings_that_cannot_work_are_refused_naming_the_file() {
             .contains("mqtt.ca_file /etc/cp/missing-ca.pem"),
         "{e}"
     );
+}
+
+/// Reads until a JSON message has come on each of `want`: the last of each, and whether it
+/// was retained.
+async fn all_of(
+    rx: &mut mpsc::UnboundedReceiver<Seen>,
+    want: &[String],
+) -> BTreeMap<String, (serde_json::Value, bool)> {
+    let mut got = BTreeMap::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    while !want.iter().all(|t| got.contains_key(t)) {
+        let seen = tokio::time::timeout_at(deadline, rx.recv())
+            .await
+            .unwrap_or_else(|_| panic!("within 30 s, only {:?}", got.keys()));
+        if let Some(Seen::Publish {
+            topic,
+            payload,
+            retain,
+        }) = seen
+        {
+            if let Ok(v) = serde_json::from_slice(&payload) {
+                got.insert(topic, (v, retain));
+            }
+        }
+    }
+    got
+}
+
+/// Waits for a message on `topic` whose JSON payload satisfies `ok`; the payload and whether
+/// it was retained.
+async fn json_on(
+    rx: &mut mpsc::UnboundedReceiver<Seen>,
+    topic: &str,
+    ok: impl Fn(&serde_json::Value) -> bool,
+) -> (serde_json::Value, bool) {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        let seen = tokio::time::timeout_at(deadline, rx.recv())
+            .await
+            .unwrap_or_else(|_| panic!("nothing fitting on {topic} within 30 s"));
+        if let Some(Seen::Publish {
+            topic: t,
+            payload,
+            retain,
+        }) = seen
+        {
+            if t == topic {
+                let v: serde_json::Value = serde_json::from_slice(&payload).unwrap();
+                if ok(&v) {
+                    return (v, retain);
+                }
+            }
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn home_assistant_discovers_zones_beds_units_and_the_fall_alarm_and_sees_their_states() {
+    let Some(exe) = program("mosquitto", "mosquitto") else {
+        return;
+    };
+    let dir = scratch("mqtt-ha");
+    let port = free_port();
+    let mut broker = Broker::new(&exe, &dir, port);
+    broker.start();
+    let (mut rx, sub) = subscriber(port, "ha-watcher", false);
+    subscribed(&mut rx).await;
+    let site = mqtt_site(port, "bay-3");
+    let outputs = Outputs::new(64);
+    let clock = HostClock::start();
+    let host = tokio::spawn(mqtt::run(
+        site.clone(),
+        site.mqtt.clone().unwrap(),
+        outputs.updates.subscribe(),
+        outputs.events.subscribe(),
+        outputs.health.subscribe(),
+        clock,
+        host::metrics::OutputMetrics::detached(),
+    ));
+    // Configs arrive for every zone, the bed, both units and the fall alarm, retained, each
+    // naming state and availability topics the host publishes.
+    let node = "homeassistant/binary_sensor/ceiling_pose_events-test_bay-3";
+    let base = "ceiling-pose/events-test/bay-3";
+    let objects = [
+        "zone_bed-1_occupancy",
+        "zone_aisle_occupancy",
+        "bed_bed-1_exit",
+        "fall_alarm",
+        "unit_1_online",
+        "unit_2_online",
+    ];
+    let fps = "homeassistant/sensor/ceiling_pose_events-test_bay-3/unit_1_fps/config".to_string();
+    let mut want: Vec<String> = objects
+        .iter()
+        .map(|o| format!("{node}/{o}/config"))
+        .collect();
+    want.push(fps.clone());
+    let got = all_of(&mut rx, &want).await;
+    let mut configs = BTreeMap::new();
+    for object in objects {
+        let v = got[&format!("{node}/{object}/config")].0.clone();
+        assert_eq!(v["availability_topic"], format!("{base}/status"));
+        assert_eq!(
+            v["device"]["identifiers"][0],
+            "ceiling_pose_events-test_bay-3"
+        );
+        configs.insert(object, v);
+    }
+    let v = &got[&fps].0;
+    assert_eq!(v["state_topic"], format!("{base}/units/1/health"));
+    assert_eq!(v["unit_of_measurement"], "Hz");
+    assert_eq!(configs["unit_1_online"]["device_class"], "connectivity");
+    let (c, b, f) = (
+        &configs["zone_bed-1_occupancy"],
+        &configs["bed_bed-1_exit"],
+        &configs["fall_alarm"],
+    );
+    assert_eq!(
+        (c["device_class"].as_str(), b["device_class"].as_str()),
+        (Some("occupancy"), Some("safety"))
+    );
+    let topic = |v: &serde_json::Value| v["state_topic"].as_str().unwrap().to_string();
+    let (zone_t, bed_t, fall_t) = (topic(c), topic(b), topic(f));
+    assert_eq!(zone_t, format!("{base}/zones/bed-1/state"));
+    // Their states from the start: nobody in bed, no exit, no fall.
+    let (v, _) = json_on(&mut rx, &zone_t, |_| true).await;
+    assert_eq!(
+        (v["occupied"].as_bool(), v["occupancy"].as_u64()),
+        (Some(false), Some(0))
+    );
+    assert_eq!(
+        json_on(&mut rx, &bed_t, |_| true).await.0["bed_exit"],
+        false
+    );
+    assert_eq!(json_on(&mut rx, &fall_t, |_| true).await.0["active"], false);
+
+    // The patient gets into bed, leaves it, comes back; someone falls and gets up.
+    let ev = |id: u64, zone: Option<&str>, kind: host::events::EventKind| {
+        std::sync::Arc::new(HostEvent {
+            id,
+            time_us: 1_000_000 * i64::try_from(id).unwrap(),
+            track: Some(1),
+            unit: None,
+            zone: zone.map(str::to_string),
+            kind,
+            evidence: Vec::new(),
+        })
+    };
+    use host::events::{BedStage, EventKind};
+    let send = |e| outputs.events.send(e).unwrap();
+    send(ev(
+        1,
+        Some("bed-1"),
+        EventKind::ZoneEntered {
+            entered_us: 0,
+            occupancy: 1,
+        },
+    ));
+    let (v, _) = json_on(&mut rx, &zone_t, |v| v["occupied"] == true).await;
+    assert_eq!(v["occupancy"], 1);
+    send(ev(
+        2,
+        Some("bed-1"),
+        EventKind::BedExit {
+            level: host::site::BedExitLevel::OutOfBed,
+            stage: BedStage::OutOfBed,
+            stages: Vec::new(),
+        },
+    ));
+    let (v, _) = json_on(&mut rx, &bed_t, |v| v["bed_exit"] == true).await;
+    assert_eq!(v["level"], "out-of-bed");
+    send(ev(
+        3,
+        Some("bed-1"),
+        EventKind::ZoneEntered {
+            entered_us: 0,
+            occupancy: 1,
+        },
+    ));
+    json_on(&mut rx, &bed_t, |v| v["bed_exit"] == false).await;
+    send(ev(
+        4,
+        None,
+        EventKind::Fall {
+            impact_us: 0,
+            drop_m: 1.2,
+            peak_speed_m_s: 3.0,
+            head_m: 0.2,
+            position: [3.0, 2.0],
+        },
+    ));
+    let (v, _) = json_on(&mut rx, &fall_t, |v| v["active"] == true).await;
+    assert_eq!(v["falls"][0], clock.event_uid(4));
+    send(ev(
+        5,
+        None,
+        EventKind::FallCleared {
+            fall_event: 4,
+            down_s: 6.0,
+        },
+    ));
+    json_on(&mut rx, &fall_t, |v| v["active"] == false).await;
+    // Home Assistant starting later finds it all retained: the configs and the latest
+    // states (the patient in bed, no exit, no fall).
+    let (mut late, late_sub) = subscriber(port, "ha-late", false);
+    let mut want: Vec<String> = configs
+        .keys()
+        .map(|o| format!("{node}/{o}/config"))
+        .collect();
+    want.extend([zone_t.clone(), bed_t.clone(), fall_t.clone()]);
+    let got = all_of(&mut late, &want).await;
+    for t in &want {
+        assert!(got[t].1, "{t} retained");
+    }
+    assert_eq!(got[&zone_t].0["occupied"], true);
+    assert_eq!(got[&bed_t].0["bed_exit"], false);
+    assert_eq!(got[&fall_t].0["active"], false);
+    late_sub.abort();
+    drop(outputs);
+    let _ = tokio::time::timeout(Duration::from_secs(10), host).await;
+    sub.abort();
+    drop(broker);
+    let _ = std::fs::remove_dir_all(&dir);
 }
