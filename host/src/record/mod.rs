@@ -13,6 +13,7 @@
 //! wall-clock nanoseconds (host start plus host-clock time), and every message also carries
 //! host-clock microseconds.
 
+pub mod foxglove;
 pub mod read;
 
 use std::collections::BTreeMap;
@@ -31,6 +32,7 @@ use crate::fusion::FusedUpdate;
 use crate::ingest::ViewFrame;
 use crate::output::json::UpdateMessage;
 use crate::pipeline::Input;
+use crate::site::Site;
 use protocol::{Joints, Person, Skeletons, UnitId, VisibilityMask, JOINT_COUNT};
 
 /// The `format` of a recording's session message; a reader refuses other majors.
@@ -323,6 +325,9 @@ struct Channels {
     restore: u16,
     tracks: u16,
     events: u16,
+    scene: u16,
+    transforms: u16,
+    log: u16,
 }
 
 struct OpenFile {
@@ -348,6 +353,9 @@ pub struct RecordStats {
 pub struct Recorder {
     cfg: RecordConfig,
     session: SessionMessage,
+    /// The run's clock as recorded (event uids in the Foxglove log).
+    clock: crate::service::HostClock,
+    people: foxglove::People,
     file: Option<OpenFile>,
     next_index: u32,
     stats: RecordStats,
@@ -390,6 +398,11 @@ impl Recorder {
                 file_index: 0,
                 run_id: cfg.run_id.map(|r| r.to_string()),
             },
+            clock: crate::service::HostClock::recorded(
+                started_unix_ns,
+                cfg.run_id.unwrap_or_default(),
+            ),
+            people: foxglove::People::default(),
             file: None,
             next_index: 0,
             stats: RecordStats::default(),
@@ -452,6 +465,17 @@ impl Recorder {
             restore: channel(topic::RESTORE, schema::RESTORE, "ceiling_pose.Restore")?,
             tracks: channel(topic::TRACKS, schema::UPDATE, "ceiling_pose.Update")?,
             events: channel(topic::EVENTS, schema::EVENT, "ceiling_pose.Event")?,
+            scene: channel(
+                foxglove::SCENE,
+                foxglove::schema::SCENE_UPDATE,
+                "foxglove.SceneUpdate",
+            )?,
+            transforms: channel(
+                foxglove::TRANSFORMS,
+                foxglove::schema::FRAME_TRANSFORMS,
+                "foxglove.FrameTransforms",
+            )?,
+            log: channel(foxglove::LOG, foxglove::schema::LOG, "foxglove.Log")?,
         };
         self.session.file_index = index;
         let data = serde_json::to_vec(&self.session).unwrap_or_default();
@@ -480,7 +504,43 @@ impl Recorder {
             opened: Instant::now(),
             seq: 0,
         });
+        // Every file draws the site, so each one opens in Foxglove on its own.
+        self.write_site(now_ns);
         Ok(())
+    }
+
+    /// The site's drawing and the units' frames, from the site file in force.
+    fn write_site(&mut self, ns: u64) {
+        let Ok(site) = Site::parse(&self.session.site_toml, Path::new("(recorded site file)"))
+        else {
+            return;
+        };
+        let (scene, tf) = foxglove::site(&site, ns);
+        let scene = serde_json::to_vec(&scene).unwrap_or_default();
+        let tf = serde_json::to_vec(&tf).unwrap_or_default();
+        self.put(|c| c.scene, ns, &scene);
+        self.put(|c| c.transforms, ns, &tf);
+    }
+
+    /// Writes one message on the open file's channel `channel_of`.
+    fn put(&mut self, channel_of: fn(&Channels) -> u16, log_time: u64, data: &[u8]) {
+        let Some(f) = self.file.as_mut() else {
+            return;
+        };
+        f.seq = f.seq.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id: channel_of(&f.ch),
+            sequence: f.seq,
+            log_time,
+            publish_time: log_time,
+        };
+        match f.w.write_to_known_channel(&header, data) {
+            Ok(()) => self.stats.messages += 1,
+            Err(e) => {
+                let path = f.path.clone();
+                self.fail(RecordError::Mcap { path, source: e });
+            }
+        }
     }
 
     /// Writes one item.
@@ -539,21 +599,25 @@ impl Recorder {
             ),
         };
         let log_time = self.log_ns(time_us);
-        let Some(f) = self.file.as_mut() else {
-            return;
-        };
-        f.seq = f.seq.wrapping_add(1);
-        let header = mcap::records::MessageHeader {
-            channel_id: channel_of(&f.ch),
-            sequence: f.seq,
-            log_time,
-            publish_time: log_time,
-        };
-        match f.w.write_to_known_channel(&header, &data) {
-            Ok(()) => self.stats.messages += 1,
-            Err(e) => {
-                let path = f.path.clone();
-                self.fail(RecordError::Mcap { path, source: e });
+        self.put(channel_of, log_time, &data);
+        // The same in Foxglove's schemas.
+        match item {
+            Item::Update(u) => {
+                if let Some(scene) = self.people.update(u, log_time) {
+                    let data = serde_json::to_vec(&scene).unwrap_or_default();
+                    self.put(|c| c.scene, log_time, &data);
+                }
+            }
+            Item::Event(e) => {
+                let uid = self.clock.event_uid(e.id);
+                let data =
+                    serde_json::to_vec(&foxglove::log(e, &uid, log_time)).unwrap_or_default();
+                self.put(|c| c.log, log_time, &data);
+            }
+            Item::Input(i) => {
+                if let Input::Site(_) = &**i {
+                    self.write_site(log_time);
+                }
             }
         }
     }

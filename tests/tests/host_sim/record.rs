@@ -322,3 +322,138 @@ fn a_killed_host_leaves_a_readable_recording() {
     assert!(text.contains(" 0 differ"), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn foxglove_channels_draw_the_ward_in_foxglove_schemas_read_back_by_the_mcap_reader() {
+    let dir = scratch("foxglove");
+    let site = site("rising", "");
+    let people = [
+        Script::new(standing([0.5, 2.0], 0.0))
+            .walk_to([5.5, 2.0], 1.0)
+            .hold(1.0),
+        Script::new(standing([4.0, 2.8], 0.0))
+            .hold(1.0)
+            .move_to(lying([4.5, 2.8], 0.0, 0.0), 0.7, Ease::Fall)
+            .hold(4.0),
+    ];
+    let run = uuid_of("0d5c7a3e-91b2-4f1a-8c33-5e2a9b7d4c10");
+    let mut cfg = RecordConfig::new(&dir, "foxglove-test");
+    cfg.run_id = Some(run);
+    let mut rec = Recorder::create(cfg, &site.name, &site_text("rising", ""), 1).unwrap();
+    let mut live = Pipeline::new(&site, Default::default());
+    let (mut updates, mut events) = (0usize, Vec::new());
+    for input in inputs(&site, &people, 7.0, 5) {
+        let input = Arc::new(input);
+        rec.write(&Item::Input(input.clone()));
+        let step = live.step(&input);
+        if step.has_update() {
+            updates += 1;
+            rec.write(&Item::Update(Arc::new(step.update.clone())));
+        }
+        for e in &step.events {
+            rec.write(&Item::Event(Arc::new(e.clone())));
+        }
+        events.extend(step.events);
+    }
+    let stats = rec.finish();
+    assert_eq!(stats.files.len(), 1);
+    assert!(events.iter().any(|e| e.kind.name() == "fall"));
+
+    // Foxglove's own schemas, as stored with their source (host/schemas/foxglove/README.md).
+    let schema = |name: &str| {
+        let path = format!(
+            "{}/../host/schemas/foxglove/{name}.json",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        (jsonschema::validator_for(&v).unwrap(), v)
+    };
+    let validators = [
+        ("foxglove.SceneUpdate", schema("SceneUpdate")),
+        ("foxglove.FrameTransforms", schema("FrameTransforms")),
+        ("foxglove.Log", schema("Log")),
+    ];
+    let bytes = std::fs::read(&stats.files[0]).unwrap();
+    let mut counts = std::collections::BTreeMap::<String, usize>::new();
+    let mut scenes = Vec::new();
+    let mut logs = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let s = m.channel.schema.as_ref().unwrap();
+        *counts
+            .entry(format!("{} {}", m.channel.topic, s.name))
+            .or_default() += 1;
+        assert_eq!(
+            (m.channel.message_encoding.as_str(), s.encoding.as_str()),
+            ("json", "jsonschema")
+        );
+        let Some((_, (v, published))) = validators.iter().find(|(n, _)| *n == s.name) else {
+            continue;
+        };
+        // The schema in the file is Foxglove's.
+        let stored = serde_json::from_slice::<serde_json::Value>(&s.data).unwrap();
+        assert_eq!(&stored, published);
+        let msg: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        let errors: Vec<String> = v.iter_errors(&msg).map(|e| e.to_string()).collect();
+        assert!(errors.is_empty(), "{}: {errors:?}", m.channel.topic);
+        match s.name.as_str() {
+            "foxglove.SceneUpdate" => scenes.push(msg),
+            "foxglove.Log" => logs.push(msg),
+            _ => {}
+        }
+    }
+    let count = |k: &str| counts.get(k).copied().unwrap_or(0);
+    assert_eq!(
+        count("/foxglove/tf foxglove.FrameTransforms"),
+        1,
+        "{counts:?}"
+    );
+    assert_eq!(
+        count("/foxglove/log foxglove.Log"),
+        events.len(),
+        "{counts:?}"
+    );
+    assert_eq!(count("/tracks ceiling_pose.Update"), updates);
+    // The people at about 10 Hz over 7 s, plus the site once.
+    let n = count("/foxglove/scene foxglove.SceneUpdate");
+    assert!((50..=80).contains(&n), "{n} scene updates");
+    // The site: the room, its three zones, the bed as a box, the units' fields of view.
+    let ids: Vec<&str> = scenes[0]["entities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["id"].as_str().unwrap())
+        .collect();
+    assert!(
+        ids.contains(&"room") && ids.contains(&"zone-bed-1"),
+        "{ids:?}"
+    );
+    assert!(
+        ids.contains(&"unit-1-fov") && ids.contains(&"unit-2-fov"),
+        "{ids:?}"
+    );
+    // A person: 15 joints as spheres, 14 bones as a line list, the id as text.
+    let person = scenes
+        .iter()
+        .flat_map(|s| s["entities"].as_array().unwrap())
+        .find(|e| e["id"].as_str().unwrap().starts_with("track-"))
+        .unwrap();
+    assert_eq!(person["spheres"].as_array().unwrap().len(), 15);
+    assert_eq!(person["lines"][0]["points"].as_array().unwrap().len(), 28);
+    assert!(person["texts"][0]["text"]
+        .as_str()
+        .unwrap()
+        .starts_with('#'));
+    // The fall, as a warning naming its uid.
+    let fall = events.iter().find(|e| e.kind.name() == "fall").unwrap();
+    let uid = format!("0d5c7a3e-91b2-4f1a-8c33-5e2a9b7d4c10:{}", fall.id);
+    assert!(logs
+        .iter()
+        .any(|l| l["level"] == 3 && l["message"].as_str().unwrap().contains(&uid)));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn uuid_of(s: &str) -> uuid::Uuid {
+    uuid::Uuid::parse_str(s).unwrap()
+}
