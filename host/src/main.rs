@@ -593,6 +593,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         };
         let logger = tokio::spawn(service::log_tracks(outputs.updates.subscribe()));
         let event_log = tokio::spawn(service::log_events(outputs.events.subscribe()));
+        let recorder_metrics = metrics.output("recorder");
         let feeder = recorder.map(|handle| {
             let (i, u, e) = (
                 outputs.inputs.subscribe(),
@@ -600,7 +601,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 outputs.events.subscribe(),
             );
             tokio::spawn(async move {
-                host::record::feed(&handle, i, u, e).await;
+                host::record::feed(&handle, i, u, e, recorder_metrics).await;
                 // The writer's file I/O and final close run off the runtime.
                 tokio::task::spawn_blocking(move || handle.finish())
                     .await

@@ -769,15 +769,21 @@ pub fn spawn(mut rec: Recorder) -> RecorderHandle {
 
 /// Feeds the recorder from the service's channels until all three close. A lagging
 /// subscription or a full queue loses items (logged), never slows fusion.
+///
+/// `metrics` counts the items handed to the writer (`delivered`) and those lost
+/// (`dropped`).
 pub async fn feed(
     handle: &RecorderHandle,
     mut inputs: broadcast::Receiver<Arc<Input>>,
     mut updates: broadcast::Receiver<Arc<FusedUpdate>>,
     mut events: broadcast::Receiver<Arc<Event>>,
+    metrics: crate::metrics::OutputMetrics,
 ) {
     let (mut i_open, mut u_open, mut e_open) = (true, true, true);
     let mut lost = 0u64;
+    let dropped = metrics.dropped.clone();
     let mut note = |n: u64| {
+        dropped.inc_by(n);
         lost += n;
         if lost == n || lost % 1000 < n {
             tracing::warn!(lost, "recording fell behind: items lost");
@@ -802,7 +808,9 @@ pub async fn feed(
             },
         };
         if let Some(item) = item {
-            if !handle.send(item) {
+            if handle.send(item) {
+                metrics.delivered.inc();
+            } else {
                 note(1);
             }
         }

@@ -80,7 +80,7 @@ async fn a_silent_unit_raises_unit_offline_within_5_s_recorded_and_cleared_when_
             outputs.events.subscribe(),
         );
         tokio::spawn(async move {
-            record::feed(&recorder, i, u, e).await;
+            record::feed(&recorder, i, u, e, host::metrics::OutputMetrics::detached()).await;
             tokio::task::spawn_blocking(move || recorder.finish())
                 .await
                 .unwrap()
