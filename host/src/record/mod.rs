@@ -860,8 +860,10 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("ceiling-pose-prune-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let mut cfg = RecordConfig::new(&dir, "ward 3/east");
+        // Every file starts with its schemas and site drawing (some 25 kB, twice with the
+        // summary), so a 4 kB limit rotates at each flush.
         cfg.max_file_bytes = 4_000;
-        cfg.max_total_bytes = Some(20_000);
+        cfg.max_total_bytes = Some(200_000);
         let mut rec = Recorder::create(cfg, "ward", "name = \"ward\"", 0).unwrap();
         for i in 0..3000 {
             rec.write(&frame(i * 33_333));
@@ -877,7 +879,12 @@ mod tests {
             .map(|p| std::fs::metadata(p).unwrap().len())
             .sum();
         // The limit is checked at each rotation; the file being written may add one more.
-        assert!(total <= 20_000 + 8_000, "{total}");
+        let biggest = left
+            .iter()
+            .map(|p| std::fs::metadata(p).unwrap().len())
+            .max()
+            .unwrap();
+        assert!(total <= 200_000 + biggest, "{total}");
         assert!(left.len() < stats.files.len());
         // The newest survive, and the file names are safe.
         assert_eq!(left.last(), stats.files.last());

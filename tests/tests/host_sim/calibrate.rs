@@ -449,11 +449,13 @@ fn bad_inputs_are_clear_errors() {
     assert!(e.contains("junk.mcap"), "{e}");
     // A series whose last file was cut in the middle (a crash) still calibrates from what
     // it holds, and says so.
-    let last = files.last().unwrap();
+    // (A full file of the series, not its short tail, whose back half is the summary.)
+    assert!(files.len() >= 3, "{files:?}");
+    let last = &files[files.len() - 2];
     let bytes = std::fs::read(last).unwrap();
     let mid = dir.join("mid.mcap");
     std::fs::write(&mid, &bytes[..bytes.len() / 2]).unwrap();
-    let mut series = files[..files.len() - 1].to_vec();
+    let mut series = files[..files.len() - 2].to_vec();
     series.push(mid);
     let (cal, _) = calibrate::run(&series, None, &cfg).unwrap();
     assert!(
