@@ -654,20 +654,30 @@ pub async fn feed(
     }
 }
 
-async fn metrics_page(State(m): State<Metrics>) -> Response {
+/// The `/metrics` answer: everything in the exposition format.
+pub fn metrics_response(m: &Metrics) -> Response {
     ([(header::CONTENT_TYPE, CONTENT_TYPE)], m.render()).into_response()
 }
 
-async fn healthz_page(State(m): State<Metrics>) -> Response {
+/// The `/healthz` answer: 200 `ok`, or 503 and why (`None`: no metrics, nothing to judge by).
+pub fn health_response(m: Option<&Metrics>) -> Response {
     let text = |s: String| ([(header::CONTENT_TYPE, "text/plain; charset=utf-8")], s);
-    match m.health() {
-        Ok(()) => (StatusCode::OK, text("ok\n".into())).into_response(),
-        Err(why) => (
+    match m.map(Metrics::health) {
+        Some(Err(why)) => (
             StatusCode::SERVICE_UNAVAILABLE,
             text(format!("unhealthy: {why}\n")),
         )
             .into_response(),
+        _ => (StatusCode::OK, text("ok\n".into())).into_response(),
     }
+}
+
+async fn metrics_page(State(m): State<Metrics>) -> Response {
+    metrics_response(&m)
+}
+
+async fn healthz_page(State(m): State<Metrics>) -> Response {
+    health_response(Some(&m))
 }
 
 /// `GET /metrics` (the exposition format) and `GET /healthz` (200 `ok`, or 503 and why).

@@ -451,45 +451,13 @@ async fn metrics(State(app): State<App>, headers: HeaderMap, Query(q): Params) -
         return r;
     }
     match &app.cfg.metrics {
-        Some(m) => no_store(
-            (
-                [(header::CONTENT_TYPE, crate::metrics::CONTENT_TYPE)],
-                m.render(),
-            )
-                .into_response(),
-        ),
+        Some(m) => no_store(crate::metrics::metrics_response(m)),
         None => refuse(StatusCode::NOT_FOUND, "no metrics on this server\n"),
     }
 }
 
 async fn healthz(State(app): State<App>) -> Response {
-    match app
-        .cfg
-        .metrics
-        .as_ref()
-        .map(crate::metrics::Metrics::health)
-    {
-        Some(Err(why)) => refuse_owned(
-            StatusCode::SERVICE_UNAVAILABLE,
-            format!("unhealthy: {why}\n"),
-        ),
-        _ => no_store(
-            (
-                [(header::CONTENT_TYPE, "text/plain; charset=utf-8")],
-                "ok\n",
-            )
-                .into_response(),
-        ),
-    }
-}
-
-fn refuse_owned(code: StatusCode, why: String) -> Response {
-    (
-        code,
-        [(header::CONTENT_TYPE, "text/plain; charset=utf-8")],
-        why,
-    )
-        .into_response()
+    no_store(crate::metrics::health_response(app.cfg.metrics.as_ref()))
 }
 
 async fn asset(kind: &'static str, body: &'static str) -> Response {
